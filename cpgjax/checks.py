@@ -1,0 +1,43 @@
+"""Validation of concrete parameter values, run when parameters are built (never under jit).
+
+Every parameter constructor calls these so a bad value fails with a clear ValueError naming the
+parameter and the allowed range, instead of a NaN deep inside a traced program.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+
+def as_array(name: str, value) -> np.ndarray:
+    """`value` as a float64 NumPy array; ValueError if it is not numeric or holds a NaN."""
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name}: expected a number or array of numbers, got {value!r}") from exc
+    if np.isnan(arr).any():
+        raise ValueError(f"{name}: NaN is not allowed (got {value!r})")
+    return arr
+
+
+def require(ok, message: str) -> None:
+    """Raise ValueError(message) unless every element of `ok` is true."""
+    if not bool(np.all(ok)):
+        raise ValueError(message)
+
+
+def positive(name: str, value) -> np.ndarray:
+    arr = as_array(name, value)
+    require(np.isfinite(arr) & (arr > 0), f"{name} must be a finite number > 0, got {value!r}")
+    return arr
+
+
+def finite(name: str, value) -> np.ndarray:
+    arr = as_array(name, value)
+    require(np.isfinite(arr), f"{name} must be finite, got {value!r}")
+    return arr
+
+
+def in_range(name: str, value, lo: float, hi: float) -> np.ndarray:
+    arr = as_array(name, value)
+    require((arr >= lo) & (arr <= hi), f"{name} must be in [{lo}, {hi}], got {value!r}")
+    return arr
