@@ -1,0 +1,43 @@
+"""Reward eq 29 and the fall penalty of sec. 3.3."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from cpgjax import reward
+
+reward_j = jax.jit(reward.reward)
+
+
+def test_eq29_numbers():
+    p = reward.reward_params()  # k_H = 10, h' = 0.272, k_S = 1, fall -1
+    assert p == reward.RewardParams(10.0, 0.272, 1.0, -1.0)
+    h1 = jnp.array([0.280, 0.272, 0.262, 0.280])
+    v_x = jnp.array([0.10, 0.20, 0.00, -0.05])
+    r = reward_j(p, h1, v_x, jnp.zeros(4, bool))
+    np.testing.assert_allclose(np.asarray(r), [0.18, 0.20, -0.10, 0.03], rtol=1e-5, atol=1e-6)
+    p3 = reward.reward_params(k_S=3.0, h_prime=0.275)
+    np.testing.assert_allclose(float(reward_j(p3, 0.28, 0.1, False)), 0.05 + 0.3, rtol=1e-5)
+
+
+def test_fall_penalty():
+    p = reward.reward_params(k_S=10.0)
+    fell = jnp.array([False, True, True])
+    r = reward_j(p, jnp.array([0.28, 0.28, 0.10]), jnp.array([0.5, 0.5, 0.0]), fell)
+    np.testing.assert_allclose(np.asarray(r), [5.08, -1.0, -1.0], rtol=1e-5)
+    np.testing.assert_allclose(float(reward_j(reward.reward_params(fall_reward=-2.5), 0.3, 0.1, True)), -2.5)
+
+
+def test_vmap_over_reward_params():
+    ps = jax.tree.map(lambda *a: jnp.asarray(a), *[reward.reward_params(k_S=k) for k in (0.0, 1.0, 10.0)])
+    r = jax.jit(jax.vmap(reward.reward, in_axes=(0, None, None, None)))(ps, 0.28, 0.1, False)
+    np.testing.assert_allclose(np.asarray(r), [0.08, 0.18, 1.08], rtol=1e-5)
+
+
+@pytest.mark.parametrize("kw", [dict(k_H=0.0), dict(k_H=float("nan")), dict(h_prime=-0.1),
+                                dict(k_S=-1.0), dict(k_S=float("inf")), dict(fall_reward=0.0),
+                                dict(fall_reward=float("nan"))])
+def test_invalid_params_raise(kw):
+    name = next(iter(kw))
+    with pytest.raises(ValueError, match=name):
+        reward.reward_params(**kw)
