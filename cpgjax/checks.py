@@ -5,6 +5,7 @@ parameter and the allowed range, instead of a NaN deep inside a traced program.
 """
 from __future__ import annotations
 
+import jax.numpy as jnp
 import numpy as np
 
 
@@ -41,3 +42,10 @@ def in_range(name: str, value, lo: float, hi: float) -> np.ndarray:
     arr = as_array(name, value)
     require((arr >= lo) & (arr <= hi), f"{name} must be in [{lo}, {hi}], got {value!r}")
     return arr
+
+
+def param_value(arr: np.ndarray):
+    """A validated value as stored in a parameter NamedTuple: a Python float for a scalar (one lane),
+    a float32 jax array for stacked lanes."""
+    arr = np.asarray(arr)
+    return float(arr) if arr.ndim == 0 else jnp.asarray(arr, dtype=jnp.float32)

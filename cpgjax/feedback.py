@@ -32,9 +32,6 @@ class FeedbackParams(NamedTuple):
     a5_max: float = 2.0
 
 
-def _value(arr: np.ndarray):
-    return float(arr) if arr.ndim == 0 else jnp.asarray(arr, dtype=jnp.float32)
-
 
 def feedback_params(**kw) -> FeedbackParams:
     """FeedbackParams with defaults replaced by `kw`: h_ER, h_VSR finite; a5_max finite > 0."""
@@ -45,7 +42,7 @@ def feedback_params(**kw) -> FeedbackParams:
     checks.finite("h_ER", fields["h_ER"])
     checks.finite("h_VSR", fields["h_VSR"])
     checks.positive("a5_max", fields["a5_max"])
-    return FeedbackParams(**{k: _value(checks.as_array(k, v)) for k, v in fields.items()})
+    return FeedbackParams(**{k: checks.param_value(checks.as_array(k, v)) for k, v in fields.items()})
 
 
 def a1_reflex(params: FeedbackParams, f_z_r, f_z_l, mg, theta_roll) -> jax.Array:

@@ -42,9 +42,6 @@ class MapperParams(NamedTuple):
     lateral_correction: float = 1.0
 
 
-def _value(arr: np.ndarray):
-    return float(arr) if arr.ndim == 0 else jnp.asarray(arr, dtype=jnp.float32)
-
 
 def mapper_params(**kw) -> MapperParams:
     """MapperParams with defaults replaced by `kw`, validated on concrete values.
@@ -70,7 +67,7 @@ def mapper_params(**kw) -> MapperParams:
             f"|{name}| must be < |R_desired| (eq 8), got {name}={fields[name]!r}, R_desired={fields['R_desired']!r}",
         )
     checks.in_range("lateral_correction", fields["lateral_correction"], 0.0, 1.0)
-    return MapperParams(**{k: _value(v) for k, v in arr.items()})
+    return MapperParams(**{k: checks.param_value(v) for k, v in arr.items()})
 
 
 def foot_targets(params: MapperParams, dq_z, dq_x) -> jax.Array:

@@ -51,10 +51,6 @@ PARAM_SETS: dict[str, tuple[float, float, float, float]] = {
 }
 
 
-def _value(arr: np.ndarray):
-    """A validated value as a Python float (scalar) or a float32 jax array (stacked lanes)."""
-    return float(arr) if arr.ndim == 0 else jnp.asarray(arr, dtype=jnp.float32)
-
 
 def matsuoka_params(name: str = "walking", **overrides) -> MatsuokaParams:
     """The named parameter set of `PARAM_SETS`, with any field replaced by `overrides`.
@@ -87,7 +83,7 @@ def matsuoka_params(name: str = "walking", **overrides) -> MatsuokaParams:
         "oscillation condition violated (Matsuoka 1985): need 1 + tau_cpg/tau_prime_cpg < w_pair"
         f" < 1 + gamma, got {lo} < {w} < {hi}",
     )
-    return MatsuokaParams(**{k: _value(checks.as_array(k, v)) for k, v in fields.items()})
+    return MatsuokaParams(**{k: checks.param_value(checks.as_array(k, v)) for k, v in fields.items()})
 
 
 def weight_matrix(params: MatsuokaParams) -> jax.Array:
