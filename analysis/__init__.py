@@ -1,0 +1,1 @@
+"""Tables and figures from run directories (reads files only, never the engine)."""

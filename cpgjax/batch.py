@@ -1,0 +1,418 @@
+"""The batch engine: every lane of a sweep in one jitted program, a host loop between chunks.
+
+    run_chunk = jit(scan over n_steps of trial.step_batch)     (vmap over lanes inside each step)
+
+One compiled program serves every lane whatever its parameter values (they are traced arrays with
+a leading lane axis); the MJX model is an argument. Scan-of-vmap rather than vmap-of-scan so that
+the environment reset can sit under a batch-level `lax.cond` (it runs only on steps where a trial
+ended somewhere); the per-step work is the same.
+
+Host loop (`run_sweep`), after each chunk of `chunk_steps` learning steps:
+
+1. trial ends (a per-step `TrialRecord` of shape (n_steps, L)) become rows appended to
+   ``trials.csv`` (flushed and fsynced);
+2. new policy snapshots (every 50 trials) are written as ``.npz`` files, and the final policy of
+   each lane that stopped in the chunk;
+3. every `checkpoint_every` chunks (and when the loop ends) the whole batch state is saved with
+   Orbax, with the byte length of ``trials.csv`` in its metadata;
+4. a progress line: trials/s, successes, lanes still running.
+
+Resume: started again on the same directory, the run restores the latest checkpoint, truncates
+``trials.csv`` to the length recorded in it (rows written after that checkpoint are produced again,
+identically) and continues. Every random draw is keyed by the lane's own step counter, so the
+resumed run equals an uninterrupted one bit for bit (tests/test_batch.py). Results do not depend
+on `chunk_steps` either, except that a `max_steps` cap is rounded up to whole chunks.
+
+After every lane has stopped, two short evaluation phases run on the same compiled program with
+changed trial parameters: ``reference`` (the start-up controller alone: its walking speed is the
+bar for the speed milestone) and ``final`` (each lane's final policy, learning off, noise off:
+does it still walk 20 s, how fast). Their rows go to ``eval.csv``.
+
+Run directory (all plain files; `analysis/` reads only these):
+
+    sweep.toml        copy of the sweep file
+    sweep.json        resolved sweep (cpgjax.sweep.resolved): every lane's parameters and seed
+    trials.csv        one row per finished trial (columns TRIAL_COLUMNS)
+    eval.csv          evaluation rows: phase + TRIAL_COLUMNS
+    lanes.json        per-lane summary (trials, success_trial, stopped, falls, NaNs, steps)
+    run.json          invocations: wall time, steps, compile time, device, versions
+    snapshots/lane_LLL/trial_TTTTTT.npz   policy after TTTTTT trials (every snapshot_every)
+    snapshots/lane_LLL/final.npz          policy when the lane stopped
+    snapshots/lane_LLL/last.npz           policy at the end of the latest invocation
+    checkpoints/<step>/                   Orbax checkpoints (the newest `keep`)
+
+A snapshot ``.npz`` holds: lane, trial, w_mu (K,), w_c (K,), w_sigma (), sigma () (eq 33),
+centres (K, 2), scales (K, 2), x_low (2,), x_high (2,) (the NGnet), and the policy mean on a
+GRID_N x GRID_N grid over the NGnet box: grid_roll (G,), grid_pitch (G,), mu_grid (G, G)
+(roll index first), so analysis needs no NGnet code.
+
+Stopped lanes keep being stepped (vmap runs every lane) with their state frozen by `where()`, so
+a stopped lane costs exactly what a running one does: measured on the 2-core CPU, a 100-step chunk
+with every lane stopped took 0.21 s vs 0.19 s running (4 lanes), 0.47 vs 0.51 s (16 lanes), 0.76
+vs 0.73 s (27 lanes). The batch is not compacted: every new batch size is a new compile (about
+60 s on that CPU), and on a GPU a step's latency hardly depends on the batch size at Table 1's
+widths (RESEARCH sec. 5: 583 us at 1 lane, 629 us at 27), so dropping stopped lanes would buy
+nothing there. The wall time of a sweep is that of its slowest lane.
+
+Measured throughput (2-core CPU shared with other jobs, jax 0.10.2, 100-step chunks): 1 lane 732
+lane-steps/s (11.7 x real time), 4 lanes 2122, 16 lanes 3115, 27 lanes 3705 (137 batch steps/s,
+2.2 x real time per lane). Compile of the chunk program 55-76 s cold (persistent cache: a few s),
+of the batch initialiser 20-75 s. 25-step chunks cost about 0.09 s more each than their share of
+a 100-step chunk would (4 lanes): keep chunks at hundreds of steps.
+"""
+from __future__ import annotations
+
+import datetime
+import json
+import os
+import platform
+import socket
+import sys
+import time
+from pathlib import Path
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from cpgjax import checkpoint, sweep as sweep_mod, trial
+
+TRIAL_COLUMNS = ("lane", "trial", "step", "return", "length", "switch_time", "fell", "nan", "speed",
+                 "sigma")
+GRID_N = 41  # policy-mean grid for figures (Fig. 10), points per axis
+
+
+class RunResult(NamedTuple):
+    """What `run_sweep` did. complete: every lane stopped and the evaluation is written."""
+
+    out: Path
+    steps: int
+    chunks: int
+    trials: int
+    complete: bool
+    resumed_from: int | None
+    wall_s: float
+    compile_s: float
+
+
+def _run_chunk(model, P, S, n_steps: int):
+    def body(s, _):
+        return trial.step_batch(model, P, s)
+    return jax.lax.scan(body, S, None, length=n_steps)
+
+
+run_chunk = jax.jit(_run_chunk, static_argnames=("n_steps",))
+run_chunk.__doc__ = """(state, records) after n_steps learning steps of every lane (records: TrialRecord
+of arrays (n_steps, L)). Jitted; n_steps is static."""
+
+init_batch = jax.jit(jax.vmap(trial.init_lane, in_axes=(None, 0, 0)))
+
+_COMPILED: dict = {}
+
+
+def compiled_chunk(model, P, S, n_steps: int):
+    """(executable, compile seconds) of run_chunk for these argument shapes, compiled once per
+    process (0 s when cached; the persistent compilation cache speeds the first one up)."""
+    def sig(x):
+        return f"{np.shape(x)}{np.dtype(x.dtype if hasattr(x, 'dtype') else np.asarray(x).dtype).str}"
+    spec = jax.tree.map(sig, (model, P, S))
+    key = (n_steps, jax.tree.structure((model, P, S)), tuple(jax.tree.leaves(spec)))
+    if key in _COMPILED:
+        return _COMPILED[key], 0.0
+    t0 = time.time()
+    exe = run_chunk.lower(model, P, S, n_steps=n_steps).compile()
+    _COMPILED[key] = exe
+    return exe, time.time() - t0
+
+
+def _atomic_write(path: Path, data: bytes) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def _write_json(path: Path, obj) -> None:
+    _atomic_write(path, (json.dumps(obj, indent=1, sort_keys=True) + "\n").encode())
+
+
+def _save_npz(path: Path, **arrays) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp.npz")
+    np.savez(tmp, **arrays)
+    os.replace(tmp, path)
+
+
+def _fmt(v) -> str:
+    if isinstance(v, (bool, np.bool_)):
+        return "1" if v else "0"
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    return f"{float(v):.9g}"
+
+
+def record_rows(rec: trial.TrialRecord) -> list[tuple]:
+    """Rows (TRIAL_COLUMNS) of the trials that ended in a chunk, in (step, lane) order."""
+    r = jax.tree.map(np.asarray, rec)
+    steps, lanes = np.nonzero(r.ended)
+    return [(int(l), int(r.trial[s, l]), int(r.step[s, l]), r.ret[s, l], r.length[s, l],
+             r.switch_time[s, l], bool(r.fell[s, l]), bool(r.nan[s, l]), r.speed[s, l],
+             r.sigma[s, l]) for s, l in zip(steps, lanes)]
+
+
+def _rows_text(rows, prefix: str = "") -> str:
+    return "".join(prefix + ",".join(_fmt(v) for v in row) + "\n" for row in rows)
+
+
+class _Policy:
+    """Writes policy snapshots (npz) with the NGnet layout and the policy-mean grid."""
+
+    def __init__(self, net):
+        from cpgjax import ngnet
+        self.net = {k: np.asarray(getattr(net, k)) for k in net._fields}
+        lo, hi = self.net["x_low"], self.net["x_high"]
+        self.roll = np.linspace(lo[0], hi[0], GRID_N, dtype=np.float32)
+        self.pitch = np.linspace(lo[1], hi[1], GRID_N, dtype=np.float32)
+        xs = np.stack(np.meshgrid(self.roll, self.pitch, indexing="ij"), -1).reshape(-1, 2)
+        self.B = np.asarray(ngnet.basis(net, jnp.asarray(xs)), np.float64)  # (G*G, K)
+
+    def save(self, path: Path, lane: int, n_trial: int, w_mu, w_c, w_sigma) -> None:
+        w_mu, w_c = np.asarray(w_mu, np.float32), np.asarray(w_c, np.float32)
+        w_sigma = np.float32(w_sigma)
+        _save_npz(path, lane=np.int32(lane), trial=np.int32(n_trial), w_mu=w_mu, w_c=w_c,
+                  w_sigma=w_sigma, sigma=np.float32(1.0 / (1.0 + np.exp(-float(w_sigma)))),
+                  grid_roll=self.roll, grid_pitch=self.pitch,
+                  mu_grid=(self.B @ w_mu.astype(np.float64)).reshape(GRID_N, GRID_N).astype(np.float32),
+                  **self.net)
+
+
+def _lane_dir(out: Path, lane: int) -> Path:
+    return out / "snapshots" / f"lane_{lane:03d}"
+
+
+def _write_snapshots(out: Path, pol: _Policy, S, written: np.ndarray) -> np.ndarray:
+    count = np.asarray(S.snap_count)
+    if np.any(count - written > trial.SNAPSHOT_SLOTS):
+        lane = int(np.argmax(count - written))
+        raise RuntimeError(f"lane {lane} took {int(count[lane] - written[lane])} policy snapshots in "
+                           f"one chunk, more than the {trial.SNAPSHOT_SLOTS} slots: use a smaller "
+                           "--chunk-steps (or a larger trial.snapshot_every)")
+    if np.any(count > written):
+        w_mu, w_c, w_sig, tr = (np.asarray(a) for a in (S.snap_w_mu, S.snap_w_c, S.snap_w_sigma,
+                                                        S.snap_trial))
+        for lane in np.nonzero(count > written)[0]:
+            for c in range(int(written[lane]), int(count[lane])):
+                k = c % trial.SNAPSHOT_SLOTS
+                pol.save(_lane_dir(out, lane) / f"trial_{int(tr[lane, k]):06d}.npz", int(lane),
+                         int(tr[lane, k]), w_mu[lane, k], w_c[lane, k], w_sig[lane, k])
+    return count.copy()
+
+
+def _write_policies(out: Path, pol: _Policy, S, lanes, name: str) -> None:
+    L = jax.tree.map(np.asarray, S.learner)
+    tr = np.asarray(S.trial)
+    for lane in lanes:
+        pol.save(_lane_dir(out, lane) / f"{name}.npz", int(lane), int(tr[lane]), L.w_mu[lane],
+                 L.w_c[lane], L.w_sigma[lane])
+
+
+def lane_summary(S) -> list[dict]:
+    """Per-lane counters of a batch state as JSON-able dicts."""
+    a = {k: np.asarray(getattr(S, k)) for k in ("trial", "success_trial", "stopped", "n_falls",
+                                                 "n_nan", "step")}
+    return [{"lane": i, "trials": int(a["trial"][i]),
+             "success_trial": (int(a["success_trial"][i]) if a["success_trial"][i] >= 0 else None),
+             "stopped": bool(a["stopped"][i]), "falls": int(a["n_falls"][i]),
+             "nans": int(a["n_nan"][i]), "steps": int(a["step"][i])}
+            for i in range(len(a["trial"]))]
+
+
+def _commit() -> str:
+    """`git describe`-style commit of the source tree (with -dirty), or '?' outside git."""
+    import subprocess
+    try:
+        return subprocess.run(["git", "describe", "--always", "--dirty"], capture_output=True,
+                              text=True, timeout=5, cwd=Path(__file__).parent).stdout.strip() or "?"
+    except (OSError, subprocess.SubprocessError):
+        return "?"
+
+
+def _device_info() -> dict:
+    d = jax.devices()[0]
+    return {"commit": _commit(), "backend": jax.default_backend(),
+            "device": getattr(d, "device_kind", str(d)),
+            "n_devices": jax.device_count(), "host": socket.gethostname(),
+            "platform": platform.platform(), "python": sys.version.split()[0],
+            "jax": jax.__version__}
+
+
+def _progress(name, step, dt, trials, t_trials, steps_run, wall, S, L):
+    stopped = np.asarray(S.stopped)
+    succ = int(np.sum(np.asarray(S.success_trial) >= 0))
+    rate = trials / max(wall, 1e-9)
+    print(f"[{name}] step {step} ({step * dt:.0f} s/lane) | trials {t_trials} "
+          f"({rate:.1f}/s) | successes {succ}/{L} | running {L - int(stopped.sum())}/{L} | "
+          f"{steps_run * L / max(wall, 1e-9):.0f} lane-steps/s", file=sys.stderr, flush=True)
+
+
+def _eval_params(P, eval_trials: int, use_policy: float):
+    L = P.trial.learn.shape[0]
+    f = lambda v: jnp.full((L,), v, jnp.float32)  # noqa: E731
+    i = lambda v: jnp.full((L,), v, jnp.int32)  # noqa: E731
+    return P._replace(trial=P.trial._replace(
+        use_policy=f(use_policy), learn=f(0.0), noise_scale=f(0.0), max_trials=i(eval_trials),
+        max_trials_without_success=i(eval_trials), success_trials=i(eval_trials + 1),
+        snapshot_every=i(2**30)))
+
+
+def _evaluate(model, compiled, P, keys, S_main, eval_trials) -> list[tuple]:
+    """Rows (phase, *TRIAL_COLUMNS) of the reference and final-policy evaluation phases.
+
+    Both phases use the same keys (fold_in(lane key, 2)): the same switch times and resets, so
+    the final policy and the start-up controller are compared on paired trials."""
+    rows = []
+    ekeys = jax.vmap(lambda k: jax.random.fold_in(k, 2))(keys)
+    for phase, use_policy in (("reference", 0.0), ("final", 1.0)):
+        Pe = _eval_params(P, eval_trials, use_policy)
+        S = init_batch(model, Pe, ekeys)
+        lm = S_main.learner
+        S = S._replace(learner=S.learner._replace(w_c=lm.w_c, w_mu=lm.w_mu, w_sigma=lm.w_sigma))
+        while not bool(np.all(np.asarray(S.stopped))):
+            S, rec = compiled(model, Pe, S)
+            rows += [(phase,) + r for r in record_rows(rec)]
+    return rows
+
+
+def run_sweep(sw: sweep_mod.Sweep, out, chunk_steps: int = 500, max_steps: int | None = None,
+              max_seconds: float | None = None, checkpoint_every: int = 20, keep: int = 3,
+              progress: bool = True, model=None) -> RunResult:
+    """Run (or resume) sweep `sw` in directory `out` until every lane stops, or a cap is hit.
+
+    chunk_steps: learning steps per jitted chunk (16 ms each). max_steps: stop once the lanes'
+    step counter reaches this (rounded up to whole chunks). max_seconds: stop after the chunk in
+    which this wall time is exceeded (resumable later). checkpoint_every: chunks between Orbax
+    checkpoints (one is always written when the loop ends). keep: checkpoints kept. model: an
+    mjx.Model (default: robot.load_model()'s). Raises ValueError if `out` holds another sweep.
+    """
+    from cpgjax import robot
+    t_start = time.time()
+    for name, v, lo in (("chunk_steps", chunk_steps, 1), ("checkpoint_every", checkpoint_every, 1),
+                        ("keep", keep, 1)):
+        if not isinstance(v, int) or v < lo:
+            raise ValueError(f"{name} must be an integer >= {lo}, got {v!r}")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    res = sweep_mod.resolved(sw)
+    sj = out / "sweep.json"
+    if sj.exists():
+        old = json.loads(sj.read_text())
+        if old.get("sweep_id") != res["sweep_id"]:
+            raise ValueError(f"{out} holds a different sweep ({old.get('name')!r}, id "
+                             f"{old.get('sweep_id')}) than {sw.path} ({sw.name!r}, id "
+                             f"{res['sweep_id']}): use another --out directory")
+    else:
+        _atomic_write(out / "sweep.toml", sw.source.encode())
+        _write_json(sj, res)
+
+    if model is None:
+        model = robot.load_model()[1]
+    L = sw.n_lanes
+    dt = float(sw.params[0].learner.dt)
+    P = sweep_mod.stacked(sw.params)
+    keys = sweep_mod.lane_keys(sw)
+    pol = _Policy(sw.params[0].net)
+    log = out / "trials.csv"
+    ckdir = out / "checkpoints"
+
+    template = jax.eval_shape(init_batch, model, P, keys)
+    resumed_from = checkpoint.latest_step(ckdir)
+    if resumed_from is not None:
+        S, meta, _ = checkpoint.restore(ckdir, template)
+        S = jax.tree.map(jnp.asarray, S)
+        if meta.get("sweep_id") != res["sweep_id"]:
+            raise ValueError(f"{ckdir}: checkpoint of sweep id {meta.get('sweep_id')}, expected "
+                             f"{res['sweep_id']}")
+        with open(log, "r+b") as f:
+            f.truncate(int(meta["log_bytes"]))
+        chunks = int(meta["chunks"])
+        if progress:
+            print(f"[{sw.name}] resuming from checkpoint at step {resumed_from}", file=sys.stderr)
+    else:
+        S = init_batch(model, P, keys)
+        _atomic_write(log, (",".join(TRIAL_COLUMNS) + "\n").encode())
+        chunks = 0
+
+    compile_s = 0.0
+    exe = []  # compiled lazily: a complete run directory needs no compile
+
+    def call(m, p, s):
+        nonlocal compile_s
+        if not exe:
+            fn, compile_s = compiled_chunk(m, p, s, chunk_steps)
+            exe.append(fn)
+        return exe[0](m, p, s)
+
+    written = np.asarray(S.snap_count).copy()
+    was_stopped = np.asarray(S.stopped).copy()
+    step0 = int(np.asarray(S.step).max())
+    trials0 = int(np.asarray(S.trial).sum())
+    t_loop = time.time()
+    ran = 0
+
+    def all_stopped():
+        return bool(np.all(np.asarray(S.stopped)))
+
+    while not all_stopped():
+        step = int(np.asarray(S.step).max())
+        if max_steps is not None and step >= max_steps:
+            break
+        if max_seconds is not None and time.time() - t_start > max_seconds:
+            break
+        S, rec = call(model, P, S)
+        rows = record_rows(rec)
+        with open(log, "ab") as f:
+            f.write(_rows_text(rows).encode())
+            f.flush()
+            os.fsync(f.fileno())
+        written = _write_snapshots(out, pol, S, written)
+        stopped = np.asarray(S.stopped)
+        _write_policies(out, pol, S, np.nonzero(stopped & ~was_stopped)[0], "final")
+        was_stopped = stopped.copy()
+        chunks += 1
+        ran += 1
+        if ran % checkpoint_every == 0:
+            _checkpoint(ckdir, S, res, log, chunks, keep)
+        if progress:
+            _progress(sw.name, int(np.asarray(S.step).max()), dt,
+                      int(np.asarray(S.trial).sum()) - trials0, int(np.asarray(S.trial).sum()),
+                      ran * chunk_steps, time.time() - t_loop - compile_s, S, L)
+    if ran % checkpoint_every != 0 or (ran == 0 and resumed_from is None):
+        _checkpoint(ckdir, S, res, log, chunks, keep)
+    _write_policies(out, pol, S, range(L), "last")
+    _write_json(out / "lanes.json", lane_summary(S))
+    complete = all_stopped()
+    if complete and not (out / "eval.csv").exists() and sw.eval_trials > 0:
+        rows = _evaluate(model, call, P, keys, S, sw.eval_trials)
+        _atomic_write(out / "eval.csv", (",".join(("phase",) + TRIAL_COLUMNS) + "\n"
+                                         + "".join(",".join([r[0]] + [_fmt(v) for v in r[1:]]) + "\n"
+                                                   for r in rows)).encode())
+    wall = time.time() - t_start
+    steps = int(np.asarray(S.step).max())
+    info = {"started_utc": datetime.datetime.fromtimestamp(t_start, datetime.UTC).isoformat(),
+            "wall_s": round(wall, 3), "compile_s": round(compile_s, 3), "chunk_steps": chunk_steps,
+            "steps_from": step0, "steps_to": steps, "chunks_run": ran, "lanes": L,
+            "trials": int(np.asarray(S.trial).sum()), "complete": complete,
+            "resumed_from": resumed_from, "argv": sys.argv, **_device_info()}
+    runs = json.loads((out / "run.json").read_text()) if (out / "run.json").exists() else []
+    _write_json(out / "run.json", runs + [info])
+    return RunResult(out, steps, chunks, int(np.asarray(S.trial).sum()), complete, resumed_from,
+                     wall, compile_s)
+
+
+def _checkpoint(ckdir: Path, S, res: dict, log: Path, chunks: int, keep: int) -> None:
+    step = int(np.asarray(S.step).max())
+    checkpoint.save(ckdir, step, S, {"sweep_id": res["sweep_id"], "chunks": chunks,
+                                     "log_bytes": log.stat().st_size, "step": step}, keep=keep)

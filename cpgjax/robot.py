@@ -1,0 +1,368 @@
+"""The QRIO-like humanoid in MJX as a pure environment: `reset` and `step` over an `EnvState`.
+
+One `step` is one 16 ms learning interval (`LEARN_DT`) made of `N_SUBSTEPS` physics steps of
+`PHYSICS_DT` = 4 ms. In every physics step (paper Fig. 2, sec. 2, 4.1):
+
+  sensors -> a1 = eq 14 reflexes -> CPG (eqs 1-3, 13; Euler at CPG_DT = 1 ms) -> mapper (eqs 4-12)
+  -> analytic IK (foot parallel to the pelvis, yawed by p_yaw) -> PD position targets -> mjx.step
+
+with the learner's a5 held over the 16 ms. After the substeps the learner's observation (the
+low-pass filtered pelvis gyro), the reward inputs (pelvis height, forward velocity) and the fall and
+NaN flags are computed.
+
+Everything is a pure function of (model, params, state[, a5]); `model` (an mjx.Model) is always an
+argument, so one compiled program serves lanes that differ in any `EnvParams` value (vmap over
+params and state with in_axes=(None, 0, 0, 0)). Per-lane physics parameters (slope, PD gains,
+torque limit) are applied by replacing the corresponding model arrays inside the step, so the
+vmapped model is batched only in those few arrays.
+
+Sensor model (paper sec. 4.1 "a sensor model with a digital filter"; the coefficients are not
+given):
+- gyro: the pelvis angular velocity in the pelvis frame (free joint qvel[3:6]), through a
+  first-order digital low-pass (`gyro_cutoff`, Hz) updated every physics step. obs = (roll rate,
+  pitch rate) of the filtered gyro, rad/s.
+- theta_roll: pelvis roll with respect to the true vertical (gravity), atan2(R21, R22) of the
+  pelvis rotation in the gravity-aligned frame; positive leaning right (README conventions).
+- f_z: per-foot normal ground reaction, the sum of the normal forces of the foot's four contact
+  spheres, read from the constraint forces (pyramidal cone decoded), N. On a slope it is the force
+  normal to the floor.
+- h1: pelvis origin height above the floor (along the floor normal), m.
+- v_x: forward pelvis velocity over the floor (floor x axis), averaged over the 16 ms step, m/s.
+- v_x_stance: for the turning walk (sec. 4.5): minus the velocity of the stance foot (the one with
+  the larger f_z at the end of the step) relative to the pelvis along pelvis x, averaged over the
+  step, m/s (positive when the body moves forward over its stance foot).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco import mjx
+from mujoco.mjx._src import collision_driver as _mjx_collision
+from mujoco.mjx._src import support as _mjx_support
+
+from cpgjax import checks, kinematics
+from cpgjax import feedback as fb
+from cpgjax import mapper as mp
+from cpgjax import oscillator as osc
+
+LEARN_DT = 0.016  # s, the learning interval of the paper (sec. 4.1)
+PHYSICS_DT = 0.004  # s, physics step; must equal the XML's timestep (chosen by measurement, reports/robot.md)
+N_SUBSTEPS = 4  # physics steps per learning step, LEARN_DT / PHYSICS_DT
+CPG_DT = 0.001  # s, Euler step of the CPG (RESEARCH sec. 1: 1 ms is within 0.1 % of 0.1 ms)
+CPG_SUBSTEPS = 4  # CPG steps per physics step, PHYSICS_DT / CPG_DT
+
+DEFAULT_XML = Path(__file__).resolve().parent.parent / "mjcf" / "qrio_like.xml"
+
+# Static indices of mjcf/qrio_like.xml (load_model checks the names).
+PELVIS_BODY = 1
+FOOT_BODIES = (11, 17)  # [left, right]
+SOLE_SITES = (1, 2)  # [left, right], the sole reference points
+N_CONTACTS = 8  # 4 sole spheres per foot, sphere-plane: 1 contact each
+CONTACT_FOOT = np.array([0, 0, 0, 0, 1, 1, 1, 1])  # foot of each MJX contact (load_model checks it)
+LEG_QPOS = slice(7, 19)  # 12 leg joints after the free joint's 7 coordinates
+LEG_QVEL = slice(6, 18)
+
+# Nominal stance of this model (see env_params). Z0 = 0.272 m puts the pelvis origin at the paper's
+# h' = 0.272 m standing (knee bent 1.14 rad); stepping and walking ride on the extended stance leg
+# (p_z = Z0 + A_z |q1 - q2|), so the walking pelvis height is a few mm above h' (reports/robot.md),
+# which is what sec. 3.3's "h' is determined by Z0" asks. X0 puts the standing centre of mass over
+# the middle of the sole (tests/test_model.py checks it within 1 mm).
+Z0_MODEL = 0.272  # m
+X0_MODEL = -0.004  # m
+
+
+class RobotParams(NamedTuple):
+    """Per-lane physical and sensor parameters (floats, or arrays with a leading lane axis)."""
+
+    slope: float = 0.0  # rad, floor inclination, > 0 uphill in +x (gravity is rotated about y)
+    fall_height: float = 0.17  # m, fell when the pelvis is lower than this (nominal 0.272)
+    fall_tilt: float = 0.5  # rad, fell when |roll| or |pitch| of the pelvis exceeds this
+    gyro_cutoff: float = 15.0  # Hz, first-order low-pass of the gyro (RESEARCH sec. 4: 10-20 Hz)
+    settle_time: float = 0.3  # s, CPG outputs held at zero after reset (the robot settles standing)
+    ramp_time: float = 1.0  # s, then the CPG outputs ramp linearly to full amplitude
+    kp: float = 100.0  # N m/rad, servo stiffness (XML value; applied per lane)
+    kv: float = 2.0  # N m s/rad, servo damping (XML value; applied per lane)
+    torque_limit: float = 6.0  # N m, servo torque (current) limit (XML value; applied per lane)
+    reset_noise: float = 0.0  # std of a Gaussian perturbation of the initial CPG z (dimensionless)
+
+
+_ROBOT_RANGES = {
+    "slope": (-0.3, 0.3),
+    "fall_height": (0.0, 0.3),
+    "fall_tilt": (0.05, 1.5),
+    "gyro_cutoff": (0.1, 0.5 / PHYSICS_DT),  # below the physics-rate Nyquist frequency
+    "settle_time": (0.0, 10.0),
+    "ramp_time": (0.0, 10.0),
+    "kp": (1.0, 1000.0),
+    "kv": (0.0, 100.0),
+    "torque_limit": (0.1, 100.0),
+    "reset_noise": (0.0, 1.0),
+}
+
+
+def _value(arr: np.ndarray):
+    return float(arr) if arr.ndim == 0 else jnp.asarray(arr, dtype=jnp.float32)
+
+
+def robot_params(**kw) -> RobotParams:
+    """RobotParams with defaults replaced by `kw`, each validated in its range (ValueError)."""
+    unknown = set(kw) - set(RobotParams._fields)
+    if unknown:
+        raise ValueError(f"unknown RobotParams fields {sorted(unknown)}; known: {list(RobotParams._fields)}")
+    fields = RobotParams()._replace(**kw)._asdict()
+    return RobotParams(**{k: _value(checks.in_range(k, v, *_ROBOT_RANGES[k])) for k, v in fields.items()})
+
+
+class EnvParams(NamedTuple):
+    cpg: osc.MatsuokaParams
+    mapper: mp.MapperParams
+    feedback: fb.FeedbackParams
+    robot: RobotParams
+
+
+# Our model's defaults where they differ from the modules' own (reports/robot.md):
+# - X0, Z0: the nominal stance above.
+# - h_ER = 0.2 instead of the paper's 0.4: with 0.4 the extensor response stalls the pair in
+#   single support (a1 > 0.567 holds unit 1 on: c (1 - w/(1+gamma)) / (1 + w/(1+gamma)) with the
+#   walking set) and the robot tips over the stance sole's outer edge within 4 s; 0.2 steps for
+#   20 s with the entrained period 0.81 s (the paper's 0.8 s cycle). h_VSR = 1.8 as published.
+_MODEL_DEFAULTS = {"X0": X0_MODEL, "Z0": Z0_MODEL, "h_ER": 0.2}
+
+
+def env_params(cpg_set: str = "walking", **overrides) -> EnvParams:
+    """Default EnvParams for mjcf/qrio_like.xml, with overrides.
+
+    Each keyword is either a sub-parameter name (`cpg`, `mapper`, `feedback`, `robot`) with a built
+    NamedTuple, or a field name of one of them (e.g. h_ER=0.2, slope=0.05, R_desired=0.5, kp=80),
+    routed to the constructor that owns it and validated there. `cpg_set` names the Matsuoka set.
+    """
+    owners = {
+        "cpg": (osc.MatsuokaParams._fields, lambda kw: osc.matsuoka_params(cpg_set, **kw)),
+        "mapper": (mp.MapperParams._fields, lambda kw: mp.mapper_params(**kw)),
+        "feedback": (fb.FeedbackParams._fields, lambda kw: fb.feedback_params(**kw)),
+        "robot": (RobotParams._fields, lambda kw: robot_params(**kw)),
+    }
+    built = {name: overrides.pop(name) for name in list(overrides) if name in owners}
+    per = {name: {} for name in owners}
+    for key, value in {**_MODEL_DEFAULTS, **overrides}.items():
+        holder = [name for name, (fields, _) in owners.items() if key in fields]
+        if not holder:
+            raise ValueError(f"unknown EnvParams field {key!r}")
+        if holder[0] in built and key in overrides:
+            raise ValueError(f"{key!r} given both alone and inside {holder[0]}=")
+        per[holder[0]][key] = value
+    for name, (_, make) in owners.items():
+        if name not in built:
+            built[name] = make(per[name])
+    return EnvParams(**built)
+
+
+class EnvState(NamedTuple):
+    data: mjx.Data
+    cpg: osc.CPGState
+    gyro_filt: jax.Array  # (3,) filtered pelvis angular velocity, pelvis frame, rad/s
+    obs: jax.Array  # (2,) filtered (roll rate, pitch rate), rad/s: the learner's x
+    theta_roll: jax.Array  # pelvis roll wrt gravity, rad, > 0 leaning right
+    f_z: jax.Array  # (2,) [left, right] normal foot forces, N
+    h1: jax.Array  # pelvis height above the floor, m
+    v_x: jax.Array  # forward velocity over the floor, averaged over the step, m/s
+    v_x_stance: jax.Array  # stance foot's velocity relative to the pelvis, -x pelvis, m/s
+    t: jax.Array  # time since reset, s
+    fell: jax.Array  # bool, sticky until reset; also True when nan
+    nan: jax.Array  # bool, the physics produced non-finite values (data replaced by a safe one)
+
+
+def load_model(path: str | Path | None = None) -> tuple[mujoco.MjModel, mjx.Model]:
+    """(MjModel, mjx.Model) of `path` (default: the repo's mjcf/qrio_like.xml).
+
+    Checks the invariants robot.py relies on (timestep = PHYSICS_DT, body/site indices, 8 sole
+    contacts); raises ValueError otherwise.
+    """
+    path = Path(path) if path is not None else DEFAULT_XML
+    if not path.exists():
+        raise FileNotFoundError(f"model file not found: {path}")
+    m = mujoco.MjModel.from_xml_path(str(path))
+    checks.require(abs(m.opt.timestep - PHYSICS_DT) < 1e-9, f"{path}: timestep must be {PHYSICS_DT}, got {m.opt.timestep}")
+    names = (m.body(PELVIS_BODY).name, m.body(FOOT_BODIES[0]).name, m.body(FOOT_BODIES[1]).name)
+    checks.require(names == ("pelvis", "foot_l", "foot_r"), f"{path}: unexpected body order {names}")
+    sites = (m.site(SOLE_SITES[0]).name, m.site(SOLE_SITES[1]).name)
+    checks.require(sites == ("sole_l", "sole_r"), f"{path}: unexpected site order {sites}")
+    checks.require(m.nu == 12 and m.nq == 19, f"{path}: expected 12 actuated leg joints and a free joint")
+    mx = mjx.put_model(m)
+    d = mjx.make_data(mx)
+    ncon = d._impl.contact.geom.shape[0]
+    checks.require(ncon == N_CONTACTS, f"{path}: MJX allocates {ncon} contacts, expected {N_CONTACTS}")
+    feet = _contact_feet(m)
+    checks.require(feet == tuple(CONTACT_FOOT), f"{path}: contacts belong to feet {feet}, expected {tuple(CONTACT_FOOT)}")
+    return m, mx
+
+
+def _contact_feet(m: mujoco.MjModel) -> tuple[int, ...]:
+    """Which foot (0 left, 1 right) each of MJX's static contacts belongs to, in MJX's order."""
+    bodies = [int(max(m.geom_bodyid[g1], m.geom_bodyid[g2])) for g1, g2, _ in _mjx_collision.geom_pairs(m)]
+    return tuple(FOOT_BODIES.index(b) if b in FOOT_BODIES else -1 for b in bodies)
+
+
+def _lane_model(model: mjx.Model, rp: RobotParams) -> mjx.Model:
+    """The model with this lane's gravity (slope), PD gains and torque limit."""
+    g = jnp.linalg.norm(model.opt.gravity)
+    s = jnp.asarray(rp.slope, jnp.float32)
+    gravity = g * jnp.stack([-jnp.sin(s), jnp.zeros_like(s), -jnp.cos(s)])  # floor frame, uphill +x
+    nu = model.nu
+    kp = jnp.full((nu,), rp.kp, jnp.float32)
+    kv = jnp.full((nu,), rp.kv, jnp.float32)
+    gainprm = model.actuator_gainprm.at[:, 0].set(kp)
+    biasprm = model.actuator_biasprm.at[:, 1].set(-kp).at[:, 2].set(-kv)
+    lim = jnp.full((nu,), rp.torque_limit, jnp.float32)
+    forcerange = jnp.stack([-lim, lim], -1)
+    return model.replace(
+        opt=model.opt.replace(gravity=gravity),
+        actuator_gainprm=gainprm,
+        actuator_biasprm=biasprm,
+        actuator_forcerange=forcerange,
+    )
+
+
+def _foot_forces(model: mjx.Model, data: mjx.Data) -> jax.Array:
+    """(2,) [left, right] sum of the normal contact forces of each sole's spheres, N."""
+    foot = CONTACT_FOOT
+    normal = jnp.stack([_mjx_support.contact_force(model, data, i)[0] for i in range(N_CONTACTS)])
+    return jnp.stack([jnp.sum(jnp.where(foot == k, normal, 0.0)) for k in range(2)])
+
+
+def _pelvis_rot_world(data: mjx.Data, slope) -> jax.Array:
+    """(3, 3) pelvis rotation in the gravity-aligned frame (floor frame rotated by -slope about y)."""
+    r_floor = data.xmat[PELVIS_BODY]
+    return kinematics._ry(-jnp.asarray(slope, jnp.float32)) @ r_floor
+
+
+def _roll_pitch(r: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Roll (about x, > 0 leaning right) and pitch (about y, > 0 leaning forward) of R = Rz Ry Rx."""
+    roll = jnp.arctan2(r[2, 1], r[2, 2])
+    pitch = jnp.arcsin(jnp.clip(-r[2, 0], -1.0, 1.0))
+    return roll, pitch
+
+
+def _soles_in_pelvis(data: mjx.Data) -> jax.Array:
+    """(2, 3) sole reference points [left, right] in the pelvis frame, m."""
+    r = data.xmat[PELVIS_BODY]
+    rel = data.site_xpos[jnp.array(SOLE_SITES)] - data.xpos[PELVIS_BODY]
+    return rel @ r  # rows: R^T rel
+
+
+def _stance_pose(params: EnvParams) -> jax.Array:
+    """(2, 4) nominal foot poses: the mapper at zero CPG output."""
+    return mp.foot_targets(params.mapper, jnp.float32(0.0), jnp.float32(0.0))
+
+
+def reset(model: mjx.Model, params: EnvParams, rng: jax.Array) -> EnvState:
+    """Standing start: legs at the IK of the nominal stance (X0, Y0, Z0), pelvis upright in the floor
+    frame with the sole spheres touching the floor, zero velocity, servo targets = that pose.
+
+    The settle procedure is inside `step`: for `settle_time` the CPG runs (with the reflexes) but its
+    outputs are multiplied by 0, then by a ramp to 1 over `ramp_time` (RESEARCH sec. 6: 0.3 s settle,
+    1 s ramp). CPG from `init_state()`, z perturbed by `reset_noise` * N(0, 1) from `rng`.
+    """
+    rp = params.robot
+    q_legs = kinematics.ik(_stance_pose(params))
+    z0 = jnp.asarray(params.mapper.Z0, jnp.float32)
+    qpos = jnp.concatenate([jnp.stack([0.0, 0.0, z0]), jnp.array([1.0, 0.0, 0.0, 0.0]), q_legs])
+    m = _lane_model(model, rp)
+    data = mjx.make_data(model).replace(qpos=qpos, ctrl=q_legs)
+    data = mjx.forward(m, data)
+    cpg = osc.init_state()
+    cpg = cpg._replace(z=cpg.z + rp.reset_noise * jax.random.normal(rng, (6,), jnp.float32))
+    roll, _ = _roll_pitch(_pelvis_rot_world(data, rp.slope))
+    zero = jnp.float32(0.0)
+    return EnvState(
+        data=data,
+        cpg=cpg,
+        gyro_filt=jnp.zeros(3, jnp.float32),
+        obs=jnp.zeros(2, jnp.float32),
+        theta_roll=roll,
+        f_z=_foot_forces(model, data),
+        h1=data.qpos[2],
+        v_x=zero,
+        v_x_stance=zero,
+        t=zero,
+        fell=jnp.bool_(False),
+        nan=jnp.bool_(False),
+    )
+
+
+def total_weight(model: mjx.Model) -> jax.Array:
+    """mg of eq 14, N."""
+    return jnp.sum(model.body_mass) * jnp.linalg.norm(model.opt.gravity)
+
+
+def cpg_ramp(rp: RobotParams, t) -> jax.Array:
+    """Multiplier of the CPG outputs at time t after reset: 0 while settling, then a linear ramp."""
+    return jnp.clip((t - rp.settle_time) / jnp.maximum(rp.ramp_time, 1e-6), 0.0, 1.0)
+
+
+def step(model: mjx.Model, params: EnvParams, state: EnvState, a5) -> EnvState:
+    """One 16 ms learning step with the learner's feedback a5 (scalar, eq 15 already applied)."""
+    rp = params.robot
+    m = _lane_model(model, rp)
+    mg = total_weight(model)
+    alpha = 1.0 - jnp.exp(-2.0 * jnp.pi * rp.gyro_cutoff * PHYSICS_DT)  # first-order IIR gain
+    a5 = jnp.asarray(a5, jnp.float32)
+
+    def substep(carry, _):
+        data, cpg, filt, f_z, t = carry
+        roll, _ = _roll_pitch(_pelvis_rot_world(data, rp.slope))
+        a1 = fb.a1_reflex(params.feedback, f_z[1], f_z[0], mg, roll)  # eq 14
+        a = osc.feedback_vector(a1, a5)  # eq 13, a3 = a1
+        cpg = jax.lax.fori_loop(0, CPG_SUBSTEPS, lambda _, c: osc.step(params.cpg, c, a, CPG_DT), cpg)
+        ramp = cpg_ramp(rp, t + PHYSICS_DT)
+        dq_z = ramp * osc.pair_output(cpg)
+        dq_x = ramp * osc.quad_outputs(cpg)[1]
+        q_des = kinematics.ik(mp.foot_targets(params.mapper, dq_z, dq_x))
+        data = mjx.step(m, data.replace(ctrl=q_des))
+        filt = filt + alpha * (data.qvel[3:6] - filt)
+        return (data, cpg, filt, _foot_forces(m, data), t + PHYSICS_DT), None
+
+    soles0 = _soles_in_pelvis(state.data)
+    x0 = state.data.qpos[0]
+    carry = (state.data, state.cpg, state.gyro_filt, state.f_z, state.t)
+    (data, cpg, filt, f_z, t), _ = jax.lax.scan(substep, carry, None, length=N_SUBSTEPS)
+
+    v_x = (data.qpos[0] - x0) / LEARN_DT
+    soles1 = _soles_in_pelvis(data)
+    stance = jnp.argmax(f_z)
+    v_x_stance = -(soles1[stance, 0] - soles0[stance, 0]) / LEARN_DT
+    roll, pitch = _roll_pitch(_pelvis_rot_world(data, rp.slope))
+    h1 = data.qpos[2]
+
+    finite = jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel)) & jnp.all(jnp.isfinite(cpg.z))
+    nan = state.nan | ~finite
+    fell = state.fell | nan | (h1 < rp.fall_height) | (jnp.abs(roll) > rp.fall_tilt) | (jnp.abs(pitch) > rp.fall_tilt)
+
+    # a non-finite lane gets finite placeholder values (the engine resets it); nothing else changes
+    safe = mjx.make_data(model)
+    data = jax.tree.map(lambda x, s: jnp.where(nan, s, x), data, safe)
+    cpg = jax.tree.map(lambda x, s: jnp.where(nan, s, x), cpg, osc.init_state())
+
+    def clean(x):
+        return jnp.where(nan, jnp.zeros_like(x), x)
+
+    filt = clean(filt)
+    return EnvState(
+        data=data,
+        cpg=cpg,
+        gyro_filt=filt,
+        obs=filt[:2],
+        theta_roll=clean(roll),
+        f_z=clean(f_z),
+        h1=clean(h1),
+        v_x=clean(v_x),
+        v_x_stance=clean(v_x_stance),
+        t=t,
+        fell=fell,
+        nan=nan,
+    )

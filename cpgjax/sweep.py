@@ -1,0 +1,422 @@
+"""Sweep files (TOML) -> a validated `Sweep`: one lane per experiment, stacked `LaneParams`.
+
+File format (see sweeps/table1_straight.toml for a commented example)::
+
+    [sweep]
+    name = "table1_straight"     # required, [A-Za-z0-9_.-]+
+    description = "..."          # optional
+    seed = 0                     # base seed (default 0): lane i uses jax.random.PRNGKey(seed + i)
+    seeds = 1                    # replicates per experiment (default 1), each with its own seed
+    eval_trials = 3              # noise-free trials of the final policy and of the start-up
+                                 # controller run after learning (default 3; 0 = none)
+
+    [defaults]                   # parameter values for every experiment (optional)
+    learner.rate_scale = 0.1
+
+    [[experiment]]               # one or more
+    name = "kS0"                 # required, unique
+    count = 4                    # experiments with these values (default 1; Table 1's column)
+    reward.k_S = 0.0             # parameter values (override [defaults])
+    [experiment.grid]            # optional: a Cartesian product of values, one group per point
+    "learner.rate_scale" = [1.0, 0.1]
+
+Parameter keys are dotted paths, written either as TOML dotted keys (``reward.k_S = 1``) or as
+quoted keys (``"reward.k_S" = 1``); they name one field of the lane parameters:
+
+    learner.<KimuraParams field>      cpgjax/learner.py (eqs 20-28)
+    reward.<RewardParams field>       cpgjax/reward.py (eq 29)
+    startup.<StartupParams field>     cpgjax/startup.py (the hand-designed start-up controller)
+    trial.<TrialParams field>         cpgjax/trial.py (the sec. 4.2 protocol)
+    env.cpg_set                       name of the Matsuoka parameter set (cpgjax/oscillator.py)
+    env.cpg.<MatsuokaParams field>    env.mapper.<MapperParams field>
+    env.feedback.<FeedbackParams field>   env.robot.<RobotParams field>   (cpgjax/robot.py)
+    ngnet.n, ngnet.low, ngnet.high, ngnet.overlap   the NGnet grid (cpgjax/ngnet.py; same in all lanes)
+
+Lanes are ordered experiment by experiment (file order), then grid point, then count, then
+seed replicate. Everything is validated here, before anything is traced: unknown sections or keys,
+values of the wrong type (a number where a number is expected, an integer for counts, a string
+for names) and values outside a constructor's range raise one ValueError naming the file, the
+experiment, the key and the allowed range.
+"""
+from __future__ import annotations
+
+import hashlib
+import itertools
+import json
+import re
+import tomllib
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import numpy as np
+
+SWEEP_KEYS = {"name", "description", "seed", "seeds", "eval_trials"}
+EXPERIMENT_KEYS = {"name", "count", "grid"}
+_NAME = re.compile(r"^[A-Za-z0-9_.\-]+$")
+
+
+class Lane(NamedTuple):
+    """One lane: which experiment it belongs to, its seed and its parameter values.
+
+    experiment: the experiment's name, with the grid point appended (``name[key=value,...]``).
+    group: the [[experiment]] name. index: 0..count-1. replicate: 0..seeds-1. seed: PRNGKey seed.
+    values: {dotted key: value} as given (defaults merged with the experiment's own and its grid
+    point), before defaults of the constructors.
+    """
+
+    lane: int
+    experiment: str
+    group: str
+    index: int
+    replicate: int
+    seed: int
+    values: dict
+
+
+class Sweep(NamedTuple):
+    """A validated sweep. params: LaneParams of every lane (unstacked); see `stacked`."""
+
+    name: str
+    description: str
+    path: str
+    source: str
+    eval_trials: int
+    lanes: list
+    params: list
+
+    @property
+    def n_lanes(self) -> int:
+        return len(self.lanes)
+
+
+# Builders: each takes its group's {field: value} dict and calls the validating constructor.
+def _build_learner(kw):
+    from cpgjax.learner import kimura_params
+    return kimura_params(**kw)
+
+
+def _build_reward(kw):
+    from cpgjax.reward import reward_params
+    return reward_params(**kw)
+
+
+def _build_trial(kw):
+    from cpgjax.trial import trial_params
+    return trial_params(**kw)
+
+
+def _build_startup(kw):
+    from cpgjax.startup import startup_params
+    return startup_params(**kw)
+
+
+def _build_ngnet(kw):
+    from cpgjax.ngnet import ngnet_grid
+    return ngnet_grid(**kw)
+
+
+def _build_env(kw):
+    from cpgjax.robot import env_params
+    flat = {k.split(".", 1)[1]: v for k, v in kw.items() if "." in k}
+    return env_params(kw.get("cpg_set", "walking"), **flat)
+
+
+def _defaults_table() -> dict[str, Any]:
+    """{dotted key: default value} of every settable parameter (the allowed keys and their types)."""
+    from cpgjax import learner, reward, robot, startup, trial
+    table: dict[str, Any] = {}
+    for group, nt in (("learner", learner.KimuraParams()), ("reward", reward.RewardParams()),
+                      ("trial", trial.TrialParams()), ("startup", startup.startup_params())):
+        for f in nt._fields:
+            table[f"{group}.{f}"] = getattr(nt, f)
+    env = robot.env_params()
+    for sub in env._fields:
+        nt = getattr(env, sub)
+        for f in nt._fields:
+            table[f"env.{sub}.{f}"] = getattr(nt, f)
+    table["env.cpg_set"] = "walking"
+    table.update({"ngnet.n": 15, "ngnet.low": -2.0, "ngnet.high": 2.0, "ngnet.overlap": 1.0})
+    return table
+
+
+_BUILDERS = {"learner": _build_learner, "reward": _build_reward, "trial": _build_trial,
+             "startup": _build_startup, "env": _build_env, "ngnet": _build_ngnet}
+
+
+def _flatten(table: dict, prefix: str = "") -> dict[str, Any]:
+    out = {}
+    for k, v in table.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict):
+            out.update(_flatten(v, key + "."))
+        else:
+            out[key] = v
+    return out
+
+
+def _type_name(v) -> str:
+    return {bool: "a boolean", int: "an integer", float: "a number", str: "a string",
+            list: "a list"}.get(type(v), type(v).__name__)
+
+
+def _check_type(where: str, key: str, value, default) -> Any:
+    """`value` converted to the default's kind, or ValueError saying what was expected."""
+    if isinstance(default, bool):
+        ok, want = isinstance(value, bool), "a boolean (true/false)"
+    elif isinstance(default, int):
+        ok, want = isinstance(value, int) and not isinstance(value, bool), "an integer"
+    elif isinstance(default, float):
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+        want = "a number"
+        value = float(value) if ok else value
+    elif isinstance(default, str):
+        ok, want = isinstance(value, str), "a string"
+    else:  # array-valued default
+        shape = np.shape(default)
+        arr = np.asarray(value, dtype=object) if isinstance(value, list) else None
+        ok = (arr is not None and arr.shape == shape
+              and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in arr.ravel()))
+        want = f"a list of numbers of shape {list(shape)}"
+        value = np.asarray(value, dtype=np.float64) if ok else value
+    if not ok:
+        raise ValueError(f"{where}: {key} must be {want}, got {_type_name(value)} {value!r}")
+    return value
+
+
+def _build_lane(where: str, values: dict[str, Any]):
+    """LaneParams from {dotted key: value}, via each group's validating constructor."""
+    from cpgjax.trial import LaneParams
+    per: dict[str, dict] = {g: {} for g in _BUILDERS}
+    for key, v in values.items():
+        group, field = key.split(".", 1)
+        per[group][field] = v
+    built = {}
+    for group, kw in per.items():
+        try:
+            built[group] = _BUILDERS[group](kw)
+        except ValueError as exc:
+            names = [k for k in kw if k.rsplit(".", 1)[-1] in str(exc)] or sorted(kw)
+            keys = ", ".join(f"{group}.{k}" for k in names) or f"{group} defaults"
+            raise ValueError(f"{where}: {keys}: {exc}") from None
+    return LaneParams(env=built["env"], learner=built["learner"], reward=built["reward"],
+                      startup=built["startup"], trial=built["trial"], net=built["ngnet"])
+
+
+def _check_lane_consistency(where: str, lanes_params) -> None:
+    """Lanes must agree where the compiled program needs one value (dt, NGnet size)."""
+    from cpgjax import robot
+    ref = lanes_params[0]
+    for p in lanes_params:
+        if p.net.centres.shape != ref.net.centres.shape:
+            raise ValueError(f"{where}: ngnet.n must be the same in every experiment "
+                             f"(the lanes share one compiled program), got {ref.net.centres.shape[0]}"
+                             f" and {p.net.centres.shape[0]} basis functions")
+        if abs(float(p.learner.dt) - robot.LEARN_DT) > 1e-9:
+            raise ValueError(f"{where}: learner.dt must equal the environment's learning step "
+                             f"{robot.LEARN_DT} s, got {p.learner.dt}")
+
+
+def parse(text: str, path: str = "<string>") -> Sweep:
+    """Validate a sweep given as TOML text (see the module docstring). ValueError on any problem."""
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"{path}: not valid TOML: {exc}") from None
+    unknown = set(doc) - {"sweep", "defaults", "experiment"}
+    if unknown:
+        raise ValueError(f"{path}: unknown section(s) {sorted(unknown)}; allowed: [sweep], "
+                         "[defaults], [[experiment]]")
+    head = doc.get("sweep")
+    if not isinstance(head, dict):
+        raise ValueError(f"{path}: missing [sweep] table (with at least name = \"...\")")
+    bad = set(head) - SWEEP_KEYS
+    if bad:
+        raise ValueError(f"{path}: [sweep]: unknown key(s) {sorted(bad)}; allowed: {sorted(SWEEP_KEYS)}")
+    name = head.get("name")
+    if not isinstance(name, str) or not _NAME.match(name):
+        raise ValueError(f"{path}: [sweep] name must be a string of letters, digits, '_', '.', '-', "
+                         f"got {name!r}")
+    description = head.get("description", "")
+    if not isinstance(description, str):
+        raise ValueError(f"{path}: [sweep] description must be a string, got {description!r}")
+    ints = {}
+    for key, default, lo, hi in (("seed", 0, 0, 2**31 - 1), ("seeds", 1, 1, 100_000),
+                                 ("eval_trials", 3, 0, 1000)):
+        v = head.get(key, default)
+        if not isinstance(v, int) or isinstance(v, bool) or not lo <= v <= hi:
+            raise ValueError(f"{path}: [sweep] {key} must be an integer in [{lo}, {hi}], got {v!r}")
+        ints[key] = v
+
+    allowed = _defaults_table()
+
+    def check_values(where: str, table: dict) -> dict:
+        out = {}
+        for key, v in _flatten(table).items():
+            if key not in allowed:
+                group = key.split(".", 1)[0]
+                near = sorted(k for k in allowed if k.startswith(group + "."))
+                hint = (f"; keys of {group!r}: {', '.join(near)}" if near else
+                        f"; parameter groups: {', '.join(sorted(_BUILDERS))}")
+                raise ValueError(f"{where}: unknown key {key!r}{hint}")
+            out[key] = _check_type(where, key, v, allowed[key])
+        return out
+
+    defaults = doc.get("defaults", {})
+    if not isinstance(defaults, dict):
+        raise ValueError(f"{path}: [defaults] must be a table")
+    defaults = check_values(f"{path}: [defaults]", defaults)
+
+    experiments = doc.get("experiment")
+    if not isinstance(experiments, list) or not experiments:
+        raise ValueError(f"{path}: no [[experiment]] tables (need at least one)")
+    lanes, params, seen = [], [], set()
+    for i, exp in enumerate(experiments):
+        ename = exp.get("name")
+        where = f"{path}: experiment {i + 1}"
+        if not isinstance(ename, str) or not _NAME.match(ename):
+            raise ValueError(f"{where}: name must be a string of letters, digits, '_', '.', '-', "
+                             f"got {ename!r}")
+        where = f"{path}: experiment {ename!r}"
+        if ename in seen:
+            raise ValueError(f"{where}: duplicate experiment name")
+        seen.add(ename)
+        count = exp.get("count", 1)
+        if not isinstance(count, int) or isinstance(count, bool) or not 1 <= count <= 100_000:
+            raise ValueError(f"{where}: count must be an integer in [1, 100000], got {count!r}")
+        grid = exp.get("grid", {})
+        if not isinstance(grid, dict):
+            raise ValueError(f"{where}: grid must be a table of lists")
+        own = check_values(where, {k: v for k, v in exp.items() if k not in EXPERIMENT_KEYS})
+        axes = []
+        for key, vals in _flatten(grid).items():
+            if not isinstance(vals, list) or not vals:
+                raise ValueError(f"{where}: grid {key} must be a non-empty list of values, got {vals!r}")
+            if key in own:
+                raise ValueError(f"{where}: {key} is given both as a value and in the grid")
+            axes.append([(key, v) for v in vals])
+        for point in itertools.product(*axes):
+            pvals = check_values(where, {k: v for k, v in point}) if point else {}
+            values = {**defaults, **own, **pvals}
+            label = ename + (("[" + ",".join(f"{k}={v}" for k, v in pvals.items()) + "]") if pvals else "")
+            lp = _build_lane(f"{path}: experiment {label!r}", values)
+            for c in range(count):
+                for s in range(ints["seeds"]):
+                    lane = len(lanes)
+                    lanes.append(Lane(lane, label, ename, c, s, ints["seed"] + lane,
+                                      {k: _jsonable(v) for k, v in values.items()}))
+                    params.append(lp)
+    _check_lane_consistency(path, params)
+    return Sweep(name, description, str(path), text, ints["eval_trials"], lanes, params)
+
+
+def load(path) -> Sweep:
+    """Read and validate a sweep file (ValueError naming the file on any problem)."""
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"sweep file not found: {p}")
+    return parse(p.read_text(), str(p))
+
+
+def _jsonable(v):
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    if isinstance(v, (np.floating, np.integer)):
+        return v.item()
+    return v
+
+
+def flat_params(tree, prefix: str = "") -> dict[str, Any]:
+    """{dotted field: value} of a LaneParams (NGnet arrays left out: see `resolved`)."""
+    out = {}
+    for f in tree._fields:
+        v = getattr(tree, f)
+        key = f"{prefix}{f}"
+        if hasattr(v, "_fields"):
+            if f != "net":
+                out.update(flat_params(v, key + "."))
+        else:
+            out[key] = _jsonable(np.asarray(v).item() if np.ndim(v) == 0 else np.asarray(v))
+    return out
+
+
+def resolved(sw: Sweep) -> dict:
+    """The sweep as JSON-able data: every lane's full parameter values (constructor defaults
+    included) and seed, the shared NGnet layout, and `sweep_id`, a hash of all that (chunking and
+    checkpoint settings are not part of it: they do not change results)."""
+    net = sw.params[0].net
+    body = {
+        "name": sw.name, "description": sw.description, "eval_trials": sw.eval_trials,
+        "ngnet": {k: np.asarray(getattr(net, k)).tolist() for k in net._fields},
+        "lanes": [{"lane": ln.lane, "experiment": ln.experiment, "group": ln.group,
+                   "index": ln.index, "replicate": ln.replicate, "seed": ln.seed,
+                   "values": ln.values, "params": flat_params(p)}
+                  for ln, p in zip(sw.lanes, sw.params)],
+    }
+    body["sweep_id"] = hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()[:16]
+    return body
+
+
+def params_from_resolved(res: dict, lane: int):
+    """The LaneParams of `lane`, rebuilt (and validated) from `resolved()` data (a run directory's
+    sweep.json): every field from its recorded value, the NGnet from the recorded arrays."""
+    import jax.numpy as jnp
+    from cpgjax.ngnet import NGnet
+    entry = res["lanes"][lane]
+    vals = {k: v for k, v in entry["params"].items() if not k.startswith("ngnet.")}
+    p = _build_lane(f"sweep.json lane {lane}", vals)
+    net = NGnet(**{k: jnp.asarray(np.asarray(v, np.float32)) for k, v in res["ngnet"].items()})
+    return p._replace(net=net)
+
+
+def stacked(params: list):
+    """Stack per-lane LaneParams along a leading lane axis (float32 / int32 / bool arrays)."""
+    import jax
+    import jax.numpy as jnp
+
+    def stack(*xs):
+        a = np.stack([np.asarray(x) for x in xs])
+        if a.dtype.kind == "f":
+            a = a.astype(np.float32)
+        elif a.dtype.kind in "iu":
+            a = a.astype(np.int32)
+        elif a.dtype.kind != "b":
+            raise ValueError(f"cannot stack a non-numeric parameter ({a.dtype})")
+        return jnp.asarray(a)
+
+    return jax.tree.map(stack, *params)
+
+
+def lane_keys(sw: Sweep):
+    """(L, 2) uint32 root keys, jax.random.PRNGKey(seed) per lane."""
+    import jax
+    import jax.numpy as jnp
+    return jnp.stack([jax.random.PRNGKey(ln.seed) for ln in sw.lanes])
+
+
+# `cpgjax sweep FILE --out DIR`: the command line (cpgjax/cli.py dispatches here).
+def add_arguments(parser) -> None:
+    parser.add_argument("file", help="sweep file (TOML), e.g. sweeps/table1_straight.toml")
+    parser.add_argument("--out", required=True, help="run directory; resumed if it holds a "
+                        "checkpoint of the same sweep, refused if it holds another sweep")
+    parser.add_argument("--chunk-steps", type=int, default=500,
+                        help="16 ms learning steps per jitted chunk (default 500 = 8 s)")
+    parser.add_argument("--max-steps", type=int, default=None,
+                        help="stop when the lanes reach this many learning steps (whole chunks)")
+    parser.add_argument("--max-seconds", type=float, default=None,
+                        help="stop (with a checkpoint) after this wall time; rerun to continue")
+    parser.add_argument("--checkpoint-every", type=int, default=20,
+                        help="chunks between Orbax checkpoints (default 20)")
+    parser.add_argument("--keep", type=int, default=3, help="checkpoints kept (default 3)")
+    parser.add_argument("--quiet", action="store_true", help="no progress lines")
+
+
+def run(args) -> int:
+    sw = load(args.file)  # validated before anything is imported from the engine or compiled
+    from cpgjax import batch
+    r = batch.run_sweep(sw, args.out, chunk_steps=args.chunk_steps, max_steps=args.max_steps,
+                        max_seconds=args.max_seconds, checkpoint_every=args.checkpoint_every,
+                        keep=args.keep, progress=not args.quiet)
+    state = "complete" if r.complete else "stopped early (rerun the same command to resume)"
+    print(f"{sw.name}: {r.trials} trials, {r.steps} steps, {r.wall_s:.1f} s wall "
+          f"(compile {r.compile_s:.1f} s): {state}; results in {r.out}")
+    return 0

@@ -1,0 +1,351 @@
+"""The trial protocol of sec. 4.2 as per-lane state: one lane = one learning experiment.
+
+Protocol (paper sec. 4.2; every number is a `TrialParams` default):
+
+- Each trial starts from the robot standing as `robot.reset` gives it; the robot settles and ramps
+  its CPG up (`RobotParams.settle_time` + `ramp_time`, 0.3 + 1 s), then the hand-designed
+  controller (`cpgjax.startup.startup_a5`, which also acts during the settle and ramp) walks for a
+  start-up time drawn per trial from U(switch_min, switch_max) = U(2, 4) s ("several steps":
+  2.5-5 cycles of the 0.8 s gait). Then
+  control switches to the learner (eq 17 sample, saturated by eq 15). The paper switches "at
+  random in order to generate various initial state inputs" without a range; 2-4 s is the guess of
+  RESEARCH sec. 4/7.
+- Learning runs only after the switch: the learner acts, is rewarded and updated only on
+  post-switch steps, and the trial's accumulated reward (`ret`, the sum of r_k over post-switch
+  16 ms steps, eq 29) counts only those steps. The hand-designed phase is set-up, not experience.
+- A trial ends when the robot falls (reward -1: `EnvState.fell`), when its physics goes
+  non-finite (counted as a fall and in `n_nan`), or after `walk_time` = 20 s of walking **counted
+  from the switch**, so every trial gives the learner the same 20 s whatever its random start-up
+  time (the paper's "the robot walks for 20 s" reads as the learned walk). A fall in the start-up
+  phase (before the switch) also ends the trial and counts as a fall: the paper's criterion is
+  about the robot not falling; the report can tell these apart by `length == 0`.
+- Success: `success_trials` = 20 successive trials without a fall. `success_trial` is the number of
+  trials completed when that happens (the 20th fall-free trial; Table 1's "trials").
+- Stop: `trials_after_success` = 3000 trials after success, or `max_trials_without_success` =
+  5000 trials without success. A stopped lane keeps stepping inside the batch (vmap runs every
+  lane) but its state is frozen by `where()`, so its results do not change; the physics of a
+  stopped lane is wasted work (see cpgjax/batch.py for the measured cost and why lanes are not
+  compacted).
+- The policy (w_mu, w_sigma, w_c) is copied into a small ring buffer whenever the number of
+  completed trials reaches a multiple of `snapshot_every` = 50; the host writes it out after each
+  chunk.
+
+Randomness: each lane has one root key; step k of the lane (its global step counter `step`) uses
+fold_in(fold_in(key, 1), step), split into the exploration noise, the reset key and the next
+switch time. A resumed lane therefore draws exactly what an uninterrupted one draws.
+
+Order inside one 16 ms learning step k (cpgjax/learner.py's order: update then act, for x_k):
+observe b_k = basis(obs_k); act (policy after the switch, start-up controller before) -> a5_k;
+physics step -> obs_{k+1}, h1, v_x, fell; reward r_{k+1}; `learner.update` with b_{k+1}, r_{k+1}
+(the TD error of the move k -> k+1, terminal on a fall); then, if the trial ended, record it and
+reset (environment by the batch, learner traces by `begin_trial`, next switch time drawn).
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from cpgjax import checks, learner, ngnet
+from cpgjax.feedback import saturate
+from cpgjax.learner import KimuraParams, LearnerState
+from cpgjax.reward import RewardParams, reward
+
+# Slots of the per-lane policy snapshot ring buffer. The host empties it after every chunk, so a
+# chunk may hold at most this many snapshots per lane (batch.py checks and says so otherwise).
+SNAPSHOT_SLOTS = 4
+
+
+class TrialParams(NamedTuple):
+    """The sec. 4.2 protocol (times in s, counts in trials), plus evaluation switches.
+
+    switch_min, switch_max: range of the start-up time before the switch, s (guess 2-4 s).
+    walk_time:        walking time after the switch that ends a fall-free trial, s (paper 20 s).
+    success_trials:   successive fall-free trials that make a success (paper 20).
+    trials_after_success: trials run after success before the lane stops (paper 3000).
+    max_trials_without_success: trials after which a lane without success stops (paper 5000).
+    max_trials:       hard cap on trials (stop rule for evaluation runs; default = 5000 + 3000).
+    snapshot_every:   the policy is saved every this many trials (paper 50).
+    w_sigma0:         initial policy-spread weight (sigma = 0.5); learner.init's documented guess.
+    use_policy:       1 = the learner drives a5 after the switch; 0 = the start-up controller drives
+                      it for the whole trial (a reference run measuring its speed).
+    learn:            1 = learner weights are updated; 0 = they stay fixed (evaluation).
+    noise_scale:      factor on the eq 17 noise n_k; 1 = as published, 0 = the mean policy.
+    """
+
+    switch_min: float = 2.0
+    switch_max: float = 4.0
+    walk_time: float = 20.0
+    success_trials: int = 20
+    trials_after_success: int = 3000
+    max_trials_without_success: int = 5000
+    max_trials: int = 8000
+    snapshot_every: int = 50
+    w_sigma0: float = 0.0
+    use_policy: float = 1.0
+    learn: float = 1.0
+    noise_scale: float = 1.0
+
+
+_INT_FIELDS = ("success_trials", "trials_after_success", "max_trials_without_success",
+               "max_trials", "snapshot_every")
+
+
+def trial_params(**kw) -> TrialParams:
+    """TrialParams with validated values (ValueError naming the field and its allowed range).
+
+    0 <= switch_min <= switch_max (finite); walk_time > 0; counts are integers with
+    success_trials, max_trials_without_success, max_trials, snapshot_every >= 1 and
+    trials_after_success >= 0; w_sigma0 finite; use_policy, learn in {0, 1}; noise_scale >= 0.
+    """
+    unknown = set(kw) - set(TrialParams._fields)
+    if unknown:
+        raise ValueError(f"unknown TrialParams fields {sorted(unknown)}; known: {list(TrialParams._fields)}")
+    f = TrialParams()._replace(**kw)._asdict()
+    out = {}
+    for name in ("switch_min", "switch_max"):
+        out[name] = float(checks.finite(name, f[name]))
+        checks.require(out[name] >= 0, f"{name} must be a finite number >= 0 (s), got {f[name]!r}")
+    checks.require(out["switch_min"] <= out["switch_max"],
+                   f"switch_min must be <= switch_max, got {f['switch_min']!r} > {f['switch_max']!r}")
+    out["walk_time"] = float(checks.positive("walk_time", f["walk_time"]))
+    for name in _INT_FIELDS:
+        v = f[name]
+        lo = 0 if name == "trials_after_success" else 1
+        checks.require(isinstance(v, int) and not isinstance(v, bool) and lo <= v < 2**31,
+                       f"{name} must be an integer in [{lo}, {2**31 - 1}], got {v!r}")
+        out[name] = int(v)
+    out["w_sigma0"] = float(checks.finite("w_sigma0", f["w_sigma0"]))
+    for name in ("use_policy", "learn"):
+        checks.require(f[name] in (0, 1, 0.0, 1.0) and not isinstance(f[name], str),
+                       f"{name} must be 0 or 1, got {f[name]!r}")
+        out[name] = float(f[name])
+    out["noise_scale"] = float(checks.finite("noise_scale", f["noise_scale"]))
+    checks.require(out["noise_scale"] >= 0, f"noise_scale must be a finite number >= 0, got {f['noise_scale']!r}")
+    return TrialParams(**out)
+
+
+class LaneParams(NamedTuple):
+    """Everything one lane needs; stacked along a leading lane axis for the batch.
+
+    env: robot.EnvParams (CPG, mapper, feedback, robot). learner: KimuraParams.
+    reward: RewardParams. startup: startup.StartupParams. trial: TrialParams.
+    net: ngnet.NGnet (the same layout in every lane: K must agree for stacking).
+    """
+
+    env: object
+    learner: KimuraParams
+    reward: RewardParams
+    startup: object
+    trial: TrialParams
+    net: ngnet.NGnet
+
+
+class LaneState(NamedTuple):
+    """Per-lane state (shapes for one lane; the batch adds a leading lane axis).
+
+    env: robot.EnvState. learner: LearnerState. key: (2,) uint32 root key of the lane.
+    step: int32 learning steps taken (the lane clock that keys the randomness).
+    trial: int32 trials completed. trial_step: int32 steps into the current trial.
+    switch_step: int32 trial_step at which the learner takes over in this trial.
+    ret: float32 accumulated post-switch reward of the current trial.
+    speed_sum: float32 sum of v_x (m/s) over its post-switch steps.
+    streak: int32 successive fall-free trials. success_trial: int32 trials completed at success
+    (-1 before). stopped: bool. n_falls, n_nan: int32 counts over the lane's trials.
+    snap_w_mu (S, K), snap_w_c (S, K), snap_w_sigma (S,): policy ring buffer, slot = count % S.
+    snap_trial (S,) int32: trials completed at each snapshot. snap_count: int32 snapshots taken.
+    """
+
+    env: object
+    learner: LearnerState
+    key: jax.Array
+    step: jax.Array
+    trial: jax.Array
+    trial_step: jax.Array
+    switch_step: jax.Array
+    ret: jax.Array
+    speed_sum: jax.Array
+    streak: jax.Array
+    success_trial: jax.Array
+    stopped: jax.Array
+    n_falls: jax.Array
+    n_nan: jax.Array
+    snap_w_mu: jax.Array
+    snap_w_c: jax.Array
+    snap_w_sigma: jax.Array
+    snap_trial: jax.Array
+    snap_count: jax.Array
+
+
+class TrialRecord(NamedTuple):
+    """What one lane reports at one step; meaningful only where `ended` (per-step scan output).
+
+    ended: bool, a trial ended at this step. trial: int32 1-based index of that trial.
+    ret: accumulated post-switch reward. length: post-switch walking time, s (0 = fell before the
+    switch). switch_time: time of the switch after reset, s (settle + ramp + start-up walking).
+    fell: bool (falls include NaN).
+    nan: bool, the physics went non-finite. speed: mean post-switch v_x, m/s (0 if none).
+    sigma: exploration sigma (eq 33) at the end of the trial. step: int32 lane clock after it.
+    """
+
+    ended: jax.Array
+    trial: jax.Array
+    ret: jax.Array
+    length: jax.Array
+    switch_time: jax.Array
+    fell: jax.Array
+    nan: jax.Array
+    speed: jax.Array
+    sigma: jax.Array
+    step: jax.Array
+
+
+def _robot():
+    from cpgjax import robot  # imported lazily: the protocol itself needs no physics
+    return robot
+
+
+def _startup():
+    from cpgjax import startup
+    return startup
+
+
+def _step_keys(key: jax.Array, step: jax.Array):
+    """(noise, reset, switch) keys of lane step `step`: fold_in(fold_in(key, 1), step)."""
+    k = jax.random.fold_in(jax.random.fold_in(key, 1), step)
+    return jax.random.split(k, 3)
+
+
+def _draw_switch_step(p: LaneParams, key: jax.Array) -> jax.Array:
+    """Switch time in learning steps after reset: the robot's settle and CPG ramp
+    (robot.settle_time + robot.ramp_time) plus U(switch_min, switch_max) s of start-up walking."""
+    t = jax.random.uniform(key, (), jnp.float32, p.trial.switch_min, p.trial.switch_max)
+    t = t + p.env.robot.settle_time + p.env.robot.ramp_time
+    return jnp.round(t / p.learner.dt).astype(jnp.int32)
+
+
+def _walk_steps(p: LaneParams) -> jax.Array:
+    return jnp.round(p.trial.walk_time / p.learner.dt).astype(jnp.int32)
+
+
+def init_lane(model, p: LaneParams, key: jax.Array) -> LaneState:
+    """Fresh lane: reset robot, initial learner (w_sigma = trial.w_sigma0), first switch time drawn.
+
+    key: (2,) uint32 root key (jax.random.PRNGKey(seed)). Initial draws use fold_in(key, 0).
+    """
+    k_env, k_switch = jax.random.split(jax.random.fold_in(key, 0))
+    K = p.net.centres.shape[0]
+    lrn = learner.init(K, 0.0)._replace(w_sigma=jnp.asarray(p.trial.w_sigma0, jnp.float32))
+    i32 = lambda v: jnp.asarray(v, jnp.int32)  # noqa: E731
+    f32 = lambda v: jnp.asarray(v, jnp.float32)  # noqa: E731
+    S = SNAPSHOT_SLOTS
+    return LaneState(
+        env=_robot().reset(model, p.env, k_env), learner=lrn, key=key, step=i32(0), trial=i32(0),
+        trial_step=i32(0), switch_step=_draw_switch_step(p, k_switch), ret=f32(0.0),
+        speed_sum=f32(0.0), streak=i32(0), success_trial=i32(-1), stopped=jnp.asarray(False),
+        n_falls=i32(0), n_nan=i32(0), snap_w_mu=jnp.zeros((S, K), jnp.float32),
+        snap_w_c=jnp.zeros((S, K), jnp.float32), snap_w_sigma=jnp.zeros((S,), jnp.float32),
+        snap_trial=jnp.full((S,), -1, jnp.int32), snap_count=i32(0))
+
+
+def _finite_or(x, fallback):
+    return jnp.where(jnp.isfinite(x), x, fallback)
+
+
+def advance(model, p: LaneParams, s: LaneState):
+    """One 16 ms learning step of one lane, up to (not including) the environment reset.
+
+    Returns (state, record, reset_key). Where `record.ended`, the returned state already holds the
+    next trial's counters, switch time and fresh learner traces, but its `env` is still the final
+    state of the ended trial: the batch resets it (`reset_where`) so that the costly reset runs
+    only on steps where some lane ended. Stopped lanes are not frozen here (see `step_batch`).
+    """
+    robot, startup = _robot(), _startup()
+    k_noise, k_reset, k_switch = _step_keys(s.key, s.step)
+    env = s.env
+    walking = s.trial_step >= s.switch_step            # post-switch: the measured part of a trial
+    learning = walking & (p.trial.use_policy > 0)      # the learner drives a5
+    commit = learning & (p.trial.learn > 0)            # ... and its weights are updated
+
+    # Act on x_k (eq 17 after the switch, the hand-designed controller before it).
+    obs = _finite_or(env.obs, 0.0)
+    b = ngnet.basis(p.net, obs)
+    noise = p.trial.noise_scale * jax.random.normal(k_noise, (), jnp.float32)
+    lrn_acted, v = learner.act(p.learner, s.learner, b, noise)
+    a5 = jnp.where(learning, saturate(v, p.env.feedback.a5_max),               # eq 15
+                   startup.startup_a5(p.startup, p.env.feedback, obs))
+
+    env2 = robot.step(model, p.env, env, a5)
+    nan = (env2.nan | ~jnp.all(jnp.isfinite(env2.obs)) | ~jnp.isfinite(env2.h1)
+           | ~jnp.isfinite(env2.v_x))
+    fell = env2.fell | nan
+    v_x = _finite_or(env2.v_x, 0.0)
+    r = jnp.where(nan, p.reward.fall_reward, reward(p.reward, env2.h1, v_x, fell))  # eq 29
+
+    # TD error of the move k -> k+1 and the weight update (terminal on a fall).
+    b2 = ngnet.basis(p.net, _finite_or(env2.obs, 0.0))
+    lrn_upd = learner.update(p.learner, lrn_acted, b2, r, fell)
+    lrn = jax.tree.map(lambda a, c: jnp.where(commit, a, c), lrn_upd, s.learner)
+
+    trial_step = s.trial_step + 1
+    timeout = trial_step >= s.switch_step + _walk_steps(p)
+    ended = fell | timeout
+    ret = s.ret + jnp.where(walking, r, 0.0)
+    speed_sum = s.speed_sum + jnp.where(walking, v_x, 0.0)
+    n_walk = jnp.maximum(trial_step - s.switch_step, 0)
+    t = p.trial
+    record = TrialRecord(
+        ended=ended, trial=s.trial + 1, ret=ret, length=n_walk.astype(jnp.float32) * p.learner.dt,
+        switch_time=s.switch_step.astype(jnp.float32) * p.learner.dt, fell=fell, nan=nan,
+        speed=jnp.where(n_walk > 0, speed_sum / jnp.maximum(n_walk, 1), 0.0),
+        sigma=ngnet.policy_sigma(lrn.w_sigma), step=s.step + 1)
+
+    # Trial bookkeeping: success streak, success, stop rule, snapshot ring.
+    trial = s.trial + ended.astype(jnp.int32)
+    streak = jnp.where(ended, jnp.where(fell, 0, s.streak + 1), s.streak)
+    new_success = ended & (s.success_trial < 0) & (streak >= t.success_trials)
+    success_trial = jnp.where(new_success, trial, s.success_trial)
+    stop = ended & ((trial >= t.max_trials)
+                    | ((success_trial >= 0) & (trial >= success_trial + t.trials_after_success))
+                    | ((success_trial < 0) & (trial >= t.max_trials_without_success)))
+    snap = ended & (trial % t.snapshot_every == 0)
+    slot = s.snap_count % SNAPSHOT_SLOTS
+    put = lambda buf, val: jnp.where(snap, buf.at[slot].set(val), buf)  # noqa: E731
+
+    new = LaneState(
+        env=env2, learner=learner.begin_trial_where(ended, lrn), key=s.key, step=s.step + 1,
+        trial=trial, trial_step=jnp.where(ended, 0, trial_step),
+        switch_step=jnp.where(ended, _draw_switch_step(p, k_switch), s.switch_step),
+        ret=jnp.where(ended, 0.0, ret), speed_sum=jnp.where(ended, 0.0, speed_sum), streak=streak,
+        success_trial=success_trial, stopped=s.stopped | stop,
+        n_falls=s.n_falls + (ended & fell).astype(jnp.int32),
+        n_nan=s.n_nan + (ended & nan).astype(jnp.int32),
+        snap_w_mu=put(s.snap_w_mu, lrn.w_mu), snap_w_c=put(s.snap_w_c, lrn.w_c),
+        snap_w_sigma=put(s.snap_w_sigma, lrn.w_sigma), snap_trial=put(s.snap_trial, trial),
+        snap_count=s.snap_count + snap.astype(jnp.int32))
+    return new, record, k_reset
+
+
+def reset_where(model, p: LaneParams, s: LaneState, ended: jax.Array, key: jax.Array) -> LaneState:
+    """Replace the lane's environment by `robot.reset(model, p.env, key)` where `ended`."""
+    fresh = _robot().reset(model, p.env, key)
+    return s._replace(env=jax.tree.map(lambda a, c: jnp.where(ended, a, c), fresh, s.env))
+
+
+def step_batch(model, P: LaneParams, S: LaneState):
+    """One learning step of every lane (leading lane axis on P and S); model is shared.
+
+    The environment reset runs under a batch-level `lax.cond`, only on steps where some lane's
+    trial ended (under vmap a per-lane cond would compute it every step). Lanes that had already
+    stopped keep their state exactly (`where`) and report no trial ends.
+    """
+    new, rec, k_reset = jax.vmap(advance, in_axes=(None, 0, 0))(model, P, S)
+    need = rec.ended & ~S.stopped
+    new = jax.lax.cond(
+        jnp.any(need),
+        lambda n: jax.vmap(reset_where, in_axes=(None, 0, 0, 0, 0))(model, P, n, need, k_reset),
+        lambda n: n, new)
+    new = jax.tree.map(lambda old, nw: jnp.where(
+        S.stopped.reshape(S.stopped.shape + (1,) * (nw.ndim - 1)), old, nw), S, new)
+    return new, rec._replace(ended=need)

@@ -1,0 +1,188 @@
+"""The batch engine on the real MJX robot: a short sweep end to end, kill-and-resume equals an
+uninterrupted run bit for bit, a NaN lane leaves the others untouched, run-directory guards,
+checkpoint errors. 3 lanes, ~2 s trials, one compiled chunk program (40 steps) for the module."""
+import json
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from analysis import table1
+from cpgjax import batch, checkpoint, cli, robot, sweep
+
+CHUNK = 40
+SWEEP = """
+[sweep]
+name = "mini"
+eval_trials = 1
+[defaults]
+learner.rate_scale = 0.1
+env.robot.settle_time = 0.1
+env.robot.ramp_time = 0.3
+trial.switch_min = 0.2
+trial.switch_max = 0.5
+trial.walk_time = 1.2
+trial.success_trials = 2
+trial.trials_after_success = 1
+trial.max_trials_without_success = 4
+trial.snapshot_every = 2
+[[experiment]]
+name = "kS0"
+reward.k_S = 0.0
+[[experiment]]
+name = "kS1"
+count = 2
+reward.k_S = 1.0
+"""
+
+
+@pytest.fixture(scope="module")
+def model():
+    return robot.load_model()[1]
+
+
+@pytest.fixture(scope="module")
+def sw(tmp_path_factory):
+    p = tmp_path_factory.mktemp("sweep") / "mini.toml"
+    p.write_text(SWEEP)
+    return sweep.load(p)
+
+
+@pytest.fixture(scope="module")
+def full(sw, model, tmp_path_factory):
+    """The uninterrupted run, to completion (with evaluation)."""
+    out = tmp_path_factory.mktemp("full")
+    r = batch.run_sweep(sw, out, chunk_steps=CHUNK, checkpoint_every=3, progress=False, model=model)
+    return out, r
+
+
+def _rows(out):
+    return (Path(out) / "trials.csv").read_text().splitlines()
+
+
+def test_short_sweep_end_to_end(sw, full):
+    out, r = full
+    assert r.complete and r.resumed_from is None
+    lanes = json.loads((out / "lanes.json").read_text())
+    rows = table1._read_csv(out / "trials.csv")
+    assert len(rows) == sum(ln["trials"] for ln in lanes) == r.trials
+    for ln in lanes:
+        mine = [x for x in rows if x["lane"] == ln["lane"]]
+        assert [x["trial"] for x in mine] == list(range(1, ln["trials"] + 1))
+        assert ln["stopped"]
+        # stop rule: 1 trial after success, or 4 trials without one
+        if ln["success_trial"] is not None:
+            assert ln["trials"] == ln["success_trial"] + 1
+            fell = [x["fell"] for x in mine[: ln["success_trial"]]]
+            assert fell[-2:] == [0, 0] and (len(fell) == 2 or fell[-3] == 1)
+        else:
+            assert ln["trials"] == 4
+        assert ln["falls"] == sum(x["fell"] for x in mine)
+        assert ln["steps"] == mine[-1]["step"]  # a stopped lane's clock froze at its last trial
+        for x in mine:  # a trial ends by a fall or after exactly walk_time of post-switch walking
+            assert x["fell"] or abs(x["length"] - 1.2) < 1e-6
+            assert 0.4 + 0.2 - 1e-6 <= x["switch_time"] <= 0.4 + 0.5 + 1e-6
+        snaps = sorted((out / "snapshots" / f"lane_{ln['lane']:03d}").glob("trial_*.npz"))
+        assert [s.name for s in snaps] == [f"trial_{t:06d}.npz" for t in range(2, ln["trials"] + 1, 2)]
+        with np.load(out / "snapshots" / f"lane_{ln['lane']:03d}" / "final.npz") as z:
+            assert int(z["trial"]) == ln["trials"] and z["mu_grid"].shape == (batch.GRID_N,) * 2
+            np.testing.assert_allclose(z["mu_grid"][0, 0], z["w_mu"][0], atol=0.05)  # a corner
+    # the evaluation ran both phases for every lane, with the start-up controller walking forward
+    ev = table1._read_csv(out / "eval.csv")
+    assert sorted((x["phase"], x["lane"]) for x in ev) == sorted(
+        (ph, i) for ph in ("reference", "final") for i in range(3))
+    assert all(x["speed"] > 0.01 for x in ev if x["phase"] == "reference")
+    # the command line on a complete directory: resumes, finds nothing to do, changes nothing
+    before = _rows(out)
+    assert cli.main(["sweep", str(out / "sweep.toml"), "--out", str(out), "--quiet"]) == 0
+    assert _rows(out) == before and len(json.loads((out / "run.json").read_text())) == 2
+    # the report reads only the run directory
+    assert cli.main(["report", str(out)]) == 0
+    text = (out / "report.md").read_text()
+    assert "| 1 | 3 | 2 |" in text and "| **Sum (average)** | 27 | 3 |" in text
+    for f in ("fig9.png", "fig9_lanes.png", "fig10.png"):
+        assert (out / f).stat().st_size > 1000
+
+
+def test_kill_and_resume_equals_uninterrupted(sw, model, full, tmp_path):
+    out_full, _ = full
+    out = tmp_path / "resumed"
+    r1 = batch.run_sweep(sw, out, chunk_steps=CHUNK, max_steps=5 * CHUNK, checkpoint_every=2,
+                         progress=False, model=model)
+    assert not r1.complete and r1.steps == 5 * CHUNK
+    # "kill" after chunk 5 was logged but before its checkpoint: drop the newest checkpoint (step
+    # 200) so the latest is step 160, and leave a half-written row as a crash mid-append would
+    ck = out / "checkpoints"
+    assert checkpoint.latest_step(ck) == 5 * CHUNK
+    import shutil
+    shutil.rmtree(ck / str(5 * CHUNK))
+    assert checkpoint.latest_step(ck) == 4 * CHUNK
+    with open(out / "trials.csv", "a") as f:
+        f.write("2,99,12")
+    r2 = batch.run_sweep(sw, out, chunk_steps=CHUNK, checkpoint_every=2, progress=False, model=model)
+    assert r2.complete and r2.resumed_from == 4 * CHUNK
+    assert _rows(out) == _rows(out_full)
+    assert (out / "eval.csv").read_text() == (out_full / "eval.csv").read_text()
+    for f in sorted((out_full / "snapshots").rglob("*.npz")):
+        with np.load(f) as a, np.load(out / f.relative_to(out_full)) as b:
+            for k in a.files:
+                np.testing.assert_array_equal(a[k], b[k], err_msg=f"{f.name}:{k}")
+    # the final batch states are equal bit for bit
+    template = jax.eval_shape(batch.init_batch, model, sweep.stacked(sw.params), sweep.lane_keys(sw))
+    sa, _, _ = checkpoint.restore(out_full / "checkpoints", template)
+    sb, _, _ = checkpoint.restore(out / "checkpoints", template)
+    for a, b in zip(jax.tree.leaves(sa), jax.tree.leaves(sb)):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_nan_lane_is_a_counted_fall_and_leaves_other_lanes_alone(sw, model):
+    P, keys = sweep.stacked(sw.params), sweep.lane_keys(sw)
+    S0 = batch.init_batch(model, P, keys)
+    qvel = S0.env.data.qvel.at[2, 0].set(jnp.nan)
+    S_bad = S0._replace(env=S0.env._replace(data=S0.env.data.replace(qvel=qvel)))
+    run, _ = batch.compiled_chunk(model, P, S0, CHUNK)
+    a, ra = run(model, P, S0)
+    b, rb = run(model, P, S_bad)
+    for _ in range(3):
+        a, _ = run(model, P, a)
+        b, _ = run(model, P, b)
+    # lanes 0 and 1 are bit-identical with and without the broken lane
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
+        np.testing.assert_array_equal(np.asarray(x)[:2], np.asarray(y)[:2])
+    # lane 2 ended its first trial at step 1 as a NaN fall, counted, and went on from a clean reset
+    rows = batch.record_rows(rb)
+    first = [r for r in rows if r[0] == 2][0]
+    assert first[1:3] == (1, 1) and first[6] and first[7]  # trial 1, step 1, fell, nan
+    assert int(b.n_nan[2]) == 1 and int(b.n_falls[2]) >= 1 and int(b.trial[2]) >= 2
+    assert int(a.n_nan[2]) == 0
+    assert all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves(b.env)
+               if jnp.issubdtype(x.dtype, jnp.floating))
+
+
+def test_a_directory_of_another_sweep_is_refused(sw, full, model):
+    out, _ = full
+    other = sweep.parse(SWEEP.replace('name = "mini"', 'name = "other"'), "other.toml")
+    with pytest.raises(ValueError, match="holds a different sweep"):
+        batch.run_sweep(other, out, chunk_steps=CHUNK, progress=False, model=model)
+
+
+def test_checkpoint_missing_or_corrupt_is_a_clear_error(tmp_path):
+    tree = {"a": np.arange(4.0, dtype=np.float32), "b": (np.zeros((0,), np.int32), np.int32(3))}
+    with pytest.raises(checkpoint.CheckpointError, match="no checkpoint found"):
+        checkpoint.restore(tmp_path / "none", tree)
+    for s in (1, 2, 3, 4):
+        checkpoint.save(tmp_path / "ck", s, tree, {"s": s}, keep=2)
+    assert sorted(int(p.name) for p in (tmp_path / "ck").iterdir() if p.name.isdigit()) == [3, 4]
+    got, meta, step = checkpoint.restore(tmp_path / "ck", tree)
+    assert step == 4 and meta == {"s": 4}
+    np.testing.assert_array_equal(got["a"], tree["a"])
+    assert got["b"][0].shape == (0,) and int(got["b"][1]) == 3
+    with pytest.raises(checkpoint.CheckpointError, match=r"array 0 is float32\[4\], expected float64\[4\]"):
+        checkpoint.restore(tmp_path / "ck", {"a": np.zeros(4, np.float64), "b": tree["b"]})
+    for f in (tmp_path / "ck" / "4").rglob("*"):
+        if f.is_file() and f.stat().st_size > 0:
+            f.write_bytes(b"\0garbage")
+    with pytest.raises(checkpoint.CheckpointError, match="checkpoint 4 is unreadable or corrupt"):
+        checkpoint.restore(tmp_path / "ck", tree)
