@@ -216,12 +216,35 @@ def _check_lane_consistency(where: str, lanes_params) -> None:
                              f"{robot.LEARN_DT} s, got {p.learner.dt}")
 
 
-def parse(text: str, path: str = "<string>") -> Sweep:
-    """Validate a sweep given as TOML text (see the module docstring). ValueError on any problem."""
+def parse_overrides(items: list[str]) -> dict[str, Any]:
+    """`--set KEY=VALUE` items -> {KEY: value}, each VALUE read as a TOML value (1, 0.1, "a", [1, 2]).
+
+    KEY is a [sweep] key written `sweep.KEY` (e.g. sweep.seeds=10) or a parameter key
+    (e.g. trial.trials_after_success=100); parameter overrides win over [defaults], the experiments'
+    own values and grids (a key swept by a grid cannot be overridden)."""
+    out = {}
+    for item in items:
+        key, sep, raw = item.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise ValueError(f"--set {item!r}: expected KEY=VALUE, e.g. trial.trials_after_success=100")
+        try:
+            out[key] = tomllib.loads(f"v = {raw.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            raise ValueError(f"--set {item!r}: VALUE must be a TOML value (a number, true/false, "
+                             f"a quoted string or a list)") from None
+    return out
+
+
+def parse(text: str, path: str = "<string>", overrides: dict[str, Any] | None = None) -> Sweep:
+    """Validate a sweep given as TOML text (see the module docstring), with optional `overrides`
+    (see `parse_overrides`). ValueError on any problem."""
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ValueError(f"{path}: not valid TOML: {exc}") from None
+    overrides = dict(overrides or {})
+    head_over = {k.split(".", 1)[1]: overrides.pop(k) for k in list(overrides) if k.startswith("sweep.")}
     unknown = set(doc) - {"sweep", "defaults", "experiment"}
     if unknown:
         raise ValueError(f"{path}: unknown section(s) {sorted(unknown)}; allowed: [sweep], "
@@ -229,6 +252,7 @@ def parse(text: str, path: str = "<string>") -> Sweep:
     head = doc.get("sweep")
     if not isinstance(head, dict):
         raise ValueError(f"{path}: missing [sweep] table (with at least name = \"...\")")
+    head = {**head, **head_over}
     bad = set(head) - SWEEP_KEYS
     if bad:
         raise ValueError(f"{path}: [sweep]: unknown key(s) {sorted(bad)}; allowed: {sorted(SWEEP_KEYS)}")
@@ -265,6 +289,7 @@ def parse(text: str, path: str = "<string>") -> Sweep:
     if not isinstance(defaults, dict):
         raise ValueError(f"{path}: [defaults] must be a table")
     defaults = check_values(f"{path}: [defaults]", defaults)
+    forced = check_values(f"{path}: --set", overrides)
 
     experiments = doc.get("experiment")
     if not isinstance(experiments, list) or not experiments:
@@ -293,10 +318,12 @@ def parse(text: str, path: str = "<string>") -> Sweep:
                 raise ValueError(f"{where}: grid {key} must be a non-empty list of values, got {vals!r}")
             if key in own:
                 raise ValueError(f"{where}: {key} is given both as a value and in the grid")
+            if key in forced:
+                raise ValueError(f"{where}: --set {key} would override the grid that sweeps it")
             axes.append([(key, v) for v in vals])
         for point in itertools.product(*axes):
             pvals = check_values(where, {k: v for k, v in point}) if point else {}
-            values = {**defaults, **own, **pvals}
+            values = {**defaults, **own, **pvals, **forced}
             label = ename + (("[" + ",".join(f"{k}={v}" for k, v in pvals.items()) + "]") if pvals else "")
             lp = _build_lane(f"{path}: experiment {label!r}", values)
             for c in range(count):
@@ -309,12 +336,13 @@ def parse(text: str, path: str = "<string>") -> Sweep:
     return Sweep(name, description, str(path), text, ints["eval_trials"], lanes, params)
 
 
-def load(path) -> Sweep:
-    """Read and validate a sweep file (ValueError naming the file on any problem)."""
+def load(path, overrides: dict[str, Any] | None = None) -> Sweep:
+    """Read and validate a sweep file, with optional `overrides` (ValueError naming the file on any
+    problem)."""
     p = Path(path)
     if not p.is_file():
         raise FileNotFoundError(f"sweep file not found: {p}")
-    return parse(p.read_text(), str(p))
+    return parse(p.read_text(), str(p), overrides)
 
 
 def _jsonable(v):
@@ -408,10 +436,13 @@ def add_arguments(parser) -> None:
                         help="chunks between Orbax checkpoints (default 20)")
     parser.add_argument("--keep", type=int, default=3, help="checkpoints kept (default 3)")
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a parameter for every lane (e.g. trial.trials_after_success=100)"
+                        " or a [sweep] key (sweep.seeds=10); repeatable; part of the sweep's identity")
 
 
 def run(args) -> int:
-    sw = load(args.file)  # validated before anything is imported from the engine or compiled
+    sw = load(args.file, parse_overrides(args.set))  # validated before anything is imported from the engine or compiled
     from cpgjax import batch
     r = batch.run_sweep(sw, args.out, chunk_steps=args.chunk_steps, max_steps=args.max_steps,
                         max_seconds=args.max_seconds, checkpoint_every=args.checkpoint_every,

@@ -56,6 +56,30 @@ def test_seeds_grid_dotted_keys_and_resolution():
     assert r3["sweep_id"] != r1["sweep_id"]
 
 
+def test_set_overrides_win_over_defaults_and_experiments_and_change_identity():
+    text = HEAD + '[defaults]\ntrial.success_trials = 5\n[[experiment]]\nname = "a"\n' + \
+        'trial.trials_after_success = 7\n[experiment.grid]\n"reward.k_S" = [1.0, 2.0]\n'
+    over = sweep.parse_overrides(["trial.trials_after_success=100", "sweep.seeds=3",
+                                  "trial.success_trials = 9"])
+    assert over == {"trial.trials_after_success": 100, "sweep.seeds": 3, "trial.success_trials": 9}
+    sw = sweep.parse(text, "x.toml", over)
+    assert sw.n_lanes == 2 * 3
+    assert {int(p.trial.trials_after_success) for p in sw.params} == {100}
+    assert {int(p.trial.success_trials) for p in sw.params} == {9}
+    assert sweep.resolved(sw)["sweep_id"] != sweep.resolved(sweep.parse(text, "x.toml"))["sweep_id"]
+    with pytest.raises(ValueError, match="--set reward.k_S would override the grid"):
+        sweep.parse(text, "x.toml", {"reward.k_S": 3.0})
+    with pytest.raises(ValueError, match="--set: unknown key 'trial.nope'"):
+        sweep.parse(text, "x.toml", {"trial.nope": 1})
+    with pytest.raises(ValueError, match="--set: trial.success_trials must be an integer"):
+        sweep.parse(text, "x.toml", {"trial.success_trials": "x"})
+    with pytest.raises(ValueError, match=r"\[sweep\] seeds must be an integer"):
+        sweep.parse(text, "x.toml", {"sweep.seeds": 0})
+    for bad in ("trial.success_trials", "=3", "trial.success_trials=abc"):
+        with pytest.raises(ValueError, match="--set"):
+            sweep.parse_overrides([bad])
+
+
 def test_lane_parameters_rebuild_from_the_resolved_json():
     import json
     sw = sweep.parse(HEAD + '[[experiment]]\nname = "a"\nreward.k_S = 3.5\nenv.robot.kp = 80.0\n'
