@@ -9,6 +9,7 @@ run on CPU MJX from `robot.reset`'s standing start:
   slope     the start-up controller (k5 = 1) on slopes from -6 to +6 deg
   push      stepping in place, lateral pushes of given impulses at random times (phases)
   pushcmp   the same pushes with the reflexes of eq 14 switched off, one term and both
+  pushwalk  lateral pushes while walking with the start-up controller (k5 = 1)
   variants  stepping in place on model variants (wider sole, heavier legs)
   options   physics timestep / solver iterations: behaviour and cost (model variants)
 
@@ -106,6 +107,9 @@ def metrics(tr, i, t_from=SETTLED):
     amps = [0.5 * (roll[a:b].max() - roll[a:b].min()) for a, b in zip(up[:-1], up[1:])]
     clear = tr["clear"][i]
     swing_max = [clear[a:b].max(0) for a, b in zip(up[:-1], up[1:])]  # per cycle, per foot
+    dx = tr["dqx"][i]
+    up_x = t[np.where((dx[:-1] < 0) & (dx[1:] >= 0))[0]]
+    leads = [(tz - up_x[up_x <= tz].max()) for tz in t[up] if (up_x <= tz).any()]
     xy = tr["xy"][i]
     k0, k1 = np.argmax(ok), len(ok) - 1 - np.argmax(ok[::-1])
     out.update(
@@ -119,6 +123,8 @@ def metrics(tr, i, t_from=SETTLED):
         drift_xy_m=[float(v) for v in xy[-1] - xy[0]] if t_fall is None else None,
         drift_yaw_deg=float(np.degrees(tr["yaw"][i][-1] - tr["yaw"][i][0])) if t_fall is None else None,
         max_torque=float(tr["tau"][i][ok].max()),
+        # how far (q5 - q6) leads (q1 - q2), in cycles: upward zero crossing to upward zero crossing
+        x_lead_cycles=float(np.mean(leads) / periods.mean()) if leads and len(periods) else None,
         a5_rms=float(np.sqrt(np.mean(tr["a5"][i][ok] ** 2))),
     )
     return out
@@ -142,7 +148,7 @@ def table(rows, cols):
 
 
 MET = ["fell_at", "period", "period_std", "roll_amp_deg", "h1_mean", "h1_min", "clearance_mm", "v_x",
-       "drift_xy_m", "drift_yaw_deg", "max_torque", "a5_rms"]
+       "drift_xy_m", "drift_yaw_deg", "max_torque", "x_lead_cycles", "a5_rms"]
 
 
 STEP_GRID = (
@@ -215,18 +221,19 @@ def _grid_run(mx, m, duration, grid, k5s, seeds, noise):
     return rows, ["setting", "survived", "first_fall"] + MET[1:], wall
 
 
-def exp_push(mx, m, duration, impulses=(0.5, 0.75, 1.0, 1.25, 1.5, 2.0), n_phase=32, push_dur=0.016, settings=({},)):
+def exp_push(mx, m, duration, impulses=(0.5, 0.75, 1.0, 1.25, 1.5, 2.0), n_phase=32, push_dur=0.016, settings=({},),
+             base=(("A_x", 0.0),), k5=0.0):
     """Stepping in place; one lateral push per lane: impulse J (N s) as a constant force J / push_dur
     on the pelvis COM for push_dur, at a uniformly random time in [6, 12] s; half the lanes to the
     left (+y), half to the right. Phase: fraction of the CPG cycle (upward zero crossing of q1 - q2
     = 0, i.e. the right leg starting to lengthen) at which the push starts. `settings`: reflex
-    gains to compare (each gets the same push times)."""
+    gains to compare (each gets the same push times). base, k5: the gait (default stepping in place)."""
     rng = np.random.default_rng(0)
     times = {(J, k): float(rng.uniform(6.0, 12.0)) for J in impulses for k in range(n_phase)}  # same for all settings
     lanes = [(si, J, 1.0 if k % 2 == 0 else -1.0, times[J, k])
              for si in range(len(settings)) for J in impulses for k in range(n_phase)]
-    P = stack([robot.env_params(A_x=0.0, **settings[si]) for si, _, _, _ in lanes])
-    S = stack([startup.startup_params(k5=0.0)] * len(lanes))
+    P = stack([robot.env_params(**dict(base), **settings[si]) for si, _, _, _ in lanes])
+    S = stack([startup.startup_params(k5=k5)] * len(lanes))
     push_t = jnp.array([pt for _, _, _, pt in lanes], jnp.float32)
     push_f = jnp.array([[0.0, s * J / push_dur, 0.0] for _, J, s, _ in lanes], jnp.float32)
     tr, wall = rollout(mx, m, P, S, int(round(duration / robot.LEARN_DT)), push_t, push_f, push_dur)
@@ -255,6 +262,11 @@ def exp_push(mx, m, duration, impulses=(0.5, 0.75, 1.0, 1.25, 1.5, 2.0), n_phase
     return rows, cols, wall
 
 
+def exp_pushwalk(mx, m, duration):
+    """Lateral pushes while walking with the start-up controller (k5 = 1)."""
+    return exp_push(mx, m, duration, impulses=(0.5, 0.75, 1.0, 1.5), n_phase=32, base=(), k5=1.0)
+
+
 def exp_pushcmp(mx, m, duration):
     """The same pushes with and without the reflexes of eq 14."""
     return exp_push(mx, m, duration, impulses=(0.75, 1.0, 1.5), n_phase=32,
@@ -264,10 +276,10 @@ def exp_pushcmp(mx, m, duration):
 MODEL_VARIANTS = {
     # sole 0.09 m wide instead of 0.07 (spheres at y = +-0.040 m instead of +-0.030 m)
     "wide sole": [(' 0.03 -0.03"/>', ' 0.04 -0.03"/>'), (' -0.03 -0.03"/>', ' -0.04 -0.03"/>')],
-    # legs 1.5 kg instead of 1.1 (thigh 0.50, shank 0.40, foot 0.35), trunk 1.60 instead of 2.40:
+    # legs 1.45 kg instead of 1.10 (thigh 0.50, shank 0.40, foot 0.35), trunk 1.70 instead of 2.40:
     # same 7.0 kg, centre of mass lower
     "heavy legs": [('mass="0.35"', 'mass="0.50"'), ('mass="0.30"', 'mass="0.40"'),
-                   ('mass="0.25"', 'mass="0.35"'), ('mass="2.40"', 'mass="1.60"')],
+                   ('mass="0.25"', 'mass="0.35"'), ('mass="2.40"', 'mass="1.70"')],
 }
 
 
@@ -334,12 +346,12 @@ def exp_options(duration, variants=((0.004, 1), (0.004, 2), (0.004, 3), (0.002, 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("experiment", choices=["stepping", "a5zero", "walking", "slope", "push", "pushcmp", "variants", "options", "all"])
+    ap.add_argument("experiment", choices=["stepping", "a5zero", "walking", "slope", "push", "pushcmp", "pushwalk", "variants", "options", "all"])
     ap.add_argument("--duration", type=float, default=20.0, help="s per run (options uses min(duration, 10))")
     ap.add_argument("--json", type=Path, help="also write the rows as JSON here")
     args = ap.parse_args(argv)
     jax.config.update("jax_compilation_cache_dir", str(Path(__file__).resolve().parent.parent / ".jax_cache"))
-    names = ["stepping", "a5zero", "walking", "slope", "push", "pushcmp", "variants", "options"] if args.experiment == "all" else [args.experiment]
+    names = ["stepping", "a5zero", "walking", "slope", "push", "pushcmp", "pushwalk", "variants", "options"] if args.experiment == "all" else [args.experiment]
     results = {}
     for name in names:
         if name == "options":
@@ -349,7 +361,7 @@ def main(argv=None):
         else:
             m, mx = robot.load_model()
             rows, cols, wall = {"stepping": exp_stepping, "a5zero": exp_a5zero, "walking": exp_walking,
-                                "slope": exp_slope, "push": exp_push, "pushcmp": exp_pushcmp}[name](mx, m, args.duration)
+                                "slope": exp_slope, "push": exp_push, "pushcmp": exp_pushcmp, "pushwalk": exp_pushwalk}[name](mx, m, args.duration)
         print(f"\n## {name} ({args.duration:g} s" + (f", batch wall time {wall:.1f} s incl. compile)" if wall else ")"))
         print(table(rows, cols))
         sys.stdout.flush()

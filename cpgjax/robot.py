@@ -166,7 +166,8 @@ class EnvState(NamedTuple):
     data: mjx.Data
     cpg: osc.CPGState
     gyro_filt: jax.Array  # (3,) filtered pelvis angular velocity, pelvis frame, rad/s
-    obs: jax.Array  # (2,) filtered (roll rate, pitch rate), rad/s: the learner's x
+    obs: jax.Array  # (2,) filtered (roll rate, pitch rate) about pelvis x, y, rad/s: the learner's x
+    #                 (> 0: rolling toward the right / pitching forward)
     theta_roll: jax.Array  # pelvis roll wrt gravity, rad, > 0 leaning right
     f_z: jax.Array  # (2,) [left, right] normal foot forces, N
     h1: jax.Array  # pelvis height above the floor, m
@@ -306,7 +307,19 @@ def cpg_ramp(rp: RobotParams, t) -> jax.Array:
 
 
 def step(model: mjx.Model, params: EnvParams, state: EnvState, a5) -> EnvState:
-    """One 16 ms learning step with the learner's feedback a5 (scalar, eq 15 already applied)."""
+    """One 16 ms learning step with the learner's feedback a5 (scalar, eq 15 already applied).
+
+    N_SUBSTEPS physics steps, each: eq 14 a1 from this lane's sensors (roll now, foot forces of the
+    previous physics step), CPG_SUBSTEPS Euler steps of the CPG with feedback_vector(a1, a5),
+    mapper (outputs times `cpg_ramp`), IK, servo targets, mjx.step. External forces in
+    `state.data.xfrc_applied` (pushes) act for the whole step and stay until the caller clears them.
+
+    Returns the new state with the sensors of its last physics step, v_x / v_x_stance averaged over
+    the step, and the sticky `fell` (pelvis below fall_height, |roll| or |pitch| above fall_tilt,
+    or non-finite physics). A lane whose physics went non-finite gets `nan` = True and finite
+    placeholder data (mjx.make_data), CPG (init_state) and zero sensors, so nothing downstream sees a
+    NaN; the caller resets it.
+    """
     rp = params.robot
     m = _lane_model(model, rp)
     mg = total_weight(model)
