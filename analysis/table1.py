@@ -164,6 +164,8 @@ def lane_results(run: dict) -> list[dict]:
             "final_walks": (all(not r["fell"] for r in fin) if fin else None),
             "milestone": milestone,
             "last_sigma": rows[-1]["sigma"] if rows else float("nan"),
+            # the engine's flag; runs written before it existed show it as a non-finite sigma
+            "diverged": bool(lj.get("diverged") or (rows and not math.isfinite(rows[-1]["sigma"]))),
             "walk_time": float(p["trial.walk_time"]),
             "success_trials": need,
         })
@@ -214,14 +216,15 @@ def lanes_markdown(res: list[dict]) -> str:
     walk = f"{walk[0]:g} s" if len(walk) == 1 else "the trial time"
     head = ("| lane | experiment | seed | k_S | trials run | trials to success | falls | NaN | "
             f"start-up speed (m/s) | final speed, no noise (m/s) | final walks {walk} | "
-            "speed milestone (trial) | final sigma |")
-    lines = [head, "|" + "---|" * 13]
+            "speed milestone (trial) | final sigma | learner diverged |")
+    lines = [head, "|" + "---|" * 14]
     for r in res:
         walks = {None: "—", True: "yes", False: "no"}[r["final_walks"]]
         lines.append(f"| {r['lane']} | {r['experiment']} | {r['seed']} | {r['k_S']:g} | "
                      f"{r['trials']} | {_f(r['success_trial'])} | {r['falls']} | {r['nans']} | "
                      f"{_f(r['ref_speed'], '{:.3f}')} | {_f(r['final_speed'], '{:.3f}')} | {walks} | "
-                     f"{_f(r['milestone'])} | {_f(r['last_sigma'], '{:.3f}')} |")
+                     f"{_f(r['milestone'])} | {_f(r['last_sigma'], '{:.3f}')} | "
+                     f"{'yes' if r['diverged'] else 'no'} |")
     return "\n".join(lines)
 
 
@@ -249,7 +252,8 @@ def write_report(run_dir) -> Path:
     n_stopped = sum(bool(r["stopped"]) for r in res)
     lines = [f"# Table 1 (straight walking): sweep `{sw['name']}`", "",
              sw.get("description", ""), "",
-             f"{len(res)} lanes, {n_stopped} stopped; {sum(r['trials'] for r in res)} trials logged.",
+             f"{len(res)} lanes, {n_stopped} stopped ({sum(r['diverged'] for r in res)} of them because "
+             f"the learner diverged); {sum(r['trials'] for r in res)} trials logged.",
              ""]
     if n_stopped < len(res):
         lines += ["**The run is not complete**: lanes still running are counted with the trials "

@@ -34,7 +34,7 @@ Run directory (all plain files; `analysis/` reads only these):
     sweep.json        resolved sweep (cpgjax.sweep.resolved): every lane's parameters and seed
     trials.csv        one row per finished trial (columns TRIAL_COLUMNS)
     eval.csv          evaluation rows: phase + TRIAL_COLUMNS
-    lanes.json        per-lane summary (trials, success_trial, stopped, falls, NaNs, steps)
+    lanes.json        per-lane summary (trials, success_trial, stopped, falls, NaNs, diverged, steps)
     run.json          invocations: wall time, steps, compile time, device, versions
     snapshots/lane_LLL/trial_TTTTTT.npz   policy after TTTTTT trials (every snapshot_every)
     snapshots/lane_LLL/final.npz          policy when the lane stopped
@@ -222,11 +222,12 @@ def _write_policies(out: Path, pol: _Policy, S, lanes, name: str) -> None:
 def lane_summary(S) -> list[dict]:
     """Per-lane counters of a batch state as JSON-able dicts."""
     a = {k: np.asarray(getattr(S, k)) for k in ("trial", "success_trial", "stopped", "n_falls",
-                                                 "n_nan", "step")}
+                                                 "n_nan", "diverged", "step")}
     return [{"lane": i, "trials": int(a["trial"][i]),
              "success_trial": (int(a["success_trial"][i]) if a["success_trial"][i] >= 0 else None),
              "stopped": bool(a["stopped"][i]), "falls": int(a["n_falls"][i]),
-             "nans": int(a["n_nan"][i]), "steps": int(a["step"][i])}
+             "nans": int(a["n_nan"][i]), "diverged": bool(a["diverged"][i]),
+             "steps": int(a["step"][i])}
             for i in range(len(a["trial"]))]
 
 

@@ -26,6 +26,11 @@ Protocol (paper sec. 4.2; every number is a `TrialParams` default):
   lane) but its state is frozen by `where()`, so its results do not change; the physics of a
   stopped lane is wasted work (see cpgjax/batch.py for the measured cost and why lanes are not
   compacted).
+- A learner whose weights turn non-finite (the update diverged: sigma collapsing to 0 blows up
+  the 1/sigma^2 of the mean's gradient, RESEARCH sec. 7) cannot act again: the step's update is
+  discarded (the lane keeps its last finite weights), the trial ends as a counted fall with the
+  NaN flag, and the lane stops with `diverged` set, so a diverged experiment is reported as a
+  failure instead of logging a fall every 16 ms until its trial cap.
 - The policy (w_mu, w_sigma, w_c) is copied into a small ring buffer whenever the number of
   completed trials reaches a multiple of `snapshot_every` = 50; the host writes it out after each
   chunk.
@@ -153,6 +158,7 @@ class LaneState(NamedTuple):
     speed_sum: float32 sum of v_x (m/s) over its post-switch steps.
     streak: int32 successive fall-free trials. success_trial: int32 trials completed at success
     (-1 before). stopped: bool. n_falls, n_nan: int32 counts over the lane's trials.
+    diverged: bool, the learner's weights turned non-finite and the lane stopped (trial.py docstring).
     snap_w_mu (S, K), snap_w_c (S, K), snap_w_sigma (S,): policy ring buffer, slot = count % S.
     snap_trial (S,) int32: trials completed at each snapshot. snap_count: int32 snapshots taken.
     """
@@ -171,6 +177,7 @@ class LaneState(NamedTuple):
     stopped: jax.Array
     n_falls: jax.Array
     n_nan: jax.Array
+    diverged: jax.Array
     snap_w_mu: jax.Array
     snap_w_c: jax.Array
     snap_w_sigma: jax.Array
@@ -244,7 +251,7 @@ def init_lane(model, p: LaneParams, key: jax.Array) -> LaneState:
         env=_robot().reset(model, p.env, k_env), learner=lrn, key=key, step=i32(0), trial=i32(0),
         trial_step=i32(0), switch_step=_draw_switch_step(p, k_switch), ret=f32(0.0),
         speed_sum=f32(0.0), streak=i32(0), success_trial=i32(-1), stopped=jnp.asarray(False),
-        n_falls=i32(0), n_nan=i32(0), snap_w_mu=jnp.zeros((S, K), jnp.float32),
+        n_falls=i32(0), n_nan=i32(0), diverged=jnp.asarray(False), snap_w_mu=jnp.zeros((S, K), jnp.float32),
         snap_w_c=jnp.zeros((S, K), jnp.float32), snap_w_sigma=jnp.zeros((S,), jnp.float32),
         snap_trial=jnp.full((S,), -1, jnp.int32), snap_count=i32(0))
 
@@ -286,7 +293,12 @@ def advance(model, p: LaneParams, s: LaneState):
     # TD error of the move k -> k+1 and the weight update (terminal on a fall).
     b2 = ngnet.basis(p.net, _finite_or(env2.obs, 0.0))
     lrn_upd = learner.update(p.learner, lrn_acted, b2, r, fell)
-    lrn = jax.tree.map(lambda a, c: jnp.where(commit, a, c), lrn_upd, s.learner)
+    finite = (jnp.all(jnp.isfinite(lrn_upd.w_c)) & jnp.all(jnp.isfinite(lrn_upd.w_mu))
+              & jnp.isfinite(lrn_upd.w_sigma) & jnp.isfinite(v))
+    diverged = commit & ~finite
+    lrn = jax.tree.map(lambda a, c: jnp.where(commit & finite, a, c), lrn_upd, s.learner)
+    nan = nan | diverged
+    fell = fell | diverged
 
     trial_step = s.trial_step + 1
     timeout = trial_step >= s.switch_step + _walk_steps(p)
@@ -318,9 +330,9 @@ def advance(model, p: LaneParams, s: LaneState):
         trial=trial, trial_step=jnp.where(ended, 0, trial_step),
         switch_step=jnp.where(ended, _draw_switch_step(p, k_switch), s.switch_step),
         ret=jnp.where(ended, 0.0, ret), speed_sum=jnp.where(ended, 0.0, speed_sum), streak=streak,
-        success_trial=success_trial, stopped=s.stopped | stop,
+        success_trial=success_trial, stopped=s.stopped | stop | diverged,
         n_falls=s.n_falls + (ended & fell).astype(jnp.int32),
-        n_nan=s.n_nan + (ended & nan).astype(jnp.int32),
+        n_nan=s.n_nan + (ended & nan).astype(jnp.int32), diverged=s.diverged | diverged,
         snap_w_mu=put(s.snap_w_mu, lrn.w_mu), snap_w_c=put(s.snap_w_c, lrn.w_c),
         snap_w_sigma=put(s.snap_w_sigma, lrn.w_sigma), snap_trial=put(s.snap_trial, trial),
         snap_count=s.snap_count + snap.astype(jnp.int32))

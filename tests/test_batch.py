@@ -161,6 +161,30 @@ def test_nan_lane_is_a_counted_fall_and_leaves_other_lanes_alone(sw, model):
                if jnp.issubdtype(x.dtype, jnp.floating))
 
 
+def test_a_diverged_learner_stops_its_lane_and_leaves_other_lanes_alone(sw, model):
+    P, keys = sweep.stacked(sw.params), sweep.lane_keys(sw)
+    S0 = batch.init_batch(model, P, keys)
+    # lane 2's learner already holds a non-finite weight: its first learning update must be refused
+    w_mu = S0.learner.w_mu.at[2, 0].set(jnp.inf)
+    S_bad = S0._replace(learner=S0.learner._replace(w_mu=w_mu))
+    run, _ = batch.compiled_chunk(model, P, S0, CHUNK)
+    a, b = S0, S_bad
+    recs = []
+    for _ in range(4):
+        a, _ = run(model, P, a)
+        b, rb = run(model, P, b)
+        recs += batch.record_rows(rb)
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
+        np.testing.assert_array_equal(np.asarray(x)[:2], np.asarray(y)[:2])
+    assert bool(b.diverged[2]) and bool(b.stopped[2]) and not bool(a.diverged[2])
+    rows2 = [r for r in recs if r[0] == 2]
+    assert rows2 and rows2[-1][6] and rows2[-1][7]  # the lane's last trial: a fall flagged NaN
+    assert int(b.trial[2]) == len(rows2) and int(b.n_nan[2]) == 1
+    finite = [np.asarray(x)[2] for x in (b.learner.w_c, b.learner.w_sigma)]
+    assert all(np.all(np.isfinite(x)) for x in finite)  # the diverged update was discarded
+    assert [d["diverged"] for d in batch.lane_summary(b)] == [False, False, True]
+
+
 def test_a_directory_of_another_sweep_is_refused(sw, full, model):
     out, _ = full
     other = sweep.parse(SWEEP.replace('name = "mini"', 'name = "other"'), "other.toml")
