@@ -252,8 +252,8 @@ def write_report(run_dir) -> Path:
     n_stopped = sum(bool(r["stopped"]) for r in res)
     lines = [f"# Table 1 (straight walking): sweep `{sw['name']}`", "",
              sw.get("description", ""), "",
-             f"{len(res)} lanes, {n_stopped} stopped ({sum(r['diverged'] for r in res)} of them because "
-             f"the learner diverged); {sum(r['trials'] for r in res)} trials logged.",
+             f"{len(res)} lanes, {n_stopped} stopped, {sum(r['diverged'] for r in res)} with a diverged "
+             f"learner; {sum(r['trials'] for r in res)} trials logged.",
              ""]
     if n_stopped < len(res):
         lines += ["**The run is not complete**: lanes still running are counted with the trials "
