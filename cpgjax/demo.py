@@ -1,8 +1,11 @@
-"""`cpgjax demo`: the small CPU demo.
+"""`cpgjax demo`: the small CPU demo (a few minutes on a laptop, most of it compiling).
 
-Until the robot exists it shows the oscillator alone (`oscillator_figures`): the Fig. 4
-entrainment of the pair and the pi/2 phase of the quad element, as PNG figures plus the measured
-period, amplitude, entrainment frequency and phase lag. Explicit Euler at 1 ms throughout.
+1. The oscillator alone (`oscillator_figures`): the Fig. 4 entrainment of the pair and the pi/2
+   phase of the quad element, as PNG figures plus the measured period, amplitude, entrainment
+   frequency and phase lag (explicit Euler at 1 ms).
+2. A tiny learning sweep on the MJX robot (`sweeps/demo.toml`: 3 lanes, short trials) into
+   OUT/sweep, and its report (OUT/sweep/report.md with Table 1 beside the paper's, Figs 9-10).
+   Rerunning resumes (or, once complete, only rewrites the report). `--no-sweep` skips it.
 """
 from __future__ import annotations
 
@@ -18,8 +21,12 @@ TRANSIENT = 8.0  # s discarded before measuring free-running quantities
 FORCE_START, FORCE_DURATION, FORCE_FREQ, FORCE_AMP = 4.1, 10.0, 0.4, 0.4  # Fig. 4 caption
 
 
+DEMO_SWEEP = Path(__file__).resolve().parent.parent / "sweeps" / "demo.toml"
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, default=Path("runs/demo"), help="directory for figures and numbers")
+    parser.add_argument("--no-sweep", action="store_true", help="only the oscillator figures")
 
 
 def upward_crossings(x: np.ndarray, dt: float) -> np.ndarray:
@@ -142,4 +149,13 @@ def run(args: argparse.Namespace) -> int:
           f"input phase at output up-crossing {e['input_phase_at_output_upcrossing_rad']:.3f} rad "
           f"(spread {e['phase_spread_rad']:.4f} rad), amplitude {e['amplitude']:.3f}")
     print(f"figures and numbers in {args.out}/")
+    if args.no_sweep:
+        return 0
+    from analysis import table1
+    from cpgjax import batch, sweep
+
+    sw = sweep.load(DEMO_SWEEP)
+    r = batch.run_sweep(sw, args.out / "sweep")
+    print(f"demo sweep: {r.trials} trials in {r.wall_s:.0f} s (compile {r.compile_s:.0f} s)")
+    print(f"report: {table1.write_report(args.out / 'sweep')}")
     return 0
