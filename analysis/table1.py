@@ -155,6 +155,7 @@ def lane_results(run: dict) -> list[dict]:
         out.append({
             "lane": lane, "experiment": ln["experiment"], "group": ln["group"], "seed": ln["seed"],
             "k_S": float(p["reward.k_S"]),
+            "R_desired": float(p.get("env.mapper.R_desired", math.inf)),
             "variant": ln["experiment"][len(ln["group"]):],
             "trials": len(rows), "success_trial": success, "falls": int(fell.sum()),
             "nans": int(sum(r["nan"] for r in rows)), "stopped": lj.get("stopped"),
@@ -170,6 +171,12 @@ def lane_results(run: dict) -> list[dict]:
             "success_trials": need,
         })
     return out
+
+
+def straight_results(run: dict) -> list[dict]:
+    """`lane_results` of the straight-walking lanes (R_desired = inf): Table 1's. Turning lanes
+    (e.g. the Table 2 half of sweeps/all72.toml) are analysis/table2.py's."""
+    return [r for r in lane_results(run) if math.isinf(r["R_desired"])]
 
 
 # ---------------------------------------------------------------- the report
@@ -242,7 +249,9 @@ def write_report(run_dir) -> Path:
     from analysis import figures
     run = load_run(run_dir)
     d = run["dir"]
-    res = lane_results(run)
+    res = straight_results(run)
+    if not res:
+        raise ValueError(f"{run_dir}: no straight-walking lanes (every lane has a finite R_desired)")
     sw = run["sweep"]
     mismatch = [r["lane"] for r in res if r["stopped"] and r["engine_success_trial"] != r["success_trial"]]
     lane = typical_lane(res)
@@ -297,6 +306,15 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
-    path = write_report(args.run_dir)
-    print(f"wrote {path}")
+    """Table 1 for the straight lanes and Table 2 (analysis/table2.py) for the turning lanes."""
+    from analysis import table2
+    sw = json.loads((Path(args.run_dir) / "sweep.json").read_text()) \
+        if (Path(args.run_dir) / "sweep.json").exists() else None
+    if sw is None:
+        raise FileNotFoundError(f"{args.run_dir}: no sweep.json (not a run directory of `cpgjax sweep`)")
+    radii = [float(ln["params"].get("env.mapper.R_desired", math.inf)) for ln in sw["lanes"]]
+    if any(math.isinf(R) for R in radii):
+        print(f"wrote {write_report(args.run_dir)}")
+    if any(math.isfinite(R) for R in radii):
+        print(f"wrote {table2.write_report(args.run_dir)}")
     return 0

@@ -12,7 +12,8 @@ from pathlib import Path
 SUBCOMMANDS = {
     "demo": ("cpgjax.demo", "run the small CPU demo and write its figures"),
     "sweep": ("cpgjax.sweep", "run (or resume) a sweep of learning experiments into a run directory"),
-    "report": ("analysis.table1", "write DIR/report.md (Table 1 beside the paper's, Figs 9-10)"),
+    "report": ("analysis.table1", "write DIR/report.md (Table 1, Figs 9-10) and, for turning lanes, DIR/table2.md (Table 2, Fig. 15)"),
+    "evaluate": ("cpgjax.evaluate", "evaluate policies: velocity, stability, slope, transfer to the hardware proxy, turning paths"),
     "render": ("cpgjax.render", "render a rollout (GIF/MP4) and the CPG entrainment figure"),
     "export": ("cpgjax.export", "export one lane's saved policy as a versioned cpgjax-policy .npz file"),
 }

@@ -288,7 +288,8 @@ def advance(model, p: LaneParams, s: LaneState):
            | ~jnp.isfinite(env2.v_x))
     fell = env2.fell | nan
     v_x = _finite_or(env2.v_x, 0.0)
-    r = jnp.where(nan, p.reward.fall_reward, reward(p.reward, env2.h1, v_x, fell))  # eq 29
+    r = jnp.where(nan, p.reward.fall_reward,                                   # eq 29
+                  reward(p.reward, env2.h1, v_x, fell, _finite_or(env2.v_x_stance, 0.0)))
 
     # TD error of the move k -> k+1 and the weight update (terminal on a fall).
     b2 = ngnet.basis(p.net, _finite_or(env2.obs, 0.0))

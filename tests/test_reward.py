@@ -41,3 +41,26 @@ def test_invalid_params_raise(kw):
     name = next(iter(kw))
     with pytest.raises(ValueError, match=name):
         reward.reward_params(**kw)
+
+
+def test_v_x_source_selects_stance_velocity():
+    """v_x_source = 0: eq 29 with the pelvis ground velocity (sec. 3.3); 1: the stance leg's velocity
+    relative to the pelvis (sec. 4.5, turning). Lanes with either choice stack and vmap."""
+    h1, v_pelvis, v_stance = jnp.float32(0.28), jnp.float32(0.10), jnp.float32(0.25)
+    straight = reward.reward_params(k_S=2.0)
+    turning = reward.reward_params(k_S=2.0, v_x_source=1.0)
+    assert straight.v_x_source == 0.0 and turning.v_x_source == 1.0
+    np.testing.assert_allclose(float(reward_j(straight, h1, v_pelvis, False, v_stance)), 0.08 + 0.20, rtol=1e-5)
+    np.testing.assert_allclose(float(reward_j(turning, h1, v_pelvis, False, v_stance)), 0.08 + 0.50, rtol=1e-5)
+    # omitted stance velocity: the pelvis velocity (existing 4-argument calls unchanged)
+    np.testing.assert_allclose(float(reward_j(turning, h1, v_pelvis, False)), 0.08 + 0.20, rtol=1e-5)
+    np.testing.assert_allclose(float(reward_j(turning, h1, v_pelvis, True, v_stance)), -1.0)
+    ps = jax.tree.map(lambda *a: jnp.asarray(a), straight, turning)
+    r = jax.jit(jax.vmap(reward.reward, in_axes=(0, None, None, None, None)))(ps, h1, v_pelvis, False, v_stance)
+    np.testing.assert_allclose(np.asarray(r), [0.28, 0.58], rtol=1e-5)
+
+
+@pytest.mark.parametrize("bad", [0.5, -1.0, 2.0, float("nan")])
+def test_invalid_v_x_source_raises(bad):
+    with pytest.raises(ValueError, match="v_x_source"):
+        reward.reward_params(v_x_source=bad)
