@@ -54,6 +54,23 @@ vs 0.73 s (27 lanes). The batch is not compacted: every new batch size is a new 
 widths (RESEARCH sec. 5: 583 us at 1 lane, 629 us at 27), so dropping stopped lanes would buy
 nothing there. The wall time of a sweep is that of its slowest lane.
 
+Several devices: the lane axis is split over a 1-D mesh ("lanes") of every visible device
+(`run_sweep(devices=...)` picks others). The chunk program is jit(shard_map(...)): each device
+runs the one-device program on its block of lanes, with the model replicated, and no data moves
+between devices during a chunk (each device decides its own reset `cond`). A lane count that is
+not a multiple of the device count is padded at the end with phantom lanes (copies of lane 0's
+parameters and state, marked stopped): they are frozen like any stopped lane, report no trial
+ends and take no snapshots, and every file (trials.csv, eval.csv, lanes.json, snapshots,
+checkpoints, progress counts) holds the real lanes only. The batch is initialised on the default
+device exactly as on one device and then padded and split, so the initial state does not depend
+on the device count; checkpoints hold the real lanes, so a run resumes on any device count. On one
+device the results are those of the unsharded program bit for bit (trials.csv, eval.csv and every
+snapshot of tests/test_batch.py's sweep compared with the code before sharding). On N devices the
+same trials end at the same steps over short horizons, but the floats are not bitwise those of
+one device: a device's program works on L/N lanes, which XLA compiles differently, and the gait
+amplifies the rounding difference (tests/test_sharding.py gives the numbers). A resume on the
+same device count stays bit for bit. run.json records n_devices and lanes_padded.
+
 Measured throughput (2-core CPU shared with other jobs, jax 0.10.2, 100-step chunks): 1 lane 732
 lane-steps/s (11.7 x real time), 4 lanes 2122, 16 lanes 3115, 27 lanes 3705 (137 batch steps/s,
 2.2 x real time per lane). Compile of the chunk program 55-76 s cold (persistent cache: a few s),
@@ -70,11 +87,13 @@ import socket
 import sys
 import time
 from pathlib import Path
+from functools import partial
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from cpgjax import checkpoint, sweep as sweep_mod, trial
 
@@ -108,22 +127,106 @@ of arrays (n_steps, L)). Jitted; n_steps is static."""
 
 init_batch = jax.jit(jax.vmap(trial.init_lane, in_axes=(None, 0, 0)))
 
+LANE_AXIS = "lanes"  # the one mesh axis: lanes are split over devices, nothing else is
+
+
+def lane_mesh(devices=None) -> Mesh:
+    """1-D `Mesh` with axis "lanes" over `devices` (default: every visible `jax.devices()`)."""
+    return Mesh(np.array(list(jax.devices() if devices is None else devices)), (LANE_AXIS,))
+
+
+def sharded_chunk(mesh: Mesh, n_steps: int):
+    """run_chunk split over `mesh`: jit(shard_map(scan of step_batch)).
+
+    P and S (leading lane axis) are split into contiguous blocks of L / n_devices lanes, the model
+    is replicated, the records come back split on their lane axis (axis 1). Each device runs the
+    one-device program on its own lanes and nothing is exchanged between devices: the reset's
+    `lax.cond` on any(trial ended) is decided per device (a lane's result does not depend on it:
+    lanes that did not end keep their state bit for bit in either branch). L must be divisible by
+    the device count (run_sweep pads with stopped phantom lanes). check_vma=False: the body uses
+    no collectives, and the type check would reject the cond's branches (MJX mixes replicated
+    model constants into the per-device state)."""
+    lanes, rep = PartitionSpec(LANE_AXIS), PartitionSpec()
+    f = jax.shard_map(partial(_run_chunk, n_steps=n_steps), mesh=mesh, in_specs=(rep, lanes, lanes),
+                      out_specs=(lanes, PartitionSpec(None, LANE_AXIS)), check_vma=False)
+    sh = lambda spec: NamedSharding(mesh, spec)  # noqa: E731
+    return jax.jit(f, in_shardings=(sh(rep), sh(lanes), sh(lanes)),
+                   out_shardings=(sh(lanes), sh(PartitionSpec(None, LANE_AXIS))))
+
+
 _COMPILED: dict = {}
 
 
-def compiled_chunk(model, P, S, n_steps: int):
-    """(executable, compile seconds) of run_chunk for these argument shapes, compiled once per
-    process (0 s when cached; the persistent compilation cache speeds the first one up)."""
+def compiled_chunk(model, P, S, n_steps: int, mesh: Mesh | None = None):
+    """(executable, compile seconds) of `sharded_chunk(mesh, n_steps)` for these argument shapes,
+    compiled once per process (0 s when cached; the persistent compilation cache speeds the first
+    one up). mesh: default `lane_mesh()` (all devices). The executable takes P and S split on
+    the mesh and the model replicated on it (`place_lanes`, `place_model`; on one device, any
+    arrays). Raises ValueError if the lane count is not divisible by the device count."""
+    mesh = lane_mesh() if mesh is None else mesh
+    n_lanes, n_dev = int(np.shape(S.stopped)[0]), mesh.devices.size
+    if n_lanes % n_dev:
+        raise ValueError(f"{n_lanes} lanes cannot be split evenly over {n_dev} devices: pad the "
+                         "batch (run_sweep does) or use another mesh")
+
     def sig(x):
         return f"{np.shape(x)}{np.dtype(x.dtype if hasattr(x, 'dtype') else np.asarray(x).dtype).str}"
     spec = jax.tree.map(sig, (model, P, S))
-    key = (n_steps, jax.tree.structure((model, P, S)), tuple(jax.tree.leaves(spec)))
+    key = (n_steps, tuple(d.id for d in mesh.devices.flat), jax.tree.structure((model, P, S)),
+           tuple(jax.tree.leaves(spec)))
     if key in _COMPILED:
         return _COMPILED[key], 0.0
     t0 = time.time()
-    exe = run_chunk.lower(model, P, S, n_steps=n_steps).compile()
+    exe = sharded_chunk(mesh, n_steps).lower(model, P, S).compile()
     _COMPILED[key] = exe
     return exe, time.time() - t0
+
+
+class LaneLayout(NamedTuple):
+    """How a batch of `n_lanes` lanes lies on `mesh`: padded to `n_padded` (the next multiple of
+    the device count) with phantom lanes L..n_padded-1 at the end (on the last devices)."""
+
+    mesh: Mesh
+    n_lanes: int
+    n_padded: int
+
+
+def lane_layout(n_lanes: int, devices=None) -> LaneLayout:
+    """LaneLayout of `n_lanes` lanes over `devices` (default: all visible)."""
+    mesh = lane_mesh(devices)
+    n_dev = mesh.devices.size
+    return LaneLayout(mesh, n_lanes, -(-n_lanes // n_dev) * n_dev)
+
+
+def place_model(lay: LaneLayout, model):
+    """The model (any pytree) replicated on every device of the layout."""
+    return jax.device_put(model, NamedSharding(lay.mesh, PartitionSpec()))
+
+
+def place_lanes(lay: LaneLayout, tree, stopped_phantoms: bool = False):
+    """`tree` (leading axis of n_lanes on every leaf) padded to n_padded with copies of lane 0 and
+    split over the mesh. stopped_phantoms: `tree` is a LaneState; the phantom lanes are marked
+    stopped, so step_batch freezes them and they report no trial ends and take no snapshots
+    (they cost what a real lane costs, like any stopped lane)."""
+    k = lay.n_padded - lay.n_lanes
+    if k:
+        tree = jax.tree.map(lambda x: np.concatenate([np.asarray(x), np.repeat(np.asarray(x)[:1], k, 0)]),
+                            tree)
+        if stopped_phantoms:
+            tree = tree._replace(stopped=np.arange(lay.n_padded) >= lay.n_lanes)
+    return jax.device_put(tree, NamedSharding(lay.mesh, PartitionSpec(LANE_AXIS)))
+
+
+def real_lanes(lay: LaneLayout, tree):
+    """The first n_lanes lanes of every leaf of `tree` (phantoms dropped), as NumPy arrays."""
+    return jax.tree.map(lambda x: np.asarray(x)[: lay.n_lanes], tree)
+
+
+def _counters(lay: LaneLayout, S):
+    """S's per-lane counters (step, trial, stopped, success_trial, snap_count, n_falls, n_nan,
+    diverged) of the real lanes on host; the env, learner and snapshot ring stay on device (None)."""
+    return real_lanes(lay, S._replace(env=None, learner=None, snap_w_mu=None, snap_w_c=None,
+                                      snap_w_sigma=None, snap_trial=None))
 
 
 def _atomic_write(path: Path, data: bytes) -> None:
@@ -194,7 +297,9 @@ def _lane_dir(out: Path, lane: int) -> Path:
 
 
 def _write_snapshots(out: Path, pol: _Policy, S, written: np.ndarray) -> np.ndarray:
-    count = np.asarray(S.snap_count)
+    """Write the snapshots taken since `written` (per real lane); S may hold phantom lanes after
+    the len(written) real ones."""
+    count = np.asarray(S.snap_count)[: len(written)]
     if np.any(count - written > trial.SNAPSHOT_SLOTS):
         lane = int(np.argmax(count - written))
         raise RuntimeError(f"lane {lane} took {int(count[lane] - written[lane])} policy snapshots in "
@@ -212,6 +317,8 @@ def _write_snapshots(out: Path, pol: _Policy, S, written: np.ndarray) -> np.ndar
 
 
 def _write_policies(out: Path, pol: _Policy, S, lanes, name: str) -> None:
+    if len(lanes) == 0:
+        return
     L = jax.tree.map(np.asarray, S.learner)
     tr = np.asarray(S.trial)
     for lane in lanes:
@@ -241,11 +348,12 @@ def _commit() -> str:
         return "?"
 
 
-def _device_info() -> dict:
-    d = jax.devices()[0]
+def _device_info(lay: LaneLayout) -> dict:
+    d = lay.mesh.devices.flat[0]
     return {"commit": _commit(), "backend": jax.default_backend(),
             "device": getattr(d, "device_kind", str(d)),
-            "n_devices": jax.device_count(), "host": socket.gethostname(),
+            "n_devices": int(lay.mesh.devices.size), "lanes_padded": lay.n_padded,
+            "host": socket.gethostname(),
             "platform": platform.platform(), "python": sys.version.split()[0],
             "jax": jax.__version__}
 
@@ -269,34 +377,37 @@ def _eval_params(P, eval_trials: int, use_policy: float):
         snapshot_every=i(2**30)))
 
 
-def _evaluate(model, compiled, P, keys, S_main, eval_trials) -> list[tuple]:
+def _evaluate(lay: LaneLayout, model, model_d, compiled, P, keys, lm, eval_trials) -> list[tuple]:
     """Rows (phase, *TRIAL_COLUMNS) of the reference and final-policy evaluation phases.
 
-    Both phases use the same keys (fold_in(lane key, 2)): the same switch times and resets, so
-    the final policy and the start-up controller are compared on paired trials."""
+    lm: the real lanes' final learner state. Both phases use the same keys (fold_in(lane key,
+    2)): the same switch times and resets, so the final policy and the start-up controller are
+    compared on paired trials. Initialised on the default device like the main run, then split."""
     rows = []
     ekeys = jax.vmap(lambda k: jax.random.fold_in(k, 2))(keys)
     for phase, use_policy in (("reference", 0.0), ("final", 1.0)):
         Pe = _eval_params(P, eval_trials, use_policy)
         S = init_batch(model, Pe, ekeys)
-        lm = S_main.learner
         S = S._replace(learner=S.learner._replace(w_c=lm.w_c, w_mu=lm.w_mu, w_sigma=lm.w_sigma))
+        S, Pe = place_lanes(lay, S, stopped_phantoms=True), place_lanes(lay, Pe)
         while not bool(np.all(np.asarray(S.stopped))):
-            S, rec = compiled(model, Pe, S)
+            S, rec = compiled(model_d, Pe, S)
             rows += [(phase,) + r for r in record_rows(rec)]
     return rows
 
 
 def run_sweep(sw: sweep_mod.Sweep, out, chunk_steps: int = 500, max_steps: int | None = None,
               max_seconds: float | None = None, checkpoint_every: int = 20, keep: int = 3,
-              progress: bool = True, model=None) -> RunResult:
+              progress: bool = True, model=None, devices=None) -> RunResult:
     """Run (or resume) sweep `sw` in directory `out` until every lane stops, or a cap is hit.
 
     chunk_steps: learning steps per jitted chunk (16 ms each). max_steps: stop once the lanes'
     step counter reaches this (rounded up to whole chunks). max_seconds: stop after the chunk in
     which this wall time is exceeded (resumable later). checkpoint_every: chunks between Orbax
     checkpoints (one is always written when the loop ends). keep: checkpoints kept. model: an
-    mjx.Model (default: robot.load_model()'s). Raises ValueError if `out` holds another sweep.
+    mjx.Model (default: robot.load_model()'s). devices: the devices the lanes are split over
+    (default: every visible one; see "Several devices" in the module docstring). Raises
+    ValueError if `out` holds another sweep.
     """
     from cpgjax import robot
     t_start = time.time()
@@ -328,11 +439,13 @@ def run_sweep(sw: sweep_mod.Sweep, out, chunk_steps: int = 500, max_steps: int |
     log = out / "trials.csv"
     ckdir = out / "checkpoints"
 
+    lay = lane_layout(L, devices)
+    n_dev = int(lay.mesh.devices.size)
+    model_d, P_d = place_model(lay, model), place_lanes(lay, P)
     template = jax.eval_shape(init_batch, model, P, keys)
     resumed_from = checkpoint.latest_step(ckdir)
     if resumed_from is not None:
         S, meta, _ = checkpoint.restore(ckdir, template)
-        S = jax.tree.map(jnp.asarray, S)
         if meta.get("sweep_id") != res["sweep_id"]:
             raise ValueError(f"{ckdir}: checkpoint of sweep id {meta.get('sweep_id')}, expected "
                              f"{res['sweep_id']}")
@@ -345,6 +458,11 @@ def run_sweep(sw: sweep_mod.Sweep, out, chunk_steps: int = 500, max_steps: int |
         S = init_batch(model, P, keys)
         _atomic_write(log, (",".join(TRIAL_COLUMNS) + "\n").encode())
         chunks = 0
+    S = place_lanes(lay, S, stopped_phantoms=True)
+    if progress:
+        print(f"[{sw.name}] {L} lanes on {n_dev} {jax.default_backend()} device(s), "
+              f"{lay.n_padded // n_dev} per device ({lay.n_padded - L} stopped phantom lanes)",
+              file=sys.stderr)
 
     compile_s = 0.0
     exe = []  # compiled lazily: a complete run directory needs no compile
@@ -352,64 +470,62 @@ def run_sweep(sw: sweep_mod.Sweep, out, chunk_steps: int = 500, max_steps: int |
     def call(m, p, s):
         nonlocal compile_s
         if not exe:
-            fn, compile_s = compiled_chunk(m, p, s, chunk_steps)
+            fn, compile_s = compiled_chunk(m, p, s, chunk_steps, lay.mesh)
             exe.append(fn)
         return exe[0](m, p, s)
 
-    written = np.asarray(S.snap_count).copy()
-    was_stopped = np.asarray(S.stopped).copy()
-    step0 = int(np.asarray(S.step).max())
-    trials0 = int(np.asarray(S.trial).sum())
+    H = _counters(lay, S)  # the real lanes' counters, on host
+    written = H.snap_count.copy()
+    was_stopped = H.stopped.copy()
+    step0 = int(H.step.max())
+    trials0 = int(H.trial.sum())
     t_loop = time.time()
     ran = 0
 
-    def all_stopped():
-        return bool(np.all(np.asarray(S.stopped)))
-
-    while not all_stopped():
-        step = int(np.asarray(S.step).max())
+    while not bool(np.all(H.stopped)):
+        step = int(H.step.max())
         if max_steps is not None and step >= max_steps:
             break
         if max_seconds is not None and time.time() - t_start > max_seconds:
             break
-        S, rec = call(model, P, S)
-        rows = record_rows(rec)
+        S, rec = call(model_d, P_d, S)
+        H = _counters(lay, S)
+        rows = record_rows(rec)  # phantom lanes are stopped: they report no trial ends
         with open(log, "ab") as f:
             f.write(_rows_text(rows).encode())
             f.flush()
             os.fsync(f.fileno())
         written = _write_snapshots(out, pol, S, written)
-        stopped = np.asarray(S.stopped)
-        _write_policies(out, pol, S, np.nonzero(stopped & ~was_stopped)[0], "final")
-        was_stopped = stopped.copy()
+        _write_policies(out, pol, S, np.nonzero(H.stopped & ~was_stopped)[0], "final")
+        was_stopped = H.stopped.copy()
         chunks += 1
         ran += 1
         if ran % checkpoint_every == 0:
-            _checkpoint(ckdir, S, res, log, chunks, keep)
+            _checkpoint(ckdir, real_lanes(lay, S), res, log, chunks, keep)
         if progress:
-            _progress(sw.name, int(np.asarray(S.step).max()), dt,
-                      int(np.asarray(S.trial).sum()) - trials0, int(np.asarray(S.trial).sum()),
-                      ran * chunk_steps, time.time() - t_loop - compile_s, S, L)
+            _progress(sw.name, int(H.step.max()), dt, int(H.trial.sum()) - trials0,
+                      int(H.trial.sum()), ran * chunk_steps, time.time() - t_loop - compile_s, H, L)
     if ran % checkpoint_every != 0 or (ran == 0 and resumed_from is None):
-        _checkpoint(ckdir, S, res, log, chunks, keep)
+        _checkpoint(ckdir, real_lanes(lay, S), res, log, chunks, keep)
     _write_policies(out, pol, S, range(L), "last")
-    _write_json(out / "lanes.json", lane_summary(S))
-    complete = all_stopped()
+    _write_json(out / "lanes.json", lane_summary(H))
+    complete = bool(np.all(H.stopped))
     if complete and not (out / "eval.csv").exists() and sw.eval_trials > 0:
-        rows = _evaluate(model, call, P, keys, S, sw.eval_trials)
+        rows = _evaluate(lay, model, model_d, call, P, keys, real_lanes(lay, S.learner),
+                         sw.eval_trials)
         _atomic_write(out / "eval.csv", (",".join(("phase",) + TRIAL_COLUMNS) + "\n"
                                          + "".join(",".join([r[0]] + [_fmt(v) for v in r[1:]]) + "\n"
                                                    for r in rows)).encode())
     wall = time.time() - t_start
-    steps = int(np.asarray(S.step).max())
+    steps = int(H.step.max())
     info = {"started_utc": datetime.datetime.fromtimestamp(t_start, datetime.UTC).isoformat(),
             "wall_s": round(wall, 3), "compile_s": round(compile_s, 3), "chunk_steps": chunk_steps,
             "steps_from": step0, "steps_to": steps, "chunks_run": ran, "lanes": L,
-            "trials": int(np.asarray(S.trial).sum()), "complete": complete,
-            "resumed_from": resumed_from, "argv": sys.argv, **_device_info()}
+            "trials": int(H.trial.sum()), "complete": complete,
+            "resumed_from": resumed_from, "argv": sys.argv, **_device_info(lay)}
     runs = json.loads((out / "run.json").read_text()) if (out / "run.json").exists() else []
     _write_json(out / "run.json", runs + [info])
-    return RunResult(out, steps, chunks, int(np.asarray(S.trial).sum()), complete, resumed_from,
+    return RunResult(out, steps, chunks, int(H.trial.sum()), complete, resumed_from,
                      wall, compile_s)
 
 
