@@ -34,7 +34,8 @@ Run directory (all plain files; `analysis/` reads only these):
     sweep.json        resolved sweep (cpgjax.sweep.resolved): every lane's parameters and seed
     trials.csv        one row per finished trial (columns TRIAL_COLUMNS)
     eval.csv          evaluation rows: phase + TRIAL_COLUMNS
-    lanes.json        per-lane summary (trials, success_trial, stopped, falls, NaNs, diverged, steps)
+    lanes.json        per-lane summary (trials, success_trial, stopped, falls, NaNs, diverged, steps),
+                      rewritten after every chunk
     run.json          invocations: wall time, steps, compile time, device, versions
     snapshots/lane_LLL/trial_TTTTTT.npz   policy after TTTTTT trials (every snapshot_every)
     snapshots/lane_LLL/final.npz          policy when the lane stopped
@@ -497,6 +498,7 @@ def run_sweep(sw: sweep_mod.Sweep, out, chunk_steps: int = 500, max_steps: int |
             os.fsync(f.fileno())
         written = _write_snapshots(out, pol, S, written)
         _write_policies(out, pol, S, np.nonzero(H.stopped & ~was_stopped)[0], "final")
+        _write_json(out / "lanes.json", lane_summary(H))  # current, so a killed run is reportable
         was_stopped = H.stopped.copy()
         chunks += 1
         ran += 1
