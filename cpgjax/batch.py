@@ -34,9 +34,10 @@ Run directory (all plain files; `analysis/` reads only these):
     sweep.json        resolved sweep (cpgjax.sweep.resolved): every lane's parameters and seed
     trials.csv        one row per finished trial (columns TRIAL_COLUMNS)
     eval.csv          evaluation rows: phase + TRIAL_COLUMNS
+    run.json          one entry per invocation: wall and compile time, steps, device, commit, argv,
+                      model_sha256 (of mjcf/qrio_like.xml; `cpgjax export` refuses a changed model)
     lanes.json        per-lane summary (trials, success_trial, stopped, falls, NaNs, diverged, steps),
                       rewritten after every chunk
-    run.json          invocations: wall time, steps, compile time, device, versions
     snapshots/lane_LLL/trial_TTTTTT.npz   policy after TTTTTT trials (every snapshot_every)
     snapshots/lane_LLL/final.npz          policy when the lane stopped
     snapshots/lane_LLL/last.npz           policy at the end of the latest invocation
@@ -81,6 +82,7 @@ a 100-step chunk would (4 lanes): keep chunks at hundreds of steps.
 from __future__ import annotations
 
 import datetime
+import hashlib
 import json
 import os
 import platform
@@ -430,8 +432,10 @@ def run_sweep(sw: sweep_mod.Sweep, out, chunk_steps: int = 500, max_steps: int |
         _atomic_write(out / "sweep.toml", sw.source.encode())
         _write_json(sj, res)
 
+    model_sha256 = None  # a caller's own model is not a file we can name
     if model is None:
         model = robot.load_model()[1]
+        model_sha256 = hashlib.sha256(robot.DEFAULT_XML.read_text().encode()).hexdigest()
     L = sw.n_lanes
     dt = float(sw.params[0].learner.dt)
     P = sweep_mod.stacked(sw.params)
@@ -524,7 +528,8 @@ def run_sweep(sw: sweep_mod.Sweep, out, chunk_steps: int = 500, max_steps: int |
             "wall_s": round(wall, 3), "compile_s": round(compile_s, 3), "chunk_steps": chunk_steps,
             "steps_from": step0, "steps_to": steps, "chunks_run": ran, "lanes": L,
             "trials": int(H.trial.sum()), "complete": complete,
-            "resumed_from": resumed_from, "argv": sys.argv, **_device_info(lay)}
+            "resumed_from": resumed_from, "argv": sys.argv, "model_sha256": model_sha256,
+            **_device_info(lay)}
     runs = json.loads((out / "run.json").read_text()) if (out / "run.json").exists() else []
     _write_json(out / "run.json", runs + [info])
     return RunResult(out, steps, chunks, int(H.trial.sum()), complete, resumed_from,
