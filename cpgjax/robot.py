@@ -105,17 +105,13 @@ _ROBOT_RANGES = {
 }
 
 
-def _value(arr: np.ndarray):
-    return float(arr) if arr.ndim == 0 else jnp.asarray(arr, dtype=jnp.float32)
-
-
 def robot_params(**kw) -> RobotParams:
     """RobotParams with defaults replaced by `kw`, each validated in its range (ValueError)."""
     unknown = set(kw) - set(RobotParams._fields)
     if unknown:
         raise ValueError(f"unknown RobotParams fields {sorted(unknown)}; known: {list(RobotParams._fields)}")
     fields = RobotParams()._replace(**kw)._asdict()
-    return RobotParams(**{k: _value(checks.in_range(k, v, *_ROBOT_RANGES[k])) for k, v in fields.items()})
+    return RobotParams(**{k: checks.param_value(checks.in_range(k, v, *_ROBOT_RANGES[k])) for k, v in fields.items()})
 
 
 class EnvParams(NamedTuple):
