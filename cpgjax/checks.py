@@ -49,3 +49,12 @@ def param_value(arr: np.ndarray):
     a float32 jax array for stacked lanes."""
     arr = np.asarray(arr)
     return float(arr) if arr.ndim == 0 else jnp.asarray(arr, dtype=jnp.float32)
+
+
+def with_defaults(cls, kw: dict) -> dict:
+    """{field: value} of the NamedTuple class `cls` with its defaults replaced by `kw`; ValueError
+    naming the unknown fields (and the known ones) if `kw` has any."""
+    unknown = set(kw) - set(cls._fields)
+    if unknown:
+        raise ValueError(f"unknown {cls.__name__} fields {sorted(unknown)}; known: {list(cls._fields)}")
+    return cls()._replace(**kw)._asdict()

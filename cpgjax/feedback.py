@@ -34,10 +34,7 @@ class FeedbackParams(NamedTuple):
 
 def feedback_params(**kw) -> FeedbackParams:
     """FeedbackParams with defaults replaced by `kw`: h_ER, h_VSR finite; a5_max finite > 0."""
-    unknown = set(kw) - set(FeedbackParams._fields)
-    if unknown:
-        raise ValueError(f"unknown FeedbackParams fields {sorted(unknown)}; known: {list(FeedbackParams._fields)}")
-    fields = FeedbackParams()._replace(**kw)._asdict()
+    fields = checks.with_defaults(FeedbackParams, kw)
     checks.finite("h_ER", fields["h_ER"])
     checks.finite("h_VSR", fields["h_VSR"])
     checks.positive("a5_max", fields["a5_max"])

@@ -49,10 +49,7 @@ def mapper_params(**kw) -> MapperParams:
     A_x, A_z finite >= 0; Z0 finite > 0; X0, Y0_l, Y0_r finite; R_desired nonzero (+-inf allowed);
     |Y0_l|, |Y0_r| < |R_desired| (eq 8); lateral_correction in [0, 1]; no NaN. ValueError otherwise.
     """
-    unknown = set(kw) - set(MapperParams._fields)
-    if unknown:
-        raise ValueError(f"unknown MapperParams fields {sorted(unknown)}; known: {list(MapperParams._fields)}")
-    fields = MapperParams()._replace(**kw)._asdict()
+    fields = checks.with_defaults(MapperParams, kw)
     arr = {k: checks.as_array(k, v) for k, v in fields.items()}
     for name in ("X0", "Y0_l", "Y0_r", "A_x", "A_z"):
         checks.finite(name, fields[name])

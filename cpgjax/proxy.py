@@ -120,10 +120,7 @@ _RANGES = {
 
 def proxy_params(**kw) -> ProxyParams:
     """ProxyParams with defaults replaced by `kw`, each validated in its range (ValueError)."""
-    unknown = set(kw) - set(ProxyParams._fields)
-    if unknown:
-        raise ValueError(f"unknown ProxyParams fields {sorted(unknown)}; known: {list(ProxyParams._fields)}")
-    f = ProxyParams()._replace(**kw)._asdict()
+    f = checks.with_defaults(ProxyParams, kw)
     out = {}
     for k, v in f.items():
         if k == "gyro_delay":

@@ -107,10 +107,7 @@ _ROBOT_RANGES = {
 
 def robot_params(**kw) -> RobotParams:
     """RobotParams with defaults replaced by `kw`, each validated in its range (ValueError)."""
-    unknown = set(kw) - set(RobotParams._fields)
-    if unknown:
-        raise ValueError(f"unknown RobotParams fields {sorted(unknown)}; known: {list(RobotParams._fields)}")
-    fields = RobotParams()._replace(**kw)._asdict()
+    fields = checks.with_defaults(RobotParams, kw)
     return RobotParams(**{k: checks.param_value(checks.in_range(k, v, *_ROBOT_RANGES[k])) for k, v in fields.items()})
 
 

@@ -32,12 +32,9 @@ class StartupParams(NamedTuple):
 
 def startup_params(**kw) -> StartupParams:
     """StartupParams with defaults replaced by `kw`; k5 finite in [-10, 10] (ValueError)."""
-    unknown = set(kw) - set(StartupParams._fields)
-    if unknown:
-        raise ValueError(f"unknown StartupParams fields {sorted(unknown)}; known: {list(StartupParams._fields)}")
-    fields = StartupParams()._replace(**kw)._asdict()
+    fields = checks.with_defaults(StartupParams, kw)
     arr = checks.in_range("k5", fields["k5"], -10.0, 10.0)
-    return StartupParams(k5=float(arr) if arr.ndim == 0 else jnp.asarray(arr, jnp.float32))
+    return StartupParams(k5=checks.param_value(arr))
 
 
 def startup_a5(params: StartupParams, feedback_params: FeedbackParams, obs: jax.Array) -> jax.Array:

@@ -104,10 +104,7 @@ def trial_params(**kw) -> TrialParams:
     success_trials, max_trials_without_success, max_trials, snapshot_every >= 1 and
     trials_after_success >= 0; w_sigma0 finite; use_policy, learn in {0, 1}; noise_scale >= 0.
     """
-    unknown = set(kw) - set(TrialParams._fields)
-    if unknown:
-        raise ValueError(f"unknown TrialParams fields {sorted(unknown)}; known: {list(TrialParams._fields)}")
-    f = TrialParams()._replace(**kw)._asdict()
+    f = checks.with_defaults(TrialParams, kw)
     out = {}
     for name in ("switch_min", "switch_max"):
         out[name] = float(checks.finite(name, f[name]))
