@@ -26,7 +26,10 @@ on `chunk_steps` either, except that a `max_steps` cap is rounded up to whole ch
 After every lane has stopped, two short evaluation phases run on the same compiled program with
 changed trial parameters: ``reference`` (the start-up controller alone: its walking speed is the
 bar for the speed milestone) and ``final`` (each lane's final policy, learning off, noise off:
-does it still walk 20 s, how fast). Their rows go to ``eval.csv``.
+does it still walk 20 s, how fast). Their rows go to ``eval.csv``. A run that must end before its
+slowest lane (a device budget) can ask for them at its cap (`finish=True`, `cpgjax sweep --finish`):
+lanes still running are then evaluated with their policy at the cut, and lanes.json says which
+lanes had not stopped. Resumed later, the run deletes that eval.csv as soon as learning moves on.
 
 Run directory (all plain files; `analysis/` reads only these):
 
@@ -401,7 +404,7 @@ def _evaluate(lay: LaneLayout, model, model_d, compiled, P, keys, lm, eval_trial
 
 def run_sweep(sw: sweep_mod.Sweep, out, chunk_steps: int = 500, max_steps: int | None = None,
               max_seconds: float | None = None, checkpoint_every: int = 20, keep: int = 3,
-              progress: bool = True, model=None, devices=None) -> RunResult:
+              progress: bool = True, model=None, devices=None, finish: bool = False) -> RunResult:
     """Run (or resume) sweep `sw` in directory `out` until every lane stops, or a cap is hit.
 
     chunk_steps: learning steps per jitted chunk (16 ms each). max_steps: stop once the lanes'
@@ -409,7 +412,8 @@ def run_sweep(sw: sweep_mod.Sweep, out, chunk_steps: int = 500, max_steps: int |
     which this wall time is exceeded (resumable later). checkpoint_every: chunks between Orbax
     checkpoints (one is always written when the loop ends). keep: checkpoints kept. model: an
     mjx.Model (default: robot.load_model()'s). devices: the devices the lanes are split over
-    (default: every visible one; see "Several devices" in the module docstring). Raises
+    (default: every visible one; see "Several devices" in the module docstring). finish: run the
+    evaluation phases at the cap even if some lanes are still running (module docstring). Raises
     ValueError if `out` holds another sweep.
     """
     from cpgjax import robot
@@ -493,6 +497,8 @@ def run_sweep(sw: sweep_mod.Sweep, out, chunk_steps: int = 500, max_steps: int |
             break
         if max_seconds is not None and time.time() - t_start > max_seconds:
             break
+        if ran == 0 and (out / "eval.csv").exists():
+            (out / "eval.csv").unlink()  # an earlier --finish evaluation: learning moves on now
         S, rec = call(model_d, P_d, S)
         H = _counters(lay, S)
         rows = record_rows(rec)  # phantom lanes are stopped: they report no trial ends
@@ -516,7 +522,7 @@ def run_sweep(sw: sweep_mod.Sweep, out, chunk_steps: int = 500, max_steps: int |
     _write_policies(out, pol, S, range(L), "last")
     _write_json(out / "lanes.json", lane_summary(H))
     complete = bool(np.all(H.stopped))
-    if complete and not (out / "eval.csv").exists() and sw.eval_trials > 0:
+    if (complete or finish) and not (out / "eval.csv").exists() and sw.eval_trials > 0:
         rows = _evaluate(lay, model, model_d, call, P, keys, real_lanes(lay, S.learner),
                          sw.eval_trials)
         _atomic_write(out / "eval.csv", (",".join(("phase",) + TRIAL_COLUMNS) + "\n"
@@ -528,6 +534,7 @@ def run_sweep(sw: sweep_mod.Sweep, out, chunk_steps: int = 500, max_steps: int |
             "wall_s": round(wall, 3), "compile_s": round(compile_s, 3), "chunk_steps": chunk_steps,
             "steps_from": step0, "steps_to": steps, "chunks_run": ran, "lanes": L,
             "trials": int(H.trial.sum()), "complete": complete,
+            "evaluated_at_cap": bool(finish and not complete and (out / "eval.csv").exists()),
             "resumed_from": resumed_from, "argv": sys.argv, "model_sha256": model_sha256,
             **_device_info(lay)}
     runs = json.loads((out / "run.json").read_text()) if (out / "run.json").exists() else []

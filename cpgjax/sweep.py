@@ -435,6 +435,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--checkpoint-every", type=int, default=20,
                         help="chunks between Orbax checkpoints (default 20)")
     parser.add_argument("--keep", type=int, default=3, help="checkpoints kept (default 3)")
+    parser.add_argument("--finish", action="store_true",
+                        help="at the cap, evaluate every lane's current policy (eval.csv) even if "
+                        "some lanes are still running; a later resume discards that evaluation")
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="override a parameter for every lane (e.g. trial.trials_after_success=100)"
@@ -446,7 +449,7 @@ def run(args) -> int:
     from cpgjax import batch
     r = batch.run_sweep(sw, args.out, chunk_steps=args.chunk_steps, max_steps=args.max_steps,
                         max_seconds=args.max_seconds, checkpoint_every=args.checkpoint_every,
-                        keep=args.keep, progress=not args.quiet)
+                        keep=args.keep, progress=not args.quiet, finish=args.finish)
     state = "complete" if r.complete else "stopped early (rerun the same command to resume)"
     print(f"{sw.name}: {r.trials} trials, {r.steps} steps, {r.wall_s:.1f} s wall "
           f"(compile {r.compile_s:.1f} s): {state}; results in {r.out}")

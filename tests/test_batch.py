@@ -110,8 +110,14 @@ def test_kill_and_resume_equals_uninterrupted(sw, model, full, tmp_path):
     out_full, _ = full
     out = tmp_path / "resumed"
     r1 = batch.run_sweep(sw, out, chunk_steps=CHUNK, max_steps=5 * CHUNK, checkpoint_every=2,
-                         progress=False, model=model)
+                         progress=False, model=model, finish=True)
     assert not r1.complete and r1.steps == 5 * CHUNK
+    # finish: the evaluation ran at the cap, on every lane's current policy, though lanes run on
+    ev = table1._read_csv(out / "eval.csv")
+    assert {(r["phase"], r["lane"]) for r in ev} == {(ph, n) for ph in ("reference", "final")
+                                                     for n in range(3)}
+    assert not all(ln["stopped"] for ln in json.loads((out / "lanes.json").read_text()))
+    assert json.loads((out / "run.json").read_text())[-1]["evaluated_at_cap"] is True
     # "kill" after chunk 5 was logged but before its checkpoint: drop the newest checkpoint (step
     # 200) so the latest is step 160, and leave a half-written row as a crash mid-append would
     ck = out / "checkpoints"
@@ -123,7 +129,7 @@ def test_kill_and_resume_equals_uninterrupted(sw, model, full, tmp_path):
         f.write("2,99,12")
     r2 = batch.run_sweep(sw, out, chunk_steps=CHUNK, checkpoint_every=2, progress=False, model=model)
     assert r2.complete and r2.resumed_from == 4 * CHUNK
-    assert _rows(out) == _rows(out_full)
+    assert _rows(out) == _rows(out_full)  # and the evaluation at the cap was replaced:
     assert (out / "eval.csv").read_text() == (out_full / "eval.csv").read_text()
     for f in sorted((out_full / "snapshots").rglob("*.npz")):
         with np.load(f) as a, np.load(out / f.relative_to(out_full)) as b:
