@@ -190,6 +190,17 @@ def _ci(m, lo, hi, fmt="{:.0f}") -> str:
     return _f(m, fmt) + ("" if math.isnan(lo) else f" [{_f(lo, fmt)}, {_f(hi, fmt)}]")
 
 
+def _final_cells(g: list[dict]) -> str:
+    """'walks k/n | mean final speed | milestone n (median)' over lanes g (— without an evaluation)."""
+    ev = [r for r in g if r["final_walks"] is not None]
+    if not ev:
+        return "— | — | —"
+    ms = [r["milestone"] for r in g if r["milestone"] is not None]
+    med = f" ({np.median(ms):.0f})" if ms else ""
+    return (f"{sum(r['final_walks'] for r in ev)}/{len(ev)} | "
+            f"{np.mean([r['final_speed'] for r in ev]):.3f} | {len(ms)}/{len(g)}{med}")
+
+
 def table1_markdown(res: list[dict]) -> str:
     """Table 1 (one table per variant: lanes that differ in more than k_S), ours beside the paper's."""
     parts = []
@@ -199,8 +210,9 @@ def table1_markdown(res: list[dict]) -> str:
             parts.append(f"Variant `{variant}`\n")
         parts.append("| k_S | experiments (paper) | experiments (ours) | successes (paper, sim.) | "
                      "successes (ours) [95% CI of rate] | mean trials to success (paper) | "
-                     "mean trials to success (ours) [95% CI] |")
-        parts.append("|---|---|---|---|---|---|---|")
+                     "mean trials to success (ours) [95% CI] | final policy walks, no noise | "
+                     "final speed, m/s (mean) | speed milestone reached (median trial) |")
+        parts.append("|---|---|---|---|---|---|---|---|---|---|")
         tot_n, tot_k, tot_t = 0, 0, []
         for ks in sorted({r["k_S"] for r in rs}):
             g = [r for r in rs if r["k_S"] == ks]
@@ -209,11 +221,12 @@ def table1_markdown(res: list[dict]) -> str:
             pe = PAPER_TABLE1.get(ks)
             parts.append(f"| {ks:g} | {pe[0] if pe else '—'} | {len(g)} | {pe[1] if pe else '—'} | "
                          f"{len(t)} [{lo:.2f}, {hi:.2f}] | {_f(pe[2]) if pe else '—'} | "
-                         f"{_ci(*mean_ci(t))} |")
+                         f"{_ci(*mean_ci(t))} | {_final_cells(g)} |")
             tot_n, tot_k, tot_t = tot_n + len(g), tot_k + len(t), tot_t + t
         lo, hi = wilson(tot_k, tot_n)
         parts.append(f"| **Sum (average)** | {PAPER_TOTAL[0]} | {tot_n} | {PAPER_TOTAL[1]} | "
-                     f"{tot_k} [{lo:.2f}, {hi:.2f}] | {PAPER_TOTAL[2]} | {_ci(*mean_ci(tot_t))} |")
+                     f"{tot_k} [{lo:.2f}, {hi:.2f}] | {PAPER_TOTAL[2]} | {_ci(*mean_ci(tot_t))} | "
+                     f"{_final_cells(rs)} |")
         parts.append("")
     return "\n".join(parts)
 
@@ -267,6 +280,9 @@ def write_report(run_dir) -> Path:
     if n_stopped < len(res):
         lines += ["**The run is not complete**: lanes still running are counted with the trials "
                   "they have so far (their success may still come).", ""]
+        if run["eval"]:
+            lines += ["The final-policy evaluation was taken at the run's cap (`cpgjax sweep --finish`): "
+                      "for lanes still running it is their policy at the cut.", ""]
     need = "/".join(f"{x:g}" for x in sorted({r["success_trials"] for r in res}))
     walk = "/".join(f"{x:g}" for x in sorted({r["walk_time"] for r in res}))
     lines += ["## Table 1, ours beside the paper's", "", table1_markdown(res), "",

@@ -2,6 +2,7 @@
 uninterrupted run bit for bit, a NaN lane leaves the others untouched, run-directory guards,
 checkpoint errors. 3 lanes, ~2 s trials, one compiled chunk program (40 steps) for the module."""
 import json
+import re
 from pathlib import Path
 
 import jax
@@ -102,6 +103,8 @@ def test_short_sweep_end_to_end(sw, full):
     assert cli.main(["report", str(out)]) == 0
     text = (out / "report.md").read_text()
     assert "| 1 | 3 | 2 |" in text and "| **Sum (average)** | 27 | 3 |" in text
+    # beside the table: final policy walks k/3 lanes, their mean speed, milestones reached
+    assert re.search(r"\| \*\*Sum \(average\)\*\* \| 27 \| 3 \|.* \| [0-3]/3 \| -?\d\.\d{3} \| [0-3]/3", text)
     for f in ("fig9.png", "fig9_lanes.png", "fig10.png"):
         assert (out / f).stat().st_size > 1000
 

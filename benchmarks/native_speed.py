@@ -1,0 +1,687 @@
+"""The native alternative of issue 6: the controller and the Kimura learner in NumPy, driving native
+MuJoCo (not MJX) over many lanes on all host CPU cores, timed in lane-learning-steps per second.
+
+    python benchmarks/native_speed.py --lanes-per-worker 1,8,64 --workers 1,2,16 --steps 200 --json out.json
+    python benchmarks/native_speed.py --check        # fidelity checks only (NumPy vs JAX learner, vs NativeEnv)
+
+Layout. W worker processes (`multiprocessing`, spawn) each hold B lanes (`LaneBatch`): one
+`mujoco.MjModel` and B `mujoco.MjData`, and NumPy arrays with a lane axis for everything else --
+CPG state z, z' (6, B) (lane axis last so `numpy_controller.cpg_step` runs on all lanes as it is),
+gyro filter (B, 3), foot forces (B, 2), learner weights and traces (B, K) with K = 225 (the 15 x 15
+NGnet of `ngnet.ngnet_grid()`), and the trial counters (B,). One learning step of a worker:
+
+1. NGnet basis of all lanes' observations (`numpy_controller.basis`, (B, K)); the Kimura act
+   (`act`: v = mu + sigma n, eq 17; traces, eqs 23, 27) and saturation (eq 15) for all lanes; the
+   start-up controller's a5 for lanes before their switch;
+2. 4 physics steps of 4 ms, each: eq 14 reflex, eq 13 feedback vector, 4 CPG Euler steps of 1 ms
+   (eqs 1-3), ramp, mapper (eqs 4-12) and IK (`ik_lanes`) for all lanes at once, then a Python loop
+   over lanes: servo targets -> `mujoco.mj_step` -> read qpos, qvel, pelvis xmat, sole normal
+   forces; the gyro low-pass vectorised;
+3. roll/pitch, v_x, h1, the fall and non-finite tests, reward (eq 29), the Kimura update (`update`:
+   TD error eq 22, weights eqs 24, 28) for all lanes, committed where the lane is past its switch;
+4. trial bookkeeping, and in-place reset (`mj_resetData` + stance + `mj_forward`) of the lanes
+   whose trial ended (fall or 20 s after the switch), with fresh traces and a new switch time.
+
+The timed part is N such steps after `--warmup` untimed ones, from a barrier that all workers
+pass after loading the model and warming up to the last worker's result; the model load, process
+start and warm-up are excluded. lane_steps_per_s = W * B * N / wall; realtime_x_per_lane =
+(lane_steps_per_s / (W * B)) * 0.016 s. Each worker is single-threaded (BLAS thread counts set to
+1 in the workers' environment unless already set), so W workers use W cores.
+
+What is the same as the JAX pipeline (cpgjax/trial.py `advance` + cpgjax/robot.py `step`, vmapped
+in cpgjax/batch.py):
+
+- the controller: `numpy_controller`'s CPG, reflex, feedback vector, saturation, mapper, basis and
+  model set-up (`NativeEnv`'s MjModel with the lane's slope, kp, kv, torque limit; its mg, gyro
+  filter gain and CPG weights), all validated against MJX in tests/test_export.py; `ik_lanes` is
+  `numpy_controller.ik` with a lane axis (`--check` and the tests compare them);
+- the physics: the same MJCF (the policy file embeds mjcf/qrio_like.xml), timestep 4 ms, Newton,
+  2 iterations -- native MuJoCo in float64 where MJX is float32, listing only active contacts;
+- the learner: eqs 16-28 with cpgjax/learner.py's discretisation and order (act on x_k, physics,
+  update with x_{k+1}; the fall step terminal with V = terminal_value; traces zeroed at each trial
+  start), `rate_scale` = 0.1 as in sweeps/table1_straight.toml, k_S = 1 (its kS1 experiment);
+  `--check` compares the NumPy learner with cpgjax.learner to float32 tolerance;
+- the protocol: settle + ramp + U(2, 4) s start-up walking, then the learner for 20 s or to a fall
+  (trial.py's defaults); the learner's act and update are computed for every lane every step and
+  committed only after the switch, as under vmap; a non-finite update is discarded and ends the
+  trial as a fall.
+
+What differs (on purpose, all cheap next to the physics):
+
+- randomness from one NumPy generator per worker (normal exploration noise, uniform switch
+  times), not the JAX per-lane fold_in keys: statistically, not sample-for-sample, the same;
+- no success/stop rule, no policy snapshot ring, no per-step trial records or host-side logging,
+  no freezing of stopped lanes (nothing stops in a benchmark of hundreds of steps); the counters
+  kept are trial, step, ret, speed, streak and falls;
+- no v_x_stance (the turning walk's reward input of sec. 4.5): a policy with v_x_source = 1 is
+  refused; no pushes (xfrc_applied);
+- a lane whose physics went non-finite is simply reset with the others that ended (MJX substitutes
+  placeholder data first); native MuJoCo may itself reset such a lane with a warning;
+- the NumPy code runs in float64.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+import os
+import platform
+import queue as queue_mod
+import sys
+import tempfile
+import time
+import traceback
+from pathlib import Path
+from typing import NamedTuple
+
+import mujoco
+import numpy as np
+
+from cpgjax import numpy_controller as nc
+
+LEARN_DT = 0.016  # s, one learning step (cpgjax.robot.LEARN_DT); checked against the policy file
+BLAS_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+_PYRAMIDAL = int(mujoco.mjtConstraint.mjCNSTR_CONTACT_PYRAMIDAL)
+
+
+# ----------------------------------------------------------------------------------------------
+# Kimura actor-critic in NumPy, lane axis first (cpgjax/learner.py, eqs 16-28)
+# ----------------------------------------------------------------------------------------------
+
+class LearnerArrays(NamedTuple):
+    """cpgjax.learner.LearnerState with a leading lane axis (float64; B lanes, K basis functions).
+
+    w_c, w_mu (B, K): critic and policy-mean weights (eqs 30, 32). w_sigma (B,): spread weight
+    (eq 33). e_c, e_mu (B, K), e_sigma (B,): eligibility traces (eqs 23, 27). b_prev (B, K): basis
+    of the previous step. has_prev (B,) bool. delta (B,): last TD error (0 where none).
+    """
+
+    w_c: np.ndarray
+    w_mu: np.ndarray
+    w_sigma: np.ndarray
+    e_c: np.ndarray
+    e_mu: np.ndarray
+    e_sigma: np.ndarray
+    b_prev: np.ndarray
+    has_prev: np.ndarray
+    delta: np.ndarray
+
+
+def learner_init(n_lanes: int, K: int, w_sigma0: float = 0.0) -> LearnerArrays:
+    """learner.init for B lanes: zero weights and traces, w_sigma = w_sigma0, no previous step."""
+    zK, z = np.zeros((n_lanes, K)), np.zeros(n_lanes)
+    return LearnerArrays(w_c=zK, w_mu=zK.copy(), w_sigma=np.full(n_lanes, float(w_sigma0)), e_c=zK.copy(),
+                         e_mu=zK.copy(), e_sigma=z, b_prev=zK.copy(), has_prev=np.zeros(n_lanes, bool),
+                         delta=z.copy())
+
+
+def begin_trial_where(done: np.ndarray, s: LearnerArrays) -> LearnerArrays:
+    """learner.begin_trial on the lanes where `done` (B,) is true: zero traces, b_prev, has_prev, delta."""
+    keep = ~np.asarray(done, bool)
+    k1 = keep[:, None]
+    return s._replace(e_c=s.e_c * k1, e_mu=s.e_mu * k1, e_sigma=s.e_sigma * keep, b_prev=s.b_prev * k1,
+                      has_prev=s.has_prev & keep, delta=s.delta * keep)
+
+
+def where_lanes(cond: np.ndarray, a: LearnerArrays, b: LearnerArrays) -> LearnerArrays:
+    """Per lane: `a` where cond (B,) else `b` (jnp.where over the tree)."""
+    cond = np.asarray(cond, bool)
+    return LearnerArrays(*(np.where(cond.reshape(cond.shape + (1,) * (x.ndim - 1)), x, y) for x, y in zip(a, b)))
+
+
+def policy_sigma(w_sigma):
+    """sigma = 1 / (1 + exp(-w_sigma)) (eq 33)."""
+    return 1.0 / (1.0 + np.exp(-w_sigma))
+
+
+def act(lp, s: LearnerArrays, b: np.ndarray, noise: np.ndarray) -> tuple[LearnerArrays, np.ndarray]:
+    """learner.act for all lanes: v = mu(x) + sigma n (eq 17), then this step's gradients into the
+    traces (eqs 23, 27), b stored as b_prev, has_prev set.
+
+    lp: KimuraParams-like (attributes dt, kappa_c, kappa_mu, kappa_sigma). b (B, K) basis b(x_k).
+    noise (B,) n_k ~ N(0, 1). Returns (state, v (B,)), v before the saturation of eq 15.
+    """
+    mu = np.sum(s.w_mu * b, axis=-1)  # eq 32
+    sigma = policy_sigma(s.w_sigma)
+    v = mu + sigma * noise  # eq 17
+    g_mu = ((v - mu) / sigma**2)[..., None] * b
+    g_sigma = ((v - mu) ** 2 - sigma**2) / sigma**2 * (1.0 - sigma)
+    dt = lp.dt
+    return s._replace(
+        e_c=(1.0 - dt / lp.kappa_c) * s.e_c + dt * b,                       # eq 23
+        e_mu=(1.0 - dt / lp.kappa_mu) * s.e_mu + dt * g_mu,                 # eq 27 (mu)
+        e_sigma=(1.0 - dt / lp.kappa_sigma) * s.e_sigma + dt * g_sigma,     # eq 27 (sigma)
+        b_prev=b, has_prev=np.ones_like(s.has_prev)), v
+
+
+def update(lp, s: LearnerArrays, b: np.ndarray, r: np.ndarray, terminal: np.ndarray) -> LearnerArrays:
+    """learner.update for all lanes: the TD error of the move k-1 -> k (eq 22, backward Euler;
+    V(x_k) = terminal_value where terminal) applied with the traces of step k-1 (eqs 24, 28).
+
+    lp: KimuraParams-like (tau, alpha, beta_mu, beta_sigma, dt, rate_scale, terminal_value).
+    b (B, K) basis b(x_k); r (B,) reward r_k; terminal (B,) bool. No change but delta = 0 where
+    has_prev is false.
+    """
+    v_now = np.where(terminal, lp.terminal_value, np.sum(s.w_c * b, axis=-1))
+    v_prev = np.sum(s.w_c * s.b_prev, axis=-1)
+    delta = np.where(s.has_prev, r + ((1.0 - lp.dt / lp.tau) * v_now - v_prev) / lp.dt, 0.0)  # eq 22
+    step = lp.dt * lp.rate_scale * delta
+    return s._replace(
+        w_c=s.w_c + (step * lp.alpha)[..., None] * s.e_c,                   # eq 24
+        w_mu=s.w_mu + (step * lp.beta_mu)[..., None] * s.e_mu,              # eq 28 (mu)
+        w_sigma=s.w_sigma + step * lp.beta_sigma * s.e_sigma,               # eq 28 (sigma)
+        delta=delta)
+
+
+# ----------------------------------------------------------------------------------------------
+# lane-batched pieces that numpy_controller has only per lane
+# ----------------------------------------------------------------------------------------------
+
+def ik_lanes(kin: nc.Kinematics, foot_pose: np.ndarray) -> np.ndarray:
+    """numpy_controller.ik with leading lane axes: foot poses (..., 2, 4) -> joint angles (..., 12)."""
+    d_min, d_max = kin.reach()
+    foot_pose = np.asarray(foot_pose, np.float64)
+    lead = foot_pose.shape[:-2]
+    p_yaw = foot_pose[..., 3]
+    sole = np.stack([foot_pose[..., 0], foot_pose[..., 1], -foot_pose[..., 2]], -1)
+    ankle = sole + np.array([0.0, 0.0, kin.ANKLE_H])
+    hips = np.array([[0.0, kin.HIP_Y, -kin.HIP_DROP], [0.0, -kin.HIP_Y, -kin.HIP_DROP]])
+    r = hips - ankle
+    rz = nc._rz(p_yaw)
+    rf = np.einsum("...ji,...j->...i", rz, r)
+    d = np.linalg.norm(rf, axis=-1)
+    d_c = np.clip(d, d_min, d_max)
+    rf = rf * (d_c / np.maximum(d, 1e-9))[..., None]
+    rf = np.where((d < 1e-9)[..., None], np.array([0.0, 0.0, d_min]), rf)
+    cos_k = (d_c**2 - kin.L_THIGH**2 - kin.L_SHANK**2) / (2 * kin.L_THIGH * kin.L_SHANK)
+    knee = np.arccos(np.clip(cos_k, -1.0, 1.0))
+    ankle_roll = np.arctan2(rf[..., 1], rf[..., 2])
+    w_z = np.sqrt(rf[..., 1] ** 2 + rf[..., 2] ** 2)
+    u_x = -kin.L_THIGH * np.sin(knee)
+    u_z = kin.L_THIGH * np.cos(knee) + kin.L_SHANK
+    ankle_pitch = np.arctan2(u_x, u_z) - np.arctan2(rf[..., 0], w_z)
+    rh = rz @ nc._rx(-ankle_roll) @ nc._ry(-(ankle_pitch + knee))
+    hip_roll = np.arcsin(np.clip(rh[..., 2, 1], -1.0, 1.0))
+    hip_pitch = np.arctan2(-rh[..., 2, 0], rh[..., 2, 2])
+    hip_yaw = np.arctan2(-rh[..., 0, 1], rh[..., 1, 1])
+    return np.stack([hip_yaw, hip_roll, hip_pitch, knee, ankle_pitch, ankle_roll], -1).reshape(lead + (12,))
+
+
+def startup_a5_lanes(sp, fb, obs: np.ndarray) -> np.ndarray:
+    """numpy_controller.startup_a5 for obs (B, 2): a5 = a5_max g(k5 roll_rate / a5_max), (B,)."""
+    return nc.saturate(sp.k5 * obs[:, 0] / fb.a5_max, fb.a5_max)
+
+
+def roll_pitch_lanes(slope: float, xmat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """NativeEnv.roll_pitch for pelvis xmat (B, 9): (roll, pitch) (B,) wrt gravity, rad."""
+    r = nc._ry(-np.float64(slope)) @ xmat.reshape(-1, 3, 3)
+    return np.arctan2(r[:, 2, 1], r[:, 2, 2]), np.arcsin(np.clip(-r[:, 2, 0], -1.0, 1.0))
+
+
+# ----------------------------------------------------------------------------------------------
+# B lanes: environment, learner, protocol
+# ----------------------------------------------------------------------------------------------
+
+class LaneBatch:
+    """B lanes of one policy file's parameters in one process (see the module docstring).
+
+    policy: numpy_controller.Policy (parameters, NGnet layout, model XML). rng: NumPy Generator
+    for the exploration noise, switch times and CPG reset noise. walk_steps: learning steps after
+    the switch that end a fall-free trial (default round(trial.walk_time / dt), 1250 = 20 s).
+
+    Environment arrays after `reset_lanes` / `env_step` (meaning as numpy_controller.EnvState):
+    z, z_prime (6, B); filt (B, 3) filtered gyro; f_z (B, 2) [left, right] N; qpos (B, nq),
+    qvel (B, nv), xmat (B, 9) pelvis; roll, v_x, t (B,); fell, nan (B,) bool. Learner: `learner`
+    (LearnerArrays). Protocol (B,): step, trial, trial_step, switch_step, ret, speed_sum, streak,
+    n_falls; `last_a5` (B,) the a5 applied at the last step.
+    """
+
+    def __init__(self, policy: nc.Policy, n_lanes: int, rng: np.random.Generator, walk_steps: int | None = None):
+        if n_lanes < 1:
+            raise ValueError(f"n_lanes must be >= 1, got {n_lanes}")
+        P = policy.params
+        if float(P.reward.v_x_source) != 0.0:
+            raise ValueError("v_x_source = 1 (the turning walk's stance-leg velocity) is not implemented here")
+        ref = nc.NativeEnv(policy)  # builds and checks the lane's MjModel exactly as the NumPy controller does
+        if abs(ref.learn_dt - LEARN_DT) > 1e-12 or abs(P.learner.dt - ref.learn_dt) > 1e-9:
+            raise ValueError(f"learn_dt {ref.learn_dt} and learner.dt {P.learner.dt} must both be {LEARN_DT}")
+        m = ref.model
+        if m.opt.cone != mujoco.mjtCone.mjCONE_PYRAMIDAL:
+            raise ValueError("the sole normal forces are decoded for pyramidal friction cones only")
+        self.policy, self.P, self.rng, self.B = policy, P, rng, int(n_lanes)
+        self.model, self.kin, self.W, self.mg, self.alpha = m, ref.kin, ref.W, ref.mg, ref.alpha
+        self.n_substeps, self.cpg_substeps = ref.n_substeps, ref.cpg_substeps
+        self.physics_dt, self.cpg_dt, self.learn_dt = ref.physics_dt, ref.cpg_dt, ref.learn_dt
+        self.pelvis = ref.pelvis
+        self.foot_of_geom = np.array([ref.feet.index(b) if b in ref.feet else -1 for b in m.geom_bodyid])
+        self.datas = [mujoco.MjData(m) for _ in range(self.B)]
+        self.q_stand = nc.ik(self.kin, nc.foot_targets(P.env.mapper, 0.0, 0.0))  # robot.reset's stance
+        self.walk_steps = int(round(P.trial.walk_time / P.learner.dt)) if walk_steps is None else int(walk_steps)
+        B = self.B
+        self.z, self.z_prime = np.zeros((6, B)), np.zeros((6, B))
+        self.filt, self.f_z = np.zeros((B, 3)), np.zeros((B, 2))
+        self.qpos, self.qvel, self.xmat = np.zeros((B, m.nq)), np.zeros((B, m.nv)), np.zeros((B, 9))
+        self.roll, self.v_x, self.t = np.zeros(B), np.zeros(B), np.zeros(B)
+        self.fell, self.nan = np.zeros(B, bool), np.zeros(B, bool)
+        K = policy.centres.shape[0]
+        self.learner = learner_init(B, K, float(P.trial.w_sigma0))
+        i0 = lambda: np.zeros(B, np.int64)  # noqa: E731
+        self.step, self.trial, self.trial_step, self.streak, self.n_falls = i0(), i0(), i0(), i0(), i0()
+        self.ret, self.speed_sum, self.last_a5 = np.zeros(B), np.zeros(B), np.zeros(B)
+        self.switch_step = self.draw_switch_steps(B)
+        self.reset_lanes(np.arange(B))
+
+    # sensors ----------------------------------------------------------------------------------
+    def sole_forces(self, d: mujoco.MjData) -> np.ndarray:
+        """(2,) [left, right] normal contact forces of one lane, N: each pyramidal contact's normal
+        force is the sum of its pyramid rows' forces (what mj_contactForce decodes), summed per sole."""
+        rows = d.efc_type == _PYRAMIDAL
+        normal = np.bincount(d.efc_id[rows], d.efc_force[rows], minlength=d.ncon)
+        foot = self.foot_of_geom[d.contact.geom].max(axis=1)
+        feet = foot >= 0
+        return np.bincount(foot[feet], normal[feet], minlength=2)
+
+    def _read(self, i: int, d: mujoco.MjData) -> None:
+        self.qpos[i] = d.qpos
+        self.qvel[i] = d.qvel
+        self.xmat[i] = d.xmat[self.pelvis]
+        self.f_z[i] = self.sole_forces(d)
+
+    @property
+    def obs(self) -> np.ndarray:
+        """(B, 2) filtered (roll rate, pitch rate), rad/s: the learner's x."""
+        return self.filt[:, :2]
+
+    # reset / step -----------------------------------------------------------------------------
+    def draw_switch_steps(self, n: int) -> np.ndarray:
+        """(n,) switch times in learning steps: settle + ramp + U(switch_min, switch_max) s (trial.py)."""
+        tp, rp = self.P.trial, self.P.env.robot
+        t = self.rng.uniform(tp.switch_min, tp.switch_max, n) + rp.settle_time + rp.ramp_time
+        return np.round(t / self.P.learner.dt).astype(np.int64)
+
+    def reset_lanes(self, idx: np.ndarray) -> None:
+        """NativeEnv.reset on lanes idx (int array): standing stance, CPG at init (+ reset noise)."""
+        idx = np.asarray(idx, np.int64)
+        if idx.size == 0:
+            return
+        m, Z0 = self.model, self.P.env.mapper.Z0
+        for i in idx:
+            d = self.datas[i]
+            mujoco.mj_resetData(m, d)
+            d.qpos[:3] = (0.0, 0.0, Z0)
+            d.qpos[3:7] = (1.0, 0.0, 0.0, 0.0)
+            d.qpos[7:19] = self.q_stand
+            d.ctrl[:] = self.q_stand
+            mujoco.mj_forward(m, d)
+            self._read(i, d)
+        z0, zp0 = nc.cpg_init()
+        z = np.repeat(z0[:, None], idx.size, axis=1)
+        noise = self.P.env.robot.reset_noise
+        if noise > 0:
+            z = z + noise * self.rng.standard_normal(z.shape)
+        self.z[:, idx], self.z_prime[:, idx] = z, zp0[:, None]
+        self.filt[idx] = 0.0
+        self.roll[idx] = roll_pitch_lanes(self.P.env.robot.slope, self.xmat[idx])[0]
+        self.v_x[idx], self.t[idx] = 0.0, 0.0
+        self.fell[idx], self.nan[idx] = False, False
+
+    def env_step(self, a5: np.ndarray) -> None:
+        """NativeEnv.step for all lanes with feedback a5 (B,) (eq 15 applied): n_substeps physics steps."""
+        p, rp, m = self.P.env, self.P.env.robot, self.model
+        x0 = self.qpos[:, 0].copy()
+        for _ in range(self.n_substeps):
+            roll = roll_pitch_lanes(rp.slope, self.xmat)[0]
+            a = nc.feedback_vector(nc.a1_reflex(p.feedback, self.f_z[:, 1], self.f_z[:, 0], self.mg, roll), a5)
+            for _ in range(self.cpg_substeps):  # eqs 1-3 on (6, B)
+                self.z, self.z_prime = nc.cpg_step(p.cpg, self.W, self.z, self.z_prime, a, self.cpg_dt)
+            ramp = np.clip((self.t + self.physics_dt - rp.settle_time) / max(rp.ramp_time, 1e-6), 0.0, 1.0)
+            q = np.maximum(self.z, 0.0)
+            dq_z, dq_x = ramp * (q[0] - q[1]), ramp * (q[4] - q[5])
+            q_des = ik_lanes(self.kin, nc.foot_targets(p.mapper, dq_z[:, None], dq_x[:, None]))  # (B, 12)
+            for i, d in enumerate(self.datas):
+                d.ctrl[:] = q_des[i]
+                mujoco.mj_step(m, d)
+                self._read(i, d)
+            self.filt += self.alpha * (self.qvel[:, 3:6] - self.filt)
+            self.t += self.physics_dt
+        self.v_x = (self.qpos[:, 0] - x0) / self.learn_dt
+        roll, pitch = roll_pitch_lanes(rp.slope, self.xmat)
+        self.roll = roll
+        finite = (np.isfinite(self.qpos).all(1) & np.isfinite(self.qvel).all(1) & np.isfinite(self.z).all(0))
+        self.nan |= ~finite
+        h1 = self.qpos[:, 2]
+        with np.errstate(invalid="ignore"):
+            self.fell |= (self.nan | (h1 < rp.fall_height) | (np.abs(roll) > rp.fall_tilt)
+                          | (np.abs(pitch) > rp.fall_tilt))
+
+    def learning_step(self) -> np.ndarray:
+        """One 16 ms learning step of every lane (trial.advance + batch reset); returns `ended` (B,)."""
+        P, pol = self.P, self.policy
+        walking = self.trial_step >= self.switch_step
+        learning = walking & (P.trial.use_policy > 0)
+        commit = learning & (P.trial.learn > 0)
+
+        obs = np.where(np.isfinite(self.obs), self.obs, 0.0)
+        b = nc.basis(pol.centres, pol.scales, pol.x_low, pol.x_high, obs)
+        noise = P.trial.noise_scale * self.rng.standard_normal(self.B)
+        acted, v = act(P.learner, self.learner, b, noise)
+        a5 = np.where(learning, nc.saturate(v, pol.a5_max), startup_a5_lanes(P.startup, P.env.feedback, obs))
+        self.last_a5 = a5
+
+        self.env_step(a5)
+        obs2, h1 = self.obs, self.qpos[:, 2]
+        nan = self.nan | ~np.isfinite(obs2).all(1) | ~np.isfinite(h1) | ~np.isfinite(self.v_x)
+        fell = self.fell | nan
+        v_x = np.where(np.isfinite(self.v_x), self.v_x, 0.0)
+        rw = P.reward
+        r = np.where(fell, rw.fall_reward, rw.k_H * (h1 - rw.h_prime) + rw.k_S * v_x)  # eq 29
+
+        b2 = nc.basis(pol.centres, pol.scales, pol.x_low, pol.x_high, np.where(np.isfinite(obs2), obs2, 0.0))
+        upd = update(P.learner, acted, b2, r, fell)
+        finite = (np.isfinite(upd.w_c).all(1) & np.isfinite(upd.w_mu).all(1) & np.isfinite(upd.w_sigma)
+                  & np.isfinite(v))
+        lrn = where_lanes(commit & finite, upd, self.learner)
+        fell = fell | (commit & ~finite)
+
+        self.step += 1
+        trial_step = self.trial_step + 1
+        ended = fell | (trial_step >= self.switch_step + self.walk_steps)
+        self.ret = np.where(ended, 0.0, self.ret + np.where(walking, r, 0.0))
+        self.speed_sum = np.where(ended, 0.0, self.speed_sum + np.where(walking, v_x, 0.0))
+        self.learner = begin_trial_where(ended, lrn)
+        self.trial += ended
+        self.streak = np.where(ended, np.where(fell, 0, self.streak + 1), self.streak)
+        self.n_falls += ended & fell
+        self.trial_step = np.where(ended, 0, trial_step)
+        idx = np.flatnonzero(ended)
+        if idx.size:
+            self.switch_step[idx] = self.draw_switch_steps(idx.size)
+            self.reset_lanes(idx)
+        return ended
+
+
+# ----------------------------------------------------------------------------------------------
+# the policy file the workers read (JAX side, parent process only)
+# ----------------------------------------------------------------------------------------------
+
+def write_benchmark_policy(path) -> Path:
+    """Write the benchmark's lane parameters as a cpgjax-policy file and return its path: the
+    Table 1 sweep's lane (robot.env_params(), rate_scale 0.1, k_S 1, trial.py's protocol, the
+    15 x 15 NGnet) with learner.init's weights. Imports JAX (the workers never do)."""
+    from cpgjax import export, learner, ngnet, reward, robot, startup, trial
+
+    lp = trial.LaneParams(env=robot.env_params(), learner=learner.kimura_params(rate_scale=0.1),
+                          reward=reward.reward_params(k_S=1.0), startup=startup.startup_params(),
+                          trial=trial.trial_params(), net=ngnet.ngnet_grid())
+    return export.export_policy(path, learner.init(lp.net), lp, {"benchmark": "benchmarks/native_speed.py"})
+
+
+# ----------------------------------------------------------------------------------------------
+# workers and timing
+# ----------------------------------------------------------------------------------------------
+
+def _worker(rank: int, policy_path: str, n_lanes: int, steps: int, warmup: int, seed: int, barrier, out) -> None:
+    """One worker: build B lanes, warm up, wait at the barrier, run `steps` learning steps, report."""
+    try:
+        batch = LaneBatch(nc.Policy.from_file(policy_path), n_lanes, np.random.default_rng([seed, rank]))
+        x_start = batch.qpos[:, 0].copy()
+        for _ in range(warmup):
+            batch.learning_step()
+        barrier.wait(timeout=600)
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            batch.learning_step()
+        seconds = time.perf_counter() - t0
+        out.put({"rank": rank, "seconds": seconds, "lane_steps": batch.step.tolist(),
+                 "trials_ended": int(batch.trial.sum()), "falls": int(batch.n_falls.sum()),
+                 "sim_time_s": batch.t.tolist(), "x_moved": (batch.qpos[:, 0] - x_start).tolist(),
+                 "finite": bool(np.isfinite(batch.qpos).all() and np.isfinite(batch.learner.w_mu).all())})
+    except BaseException:  # noqa: BLE001 - report any failure to the parent, never hang it
+        barrier.abort()
+        out.put({"rank": rank, "error": traceback.format_exc()})
+
+
+def _cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def run_config(policy_path, workers: int, lanes_per_worker: int, steps: int, warmup: int = 20,
+               seed: int = 0, timeout_s: float = 1800.0) -> dict:
+    """Time W = `workers` processes of B = `lanes_per_worker` lanes for `steps` learning steps each.
+
+    Returns one result row (see the module docstring and `main`). wall_s runs from the release of
+    the barrier (all workers loaded and warmed up) to the last worker's result.
+    """
+    if workers < 1 or lanes_per_worker < 1 or steps < 1 or warmup < 0:
+        raise ValueError(f"need workers, lanes_per_worker, steps >= 1 and warmup >= 0, got"
+                         f" {workers}, {lanes_per_worker}, {steps}, {warmup}")
+    here = str(Path(__file__).resolve().parent)  # spawned workers import this module by name
+    if here not in sys.path:
+        sys.path.insert(0, here)
+    ctx = mp.get_context("spawn")
+    barrier, out = ctx.Barrier(workers + 1), ctx.Queue()
+    saved = {k: os.environ.get(k) for k in BLAS_THREAD_VARS}
+    for k in BLAS_THREAD_VARS:
+        os.environ.setdefault(k, "1")
+    try:
+        procs = [ctx.Process(target=_worker, args=(r, str(policy_path), lanes_per_worker, steps, warmup, seed,
+                                                   barrier, out), daemon=True) for r in range(workers)]
+        for p in procs:
+            p.start()
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+    results, errors = [], []
+    try:
+        try:
+            barrier.wait(timeout=timeout_s)
+        except Exception:  # noqa: BLE001 - a worker failed before the barrier: collect its error below
+            pass
+        t0 = time.perf_counter()
+        while len(results) + len(errors) < workers:
+            try:
+                res = out.get(timeout=timeout_s)
+            except queue_mod.Empty:
+                errors.append(f"no result within {timeout_s} s")
+                break
+            (errors if "error" in res else results).append(res.get("error", res))
+        wall = time.perf_counter() - t0
+    finally:
+        for p in procs:
+            p.join(timeout=10)
+            if p.is_alive():
+                p.terminate()
+    if errors:
+        raise RuntimeError("native_speed worker failed:\n" + "\n".join(map(str, errors)))
+    lanes = workers * lanes_per_worker
+    rate = lanes * steps / wall
+    return {
+        "workers": workers, "lanes_per_worker": lanes_per_worker, "lanes": lanes, "steps": steps,
+        "warmup": warmup, "wall_s": wall, "worker_seconds_max": max(r["seconds"] for r in results),
+        "lane_steps_per_s": rate, "physics_steps_per_s": rate * 4,
+        "realtime_x_per_lane": rate / lanes * LEARN_DT,
+        "lane_steps": [s for r in sorted(results, key=lambda r: r["rank"]) for s in r["lane_steps"]],
+        "sim_time_s": [s for r in sorted(results, key=lambda r: r["rank"]) for s in r["sim_time_s"]],
+        "x_moved": [s for r in sorted(results, key=lambda r: r["rank"]) for s in r["x_moved"]],
+        "trials_ended": sum(r["trials_ended"] for r in results), "falls": sum(r["falls"] for r in results),
+        "finite": all(r["finite"] for r in results),
+        "host": platform.node(), "cpu_model": _cpu_model(), "cpu_count": os.cpu_count(),
+        "cpus_available": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count(),
+        "mujoco": mujoco.__version__, "numpy": np.__version__, "python": platform.python_version(),
+    }
+
+
+def markdown_table(rows: list[dict]) -> str:
+    """The result rows as a markdown table."""
+    lines = ["| workers | lanes/worker | lanes | steps | wall (s) | lane-steps/s | physics steps/s |"
+             " x real time per lane |", "| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+    for r in rows:
+        lines.append(f"| {r['workers']} | {r['lanes_per_worker']} | {r['lanes']} | {r['steps']} | {r['wall_s']:.2f} |"
+                     f" {r['lane_steps_per_s']:,.0f} | {r['physics_steps_per_s']:,.0f} | {r['realtime_x_per_lane']:.2f} |")
+    return "\n".join(lines)
+
+
+# ----------------------------------------------------------------------------------------------
+# fidelity checks
+# ----------------------------------------------------------------------------------------------
+
+def check_learner(lp, n_lanes: int = 4, K: int = 225, steps: int = 6, seed: int = 0) -> dict:
+    """Max relative error per LearnerState field of the NumPy learner against cpgjax.learner (JAX,
+    float32, vmapped) over `steps` act -> update -> begin_trial-on-terminal cycles from random
+    weights and traces, with random bases, rewards, noise and one terminal per lane.
+
+    lp: a cpgjax.learner.KimuraParams (both sides use it). Returns {field: error, ..., "max": e};
+    error = max |numpy - jax| / max(max |jax|, 1e-6) over all steps.
+    """
+    import jax
+    import jax.numpy as jnp
+
+    from cpgjax import learner as jl
+
+    rng = np.random.default_rng(seed)
+    f32 = lambda a: np.asarray(a, np.float32).astype(np.float64)  # noqa: E731  (equal starting values)
+    s_np = LearnerArrays(w_c=f32(rng.normal(0, 1, (n_lanes, K))), w_mu=f32(rng.normal(0, 1, (n_lanes, K))),
+                         w_sigma=f32(rng.normal(-1, 0.5, n_lanes)), e_c=f32(rng.normal(0, 0.1, (n_lanes, K))),
+                         e_mu=f32(rng.normal(0, 0.1, (n_lanes, K))), e_sigma=f32(rng.normal(0, 0.1, n_lanes)),
+                         b_prev=f32(rng.dirichlet(np.ones(K), n_lanes)), has_prev=rng.random(n_lanes) < 0.75,
+                         delta=np.zeros(n_lanes))
+    s_j = jl.LearnerState(*(jnp.asarray(x, jnp.bool_ if x.dtype == bool else jnp.float32) for x in s_np))
+    v_act = jax.vmap(jl.act, in_axes=(None, 0, 0, 0))
+    v_upd = jax.vmap(jl.update, in_axes=(None, 0, 0, 0, 0))
+    v_begin = jax.vmap(jl.begin_trial_where, in_axes=(0, 0))
+    term_at = rng.integers(1, steps, n_lanes)
+    err = {f: 0.0 for f in LearnerArrays._fields}
+    err["v"] = 0.0
+    for k in range(steps):
+        b = f32(rng.dirichlet(np.ones(K) * 0.3, n_lanes))
+        b2 = f32(rng.dirichlet(np.ones(K) * 0.3, n_lanes))
+        noise, r = f32(rng.normal(0, 1, n_lanes)), f32(rng.normal(0, 1, n_lanes))
+        term = term_at == k
+        s_np, v_n = act(lp, s_np, b, noise)
+        s_np = update(lp, s_np, b2, r, term)
+        s_np = begin_trial_where(term, s_np)
+        s_j, v_j = v_act(lp, s_j, jnp.asarray(b, jnp.float32), jnp.asarray(noise, jnp.float32))
+        s_j = v_upd(lp, s_j, jnp.asarray(b2, jnp.float32), jnp.asarray(r, jnp.float32), jnp.asarray(term))
+        s_j = v_begin(jnp.asarray(term), s_j)
+        for name, a, c in list(zip(LearnerArrays._fields, s_np, s_j)) + [("v", v_n, v_j)]:
+            c = np.asarray(c, np.float64)
+            err[name] = max(err[name], float(np.max(np.abs(a - c)) / max(np.max(np.abs(c)), 1e-6)))
+    err["max"] = max(err.values())
+    return err
+
+
+def check_env(policy: nc.Policy, steps: int = 25, switch_steps=(5, 13, 10**6), seed: int = 0) -> dict:
+    """One LaneBatch of len(switch_steps) lanes (the start-up controller until each lane's switch,
+    then the learner with noise, so the lanes differ) against numpy_controller.NativeEnv replaying
+    each lane's applied a5, for `steps` learning steps (4 physics steps each).
+
+    Returns max abs errors over all lanes and steps: qpos, qvel (vs NativeEnv.data), obs, f_z,
+    theta_roll, v_x (vs its EnvState), a5_startup (the batch's a5 before the switch vs
+    numpy_controller.startup_a5 of NativeEnv's observation), and `fell` mismatches.
+    """
+    batch = LaneBatch(policy, len(switch_steps), np.random.default_rng(seed))
+    batch.switch_step = np.asarray(switch_steps, np.int64)
+    applied, qpos, qvel, obs, f_z, roll, v_x = ([] for _ in range(7))
+    for _ in range(steps):
+        ended = batch.learning_step()
+        if ended.any():
+            raise ValueError("check_env: a lane ended its trial; use fewer steps")
+        applied.append(batch.last_a5.copy())
+        for lst, x in ((qpos, batch.qpos), (qvel, batch.qvel), (obs, batch.obs), (f_z, batch.f_z), (roll, batch.roll),
+                       (v_x, batch.v_x)):
+            lst.append(x.copy())
+    P = policy.params
+    err = {k: 0.0 for k in ("qpos", "qvel", "obs", "f_z", "theta_roll", "v_x", "a5_startup")}
+    err["fell_mismatch"] = 0
+    for i, sw in enumerate(switch_steps):
+        env = nc.NativeEnv(policy)
+        st = env.reset()
+        for k in range(steps):
+            if k < sw:
+                err["a5_startup"] = max(err["a5_startup"], abs(applied[k][i] - nc.startup_a5(P.startup, P.env.feedback, st.obs)))
+            st = env.step(float(applied[k][i]))
+            for name, mine, ref in (("qpos", qpos[k][i], env.data.qpos), ("qvel", qvel[k][i], env.data.qvel),
+                                    ("obs", obs[k][i], st.obs), ("f_z", f_z[k][i], st.f_z),
+                                    ("theta_roll", roll[k][i], st.theta_roll), ("v_x", v_x[k][i], st.v_x)):
+                err[name] = max(err[name], float(np.max(np.abs(np.asarray(mine) - np.asarray(ref)))))
+            err["fell_mismatch"] += int(st.fell)
+    return err
+
+
+LEARNER_TOL = 1e-4  # relative, float32 JAX vs float64 NumPy (measured about 1e-6)
+ENV_TOL = 1e-9  # absolute, same float64 operations on both sides (measured at rounding level)
+
+
+def check(policy_path, env_steps: int = 25) -> dict:
+    """Both fidelity checks on the benchmark's parameters; {"learner": ..., "env": ..., "ok": bool}."""
+    from cpgjax import learner as jl
+
+    policy = nc.Policy.from_file(policy_path)
+    lp = jl.KimuraParams(**policy.params.learner.fields)
+    res_l = check_learner(lp)
+    res_e = check_env(policy, env_steps)
+    ok = (res_l["max"] < LEARNER_TOL and res_e["fell_mismatch"] == 0
+          and all(v < ENV_TOL for k, v in res_e.items() if k != "fell_mismatch"))
+    return {"learner": res_l, "env": res_e, "env_steps": env_steps, "ok": ok}
+
+
+# ----------------------------------------------------------------------------------------------
+# command line
+# ----------------------------------------------------------------------------------------------
+
+def _ints(text: str) -> list[int]:
+    try:
+        vals = [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
+    if not vals or min(vals) < 1:
+        raise argparse.ArgumentTypeError(f"expected integers >= 1, got {text!r}")
+    return vals
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--workers", type=_ints, default=[1], help="comma-separated worker-process counts")
+    ap.add_argument("--lanes-per-worker", type=_ints, default=[1, 8], help="comma-separated lanes per worker")
+    ap.add_argument("--steps", type=int, default=200, help="timed learning steps (16 ms each) per worker")
+    ap.add_argument("--warmup", type=int, default=20, help="untimed learning steps before the timed ones")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--json", type=Path, default=None, help="write the result rows here")
+    ap.add_argument("--check", action="store_true", help="run the fidelity checks only")
+    ap.add_argument("--check-steps", type=int, default=25, help="learning steps of the environment check")
+    args = ap.parse_args(argv)
+    os.environ.setdefault("JAX_PLATFORMS", "cpu")  # the parent writes the policy file with JAX; keep it off the GPU
+    with tempfile.TemporaryDirectory(prefix="native_speed_") as tmp:
+        policy_path = write_benchmark_policy(Path(tmp) / "policy.npz")
+        if args.check:
+            res = check(policy_path, args.check_steps)
+            print(json.dumps(res, indent=1))
+            print("fidelity checks", "passed" if res["ok"] else "FAILED")
+            return 0 if res["ok"] else 1
+        rows = []
+        for w in args.workers:
+            for b in args.lanes_per_worker:
+                row = run_config(policy_path, w, b, args.steps, args.warmup, args.seed)
+                rows.append(row)
+                print(f"workers {w} lanes/worker {b}: {row['lane_steps_per_s']:,.0f} lane-steps/s,"
+                      f" {row['realtime_x_per_lane']:.2f} x real time per lane", flush=True)
+    print(f"\nhost {rows[0]['host']} ({rows[0]['cpu_model']}), os.cpu_count() = {rows[0]['cpu_count']},"
+          f" {rows[0]['cpus_available']} available, mujoco {rows[0]['mujoco']}, numpy {rows[0]['numpy']}\n")
+    print(markdown_table(rows))
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(rows, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
