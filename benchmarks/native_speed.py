@@ -22,11 +22,19 @@ NGnet of `ngnet.ngnet_grid()`), and the trial counters (B,). One learning step o
 4. trial bookkeeping, and in-place reset (`mj_resetData` + stance + `mj_forward`) of the lanes
    whose trial ended (fall or 20 s after the switch), with fresh traces and a new switch time.
 
-The timed part is N such steps after `--warmup` untimed ones, from a barrier that all workers
-pass after loading the model and warming up to the last worker's result; the model load, process
-start and warm-up are excluded. lane_steps_per_s = W * B * N / wall; realtime_x_per_lane =
-(lane_steps_per_s / (W * B)) * 0.016 s. Each worker is single-threaded (BLAS thread counts set to
-1 in the workers' environment unless already set), so W workers use W cores.
+The timed part is N = `--steps` learning steps after `--warmup` (default 100) untimed ones, from
+a barrier that all workers pass after loading the model and warming up to the last worker's
+result; process start, model load and warm-up are excluded. lane_steps_per_s = W * B * N / wall;
+realtime_x_per_lane = (lane_steps_per_s / (W * B)) * 0.016 s. Each worker is single-threaded
+(BLAS thread counts set to 1 in the workers' environment unless already set), so W workers use W
+cores. All lanes start together, so after the default warm-up (past the 1.3 s settle and ramp) a
+window of a few hundred steps is start-up walking for most lanes (the switch comes at 3.3-5.3 s):
+the per-step work is the same either side of the switch (the learner's act and update run for every
+lane every step, as under vmap), and trial resets, one per trial, cost about one physics step.
+
+The parent process writes the lane parameters as a cpgjax-policy file with JAX
+(`write_benchmark_policy`, JAX_PLATFORMS=cpu unless set) and runs `--check` with JAX; the workers
+read that file with numpy_controller and never import JAX.
 
 What is the same as the JAX pipeline (cpgjax/trial.py `advance` + cpgjax/robot.py `step`, vmapped
 in cpgjax/batch.py):
@@ -58,6 +66,12 @@ What differs (on purpose, all cheap next to the physics):
 - a lane whose physics went non-finite is simply reset with the others that ended (MJX substitutes
   placeholder data first); native MuJoCo may itself reset such a lane with a warning;
 - the NumPy code runs in float64.
+
+`--check` (and tests/test_native_speed.py): the NumPy learner against cpgjax.learner over act ->
+update -> begin_trial cycles with terminals (measured max relative error 3e-7, float32 rounding),
+and a 3-lane LaneBatch over 150 learning steps (600 physics steps: settle, ramp, start-up walk,
+two lanes under the noisy learner) against NativeEnv replaying each lane's a5 (measured
+bit-identical qpos, qvel, obs, f_z, roll, v_x).
 """
 from __future__ import annotations
 
@@ -81,7 +95,7 @@ from cpgjax import numpy_controller as nc
 
 LEARN_DT = 0.016  # s, one learning step (cpgjax.robot.LEARN_DT); checked against the policy file
 BLAS_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
-_PYRAMIDAL = int(mujoco.mjtConstraint.mjCNSTR_CONTACT_PYRAMIDAL)
+_PYRAMID_ROWS = np.arange(4)  # efc rows of one pyramidal contact of condim 3
 
 
 # ----------------------------------------------------------------------------------------------
@@ -117,10 +131,10 @@ def learner_init(n_lanes: int, K: int, w_sigma0: float = 0.0) -> LearnerArrays:
 
 def begin_trial_where(done: np.ndarray, s: LearnerArrays) -> LearnerArrays:
     """learner.begin_trial on the lanes where `done` (B,) is true: zero traces, b_prev, has_prev, delta."""
-    keep = ~np.asarray(done, bool)
-    k1 = keep[:, None]
-    return s._replace(e_c=s.e_c * k1, e_mu=s.e_mu * k1, e_sigma=s.e_sigma * keep, b_prev=s.b_prev * k1,
-                      has_prev=s.has_prev & keep, delta=s.delta * keep)
+    fresh = s._replace(e_c=np.zeros_like(s.e_c), e_mu=np.zeros_like(s.e_mu), e_sigma=np.zeros_like(s.e_sigma),
+                       b_prev=np.zeros_like(s.b_prev), has_prev=np.zeros_like(s.has_prev),
+                       delta=np.zeros_like(s.delta))
+    return where_lanes(done, fresh, s)
 
 
 def where_lanes(cond: np.ndarray, a: LearnerArrays, b: LearnerArrays) -> LearnerArrays:
@@ -246,15 +260,20 @@ class LaneBatch:
         if abs(ref.learn_dt - LEARN_DT) > 1e-12 or abs(P.learner.dt - ref.learn_dt) > 1e-9:
             raise ValueError(f"learn_dt {ref.learn_dt} and learner.dt {P.learner.dt} must both be {LEARN_DT}")
         m = ref.model
-        if m.opt.cone != mujoco.mjtCone.mjCONE_PYRAMIDAL:
-            raise ValueError("the sole normal forces are decoded for pyramidal friction cones only")
+        if m.opt.cone != mujoco.mjtCone.mjCONE_PYRAMIDAL or set(m.geom_condim.tolist()) != {3} or m.npair:
+            raise ValueError("the sole normal forces are decoded for pyramidal cones with condim 3 only (4 rows"
+                             " per contact), and no explicit contact pairs")
         self.policy, self.P, self.rng, self.B = policy, P, rng, int(n_lanes)
         self.model, self.kin, self.W, self.mg, self.alpha = m, ref.kin, ref.W, ref.mg, ref.alpha
         self.n_substeps, self.cpg_substeps = ref.n_substeps, ref.cpg_substeps
         self.physics_dt, self.cpg_dt, self.learn_dt = ref.physics_dt, ref.cpg_dt, ref.learn_dt
         self.pelvis = ref.pelvis
-        self.foot_of_geom = np.array([ref.feet.index(b) if b in ref.feet else -1 for b in m.geom_bodyid])
+        foot_of_geom = np.array([ref.feet.index(b) if b in ref.feet else -1 for b in m.geom_bodyid])
+        self.foot_of_pair = np.maximum(foot_of_geom[:, None], foot_of_geom[None, :])  # (ngeom, ngeom): -1 no sole
         self.datas = [mujoco.MjData(m) for _ in range(self.B)]
+        # per lane: (data, ctrl, qpos, qvel, pelvis xmat), views into the MjData buffers (fixed-size
+        # fields; they never move), so the per-lane loop does no attribute look-ups for them
+        self._lanes = [(d, d.ctrl, d.qpos, d.qvel, d.xmat[self.pelvis]) for d in self.datas]
         self.q_stand = nc.ik(self.kin, nc.foot_targets(P.env.mapper, 0.0, 0.0))  # robot.reset's stance
         self.walk_steps = int(round(P.trial.walk_time / P.learner.dt)) if walk_steps is None else int(walk_steps)
         B = self.B
@@ -273,18 +292,21 @@ class LaneBatch:
 
     # sensors ----------------------------------------------------------------------------------
     def sole_forces(self, d: mujoco.MjData) -> np.ndarray:
-        """(2,) [left, right] normal contact forces of one lane, N: each pyramidal contact's normal
-        force is the sum of its pyramid rows' forces (what mj_contactForce decodes), summed per sole."""
-        rows = d.efc_type == _PYRAMIDAL
-        normal = np.bincount(d.efc_id[rows], d.efc_force[rows], minlength=d.ncon)
-        foot = self.foot_of_geom[d.contact.geom].max(axis=1)
-        feet = foot >= 0
-        return np.bincount(foot[feet], normal[feet], minlength=2)
+        """(2,) [left, right] normal contact forces of one lane, N: a pyramidal contact's normal force
+        is the sum of its 2 (condim - 1) = 4 pyramid rows' forces (what mj_contactForce decodes),
+        summed per sole (a contact's sole: the foot body of either geom)."""
+        c = d.contact
+        g = c.geom
+        normal = np.add.reduce(d.efc_force[c.efc_address[:, None] + _PYRAMID_ROWS], axis=1)
+        foot = self.foot_of_pair[g[:, 0], g[:, 1]]
+        sole = foot >= 0
+        return np.bincount(foot[sole], normal[sole], minlength=2)
 
-    def _read(self, i: int, d: mujoco.MjData) -> None:
-        self.qpos[i] = d.qpos
-        self.qvel[i] = d.qvel
-        self.xmat[i] = d.xmat[self.pelvis]
+    def _read(self, i: int) -> None:
+        d, _, qpos, qvel, xmat = self._lanes[i]
+        self.qpos[i] = qpos
+        self.qvel[i] = qvel
+        self.xmat[i] = xmat
         self.f_z[i] = self.sole_forces(d)
 
     @property
@@ -313,7 +335,7 @@ class LaneBatch:
             d.qpos[7:19] = self.q_stand
             d.ctrl[:] = self.q_stand
             mujoco.mj_forward(m, d)
-            self._read(i, d)
+            self._read(i)
         z0, zp0 = nc.cpg_init()
         z = np.repeat(z0[:, None], idx.size, axis=1)
         noise = self.P.env.robot.reset_noise
@@ -338,10 +360,13 @@ class LaneBatch:
             q = np.maximum(self.z, 0.0)
             dq_z, dq_x = ramp * (q[0] - q[1]), ramp * (q[4] - q[5])
             q_des = ik_lanes(self.kin, nc.foot_targets(p.mapper, dq_z[:, None], dq_x[:, None]))  # (B, 12)
-            for i, d in enumerate(self.datas):
-                d.ctrl[:] = q_des[i]
+            for i, (d, ctrl, qpos, qvel, xmat) in enumerate(self._lanes):
+                ctrl[:] = q_des[i]
                 mujoco.mj_step(m, d)
-                self._read(i, d)
+                self.qpos[i] = qpos
+                self.qvel[i] = qvel
+                self.xmat[i] = xmat
+                self.f_z[i] = self.sole_forces(d)
             self.filt += self.alpha * (self.qvel[:, 3:6] - self.filt)
             self.t += self.physics_dt
         self.v_x = (self.qpos[:, 0] - x0) / self.learn_dt
@@ -424,7 +449,6 @@ def _worker(rank: int, policy_path: str, n_lanes: int, steps: int, warmup: int, 
     """One worker: build B lanes, warm up, wait at the barrier, run `steps` learning steps, report."""
     try:
         batch = LaneBatch(nc.Policy.from_file(policy_path), n_lanes, np.random.default_rng([seed, rank]))
-        x_start = batch.qpos[:, 0].copy()
         for _ in range(warmup):
             batch.learning_step()
         barrier.wait(timeout=600)
@@ -432,9 +456,9 @@ def _worker(rank: int, policy_path: str, n_lanes: int, steps: int, warmup: int, 
         for _ in range(steps):
             batch.learning_step()
         seconds = time.perf_counter() - t0
-        out.put({"rank": rank, "seconds": seconds, "lane_steps": batch.step.tolist(),
+        out.put({"rank": rank, "seconds": seconds, "n_substeps": batch.n_substeps,
+                 "lane_steps": batch.step.tolist(), "t": batch.t.tolist(),
                  "trials_ended": int(batch.trial.sum()), "falls": int(batch.n_falls.sum()),
-                 "sim_time_s": batch.t.tolist(), "x_moved": (batch.qpos[:, 0] - x_start).tolist(),
                  "finite": bool(np.isfinite(batch.qpos).all() and np.isfinite(batch.learner.w_mu).all())})
     except BaseException:  # noqa: BLE001 - report any failure to the parent, never hang it
         barrier.abort()
@@ -507,11 +531,11 @@ def run_config(policy_path, workers: int, lanes_per_worker: int, steps: int, war
     return {
         "workers": workers, "lanes_per_worker": lanes_per_worker, "lanes": lanes, "steps": steps,
         "warmup": warmup, "wall_s": wall, "worker_seconds_max": max(r["seconds"] for r in results),
-        "lane_steps_per_s": rate, "physics_steps_per_s": rate * 4,
+        "lane_steps_per_s": rate, "physics_steps_per_s": rate * results[0]["n_substeps"],
         "realtime_x_per_lane": rate / lanes * LEARN_DT,
-        "lane_steps": [s for r in sorted(results, key=lambda r: r["rank"]) for s in r["lane_steps"]],
-        "sim_time_s": [s for r in sorted(results, key=lambda r: r["rank"]) for s in r["sim_time_s"]],
-        "x_moved": [s for r in sorted(results, key=lambda r: r["rank"]) for s in r["x_moved"]],
+        "lane_steps_min": min(min(r["lane_steps"]) for r in results),
+        "lane_steps_max": max(max(r["lane_steps"]) for r in results),
+        "t_since_reset_mean_s": float(np.mean([t for r in results for t in r["t"]])),
         "trials_ended": sum(r["trials_ended"] for r in results), "falls": sum(r["falls"] for r in results),
         "finite": all(r["finite"] for r in results),
         "host": platform.node(), "cpu_model": _cpu_model(), "cpu_count": os.cpu_count(),
@@ -526,7 +550,8 @@ def markdown_table(rows: list[dict]) -> str:
              " x real time per lane |", "| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
     for r in rows:
         lines.append(f"| {r['workers']} | {r['lanes_per_worker']} | {r['lanes']} | {r['steps']} | {r['wall_s']:.2f} |"
-                     f" {r['lane_steps_per_s']:,.0f} | {r['physics_steps_per_s']:,.0f} | {r['realtime_x_per_lane']:.2f} |")
+                     f" {r['lane_steps_per_s']:,.0f} | {r['physics_steps_per_s']:,.0f} |"
+                     f" {r['realtime_x_per_lane']:.2f} |")
     return "\n".join(lines)
 
 
@@ -584,9 +609,11 @@ def check_env(policy: nc.Policy, steps: int = 25, switch_steps=(5, 13, 10**6), s
     then the learner with noise, so the lanes differ) against numpy_controller.NativeEnv replaying
     each lane's applied a5, for `steps` learning steps (4 physics steps each).
 
-    Returns max abs errors over all lanes and steps: qpos, qvel (vs NativeEnv.data), obs, f_z,
-    theta_roll, v_x (vs its EnvState), a5_startup (the batch's a5 before the switch vs
-    numpy_controller.startup_a5 of NativeEnv's observation), and `fell` mismatches.
+    Returns {"errors": max abs errors over all lanes and steps of qpos, qvel (vs NativeEnv.data),
+    obs, f_z, theta_roll, v_x (vs its EnvState) and a5_startup (the batch's a5 before the switch vs
+    numpy_controller.startup_a5 of NativeEnv's observation); "fell_mismatch": steps at which
+    NativeEnv fell (the batch did not: it raises ValueError if a lane ends); "lane_spread": max
+    |qpos| difference between the lanes at the end (> 0: the lanes really differ)}.
     """
     batch = LaneBatch(policy, len(switch_steps), np.random.default_rng(seed))
     batch.switch_step = np.asarray(switch_steps, np.int64)
@@ -601,20 +628,22 @@ def check_env(policy: nc.Policy, steps: int = 25, switch_steps=(5, 13, 10**6), s
             lst.append(x.copy())
     P = policy.params
     err = {k: 0.0 for k in ("qpos", "qvel", "obs", "f_z", "theta_roll", "v_x", "a5_startup")}
-    err["fell_mismatch"] = 0
+    fell = 0
     for i, sw in enumerate(switch_steps):
         env = nc.NativeEnv(policy)
         st = env.reset()
         for k in range(steps):
             if k < sw:
-                err["a5_startup"] = max(err["a5_startup"], abs(applied[k][i] - nc.startup_a5(P.startup, P.env.feedback, st.obs)))
+                err["a5_startup"] = max(err["a5_startup"],
+                                        abs(applied[k][i] - nc.startup_a5(P.startup, P.env.feedback, st.obs)))
             st = env.step(float(applied[k][i]))
             for name, mine, ref in (("qpos", qpos[k][i], env.data.qpos), ("qvel", qvel[k][i], env.data.qvel),
                                     ("obs", obs[k][i], st.obs), ("f_z", f_z[k][i], st.f_z),
                                     ("theta_roll", roll[k][i], st.theta_roll), ("v_x", v_x[k][i], st.v_x)):
                 err[name] = max(err[name], float(np.max(np.abs(np.asarray(mine) - np.asarray(ref)))))
-            err["fell_mismatch"] += int(st.fell)
-    return err
+            fell += int(st.fell)
+    spread = float(np.max(np.abs(qpos[-1][:, None, :] - qpos[-1][None, :, :])))
+    return {"errors": err, "fell_mismatch": fell, "lane_spread": spread}
 
 
 LEARNER_TOL = 1e-4  # relative, float32 JAX vs float64 NumPy (measured about 1e-6)
@@ -629,8 +658,8 @@ def check(policy_path, env_steps: int = 25) -> dict:
     lp = jl.KimuraParams(**policy.params.learner.fields)
     res_l = check_learner(lp)
     res_e = check_env(policy, env_steps)
-    ok = (res_l["max"] < LEARNER_TOL and res_e["fell_mismatch"] == 0
-          and all(v < ENV_TOL for k, v in res_e.items() if k != "fell_mismatch"))
+    ok = (res_l["max"] < LEARNER_TOL and res_e["fell_mismatch"] == 0 and res_e["lane_spread"] > 0
+          and max(res_e["errors"].values()) < ENV_TOL)
     return {"learner": res_l, "env": res_e, "env_steps": env_steps, "ok": ok}
 
 
@@ -653,11 +682,12 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=_ints, default=[1], help="comma-separated worker-process counts")
     ap.add_argument("--lanes-per-worker", type=_ints, default=[1, 8], help="comma-separated lanes per worker")
     ap.add_argument("--steps", type=int, default=200, help="timed learning steps (16 ms each) per worker")
-    ap.add_argument("--warmup", type=int, default=20, help="untimed learning steps before the timed ones")
+    ap.add_argument("--warmup", type=int, default=100,
+                    help="untimed learning steps before the timed ones (100: past the 1.3 s settle and ramp)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", type=Path, default=None, help="write the result rows here")
     ap.add_argument("--check", action="store_true", help="run the fidelity checks only")
-    ap.add_argument("--check-steps", type=int, default=25, help="learning steps of the environment check")
+    ap.add_argument("--check-steps", type=int, default=150, help="learning steps of the environment check")
     args = ap.parse_args(argv)
     os.environ.setdefault("JAX_PLATFORMS", "cpu")  # the parent writes the policy file with JAX; keep it off the GPU
     with tempfile.TemporaryDirectory(prefix="native_speed_") as tmp:

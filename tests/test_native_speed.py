@@ -1,0 +1,149 @@
+"""benchmarks/native_speed.py: the NumPy learner against cpgjax.learner, the lane-batched controller
+against numpy_controller (per lane and NativeEnv rollouts), in-place resets, and a tiny timed run
+through the real worker processes."""
+import importlib.util
+import math
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from cpgjax import learner
+from cpgjax import numpy_controller as nc
+
+_PATH = Path(__file__).resolve().parent.parent / "benchmarks" / "native_speed.py"
+
+
+def _load():
+    spec = importlib.util.spec_from_file_location("native_speed", _PATH)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules["native_speed"] = mod  # the spawned workers import it by this name
+    spec.loader.exec_module(mod)
+    return mod
+
+
+ns = _load()
+LP = learner.kimura_params(rate_scale=0.1)  # the benchmark's learning parameters (Table 1 sweep)
+
+
+@pytest.fixture(scope="module")
+def policy_path(tmp_path_factory):
+    return ns.write_benchmark_policy(tmp_path_factory.mktemp("native_speed") / "policy.npz")
+
+
+@pytest.fixture(scope="module")
+def policy(policy_path):
+    return nc.Policy.from_file(policy_path)
+
+
+def _random_state(rng, B, K):
+    return ns.LearnerArrays(
+        w_c=rng.normal(0, 1, (B, K)), w_mu=rng.normal(0, 1, (B, K)), w_sigma=rng.normal(-1, 0.5, B),
+        e_c=rng.normal(0, 0.1, (B, K)), e_mu=rng.normal(0, 0.1, (B, K)), e_sigma=rng.normal(0, 0.1, B),
+        b_prev=rng.dirichlet(np.ones(K), B), has_prev=np.array([True, False, True, True]), delta=np.zeros(B))
+
+
+def test_numpy_learner_equals_jax_learner_on_one_step():
+    rng = np.random.default_rng(1)
+    B, K = 4, 225
+    s = ns.LearnerArrays(*(x.astype(np.float32).astype(x.dtype) for x in _random_state(rng, B, K)))
+    b, b2 = (rng.dirichlet(np.ones(K) * 0.3, B).astype(np.float32).astype(np.float64) for _ in range(2))
+    noise, r = (rng.normal(0, 1, B).astype(np.float32).astype(np.float64) for _ in range(2))
+    terminal = np.array([False, False, True, False])
+    acted, v = ns.act(LP, s, b, noise)
+    got = ns.update(LP, acted, b2, r, terminal)
+    got_direct = ns.update(LP, s, b2, r, terminal)  # update without act: lane 1 has no previous step
+
+    sj = learner.LearnerState(*(jnp.asarray(x) if x.dtype == bool else jnp.asarray(x, jnp.float32) for x in s))
+    v_upd = jax.vmap(learner.update, in_axes=(None, 0, 0, 0, 0))
+    b2j, rj, tj = jnp.asarray(b2, jnp.float32), jnp.asarray(r, jnp.float32), jnp.asarray(terminal)
+    aj, vj = jax.vmap(learner.act, in_axes=(None, 0, 0, 0))(LP, sj, jnp.asarray(b, jnp.float32),
+                                                             jnp.asarray(noise, jnp.float32))
+    np.testing.assert_allclose(v, vj, rtol=1e-5, atol=1e-6)
+    for mine, want in ((acted, aj), (got, v_upd(LP, aj, b2j, rj, tj)), (got_direct, v_upd(LP, sj, b2j, rj, tj))):
+        for name, a, c in zip(ns.LearnerArrays._fields, mine, want):
+            c = np.asarray(c, np.float64)
+            np.testing.assert_allclose(a, c, rtol=1e-5, atol=1e-5 * max(np.abs(c).max(), 1e-6), err_msg=name)
+    assert np.all(got.delta != 0) and not np.allclose(got.w_c, s.w_c)  # the update did something
+    assert got_direct.delta[1] == 0.0 and np.array_equal(got_direct.w_mu[1], s.w_mu[1])
+
+
+def test_numpy_learner_equals_jax_over_steps_with_terminals():
+    err = ns.check_learner(LP, n_lanes=4, steps=6)
+    assert err["max"] < ns.LEARNER_TOL, err  # a dropped (1 - dt/kappa) or rate_scale gives > 1e-2
+
+
+def test_ik_and_mapper_with_a_lane_axis_equal_per_lane(policy):
+    rng = np.random.default_rng(2)
+    mp = policy.params.env.mapper
+    B = 5
+    dq_z, dq_x = rng.uniform(-1, 1, B), rng.uniform(-1, 1, B)
+    poses = nc.foot_targets(mp, dq_z[:, None], dq_x[:, None])
+    assert poses.shape == (B, 2, 4)
+    kin = ns.LaneBatch(policy, 1, rng).kin
+    turned = poses + rng.normal(0, [0.01, 0.01, 0.01, 0.3], (B, 2, 4))  # yawed feet (a turning walk)
+    q, q_turned = ns.ik_lanes(kin, poses), ns.ik_lanes(kin, turned)
+    for i in range(B):
+        np.testing.assert_allclose(poses[i], nc.foot_targets(mp, dq_z[i], dq_x[i]), rtol=0, atol=1e-15)
+        np.testing.assert_allclose(q[i], nc.ik(kin, poses[i]), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(q_turned[i], nc.ik(kin, turned[i]), rtol=0, atol=1e-12)
+    obs = rng.normal(0, 1, (B, 2))
+    sp, fb = policy.params.startup, policy.params.env.feedback
+    a5 = ns.startup_a5_lanes(sp, fb, obs)
+    for i in range(B):
+        assert a5[i] == pytest.approx(nc.startup_a5(sp, fb, obs[i]), abs=1e-15)
+
+
+def test_lane_batch_follows_native_env(policy):
+    # 3 lanes (switches at steps 5, 13, never) over 60 steps: settle, ramp and the learner with noise
+    res = ns.check_env(policy, steps=60)
+    assert max(res["errors"].values()) < ns.ENV_TOL, res  # measured: bit-identical (0.0)
+    assert res["fell_mismatch"] == 0
+    assert res["lane_spread"] > 1e-4  # the lanes really differ, so mixing them up would show
+
+
+def test_ended_lanes_reset_in_place(policy):
+    batch = ns.LaneBatch(policy, 2, np.random.default_rng(3), walk_steps=3)
+    batch.switch_step = np.array([0, 2])  # lane 0 learns from step 0 and ends at step 3, lane 1 at step 5
+    for _ in range(2):
+        assert not batch.learning_step().any()
+    ended = batch.learning_step()
+    assert ended.tolist() == [True, False]
+    fresh = nc.NativeEnv(policy)
+    st = fresh.reset()
+    np.testing.assert_array_equal(batch.qpos[0], fresh.data.qpos)
+    np.testing.assert_array_equal(batch.f_z[0], st.f_z)
+    np.testing.assert_array_equal(batch.z[:, 0], nc.cpg_init()[0])
+    assert batch.t.tolist() == [0.0, pytest.approx(3 * 0.016)]
+    assert batch.trial.tolist() == [1, 0] and batch.trial_step.tolist() == [0, 3]
+    L = batch.learner
+    assert not L.has_prev[0] and L.has_prev[1]
+    assert np.all(L.e_c[0] == 0) and np.abs(L.e_c[1]).max() > 0  # fresh traces only where ended
+    assert np.abs(L.w_c[0]).max() > 0  # the weights learned in the ended trial carry over
+    assert batch.switch_step[0] != 0  # a new switch time was drawn: settle + ramp + U(2, 4) s
+    draws = batch.draw_switch_steps(2000)
+    assert round(3.3 / 0.016) <= draws.min() <= 210 and 327 <= draws.max() <= round(5.3 / 0.016)
+    for _ in range(2):
+        batch.learning_step()
+    assert batch.trial.tolist() == [1, 1]
+
+
+def test_tiny_benchmark_through_worker_processes(policy_path):
+    row = ns.run_config(policy_path, workers=1, lanes_per_worker=2, steps=20, warmup=2)
+    for key in ("wall_s", "lane_steps_per_s", "physics_steps_per_s", "realtime_x_per_lane", "worker_seconds_max"):
+        assert math.isfinite(row[key]) and row[key] > 0, key
+    assert row["lanes"] == 2 and row["steps"] == 20 and row["finite"]
+    assert row["lane_steps_min"] == row["lane_steps_max"] == 22  # every lane advanced warmup + steps
+    assert row["t_since_reset_mean_s"] == pytest.approx(22 * 0.016)  # and its physics with it
+    assert row["lane_steps_per_s"] == pytest.approx(2 * 20 / row["wall_s"])
+    assert row["realtime_x_per_lane"] == pytest.approx(row["lane_steps_per_s"] / 2 * 0.016)
+    assert row["cpu_count"] >= 1 and row["mujoco"]
+    assert "| 1 | 2 | 2 | 20 |" in ns.markdown_table([row])
+
+
+def test_worker_failure_is_reported_not_hung(tmp_path):
+    with pytest.raises(RuntimeError, match="no such policy file"):
+        ns.run_config(tmp_path / "missing.npz", workers=1, lanes_per_worker=1, steps=1, timeout_s=120)
