@@ -35,9 +35,13 @@ k5 = k a5_max (cpgjax/startup.py), so reference k = 0.5 is the start-up controll
 
 Definitions used by the analyses (host side, from the per-step `Trace`):
 
-- distance walked: pelvis displacement along the floor's x axis since the switch, m. "Walks 3 m
-  without falling" (sec. 4.2's hardware criterion): reaches 3 m within `max_walk_time` after the
-  switch and does not fall before.
+- distance walked: pelvis displacement along the floor's x axis since the switch, m; for a
+  turning policy (R_desired finite) the length of its path instead: the sum of the pelvis's
+  floor-plane displacements between samples `PATH_SAMPLE` = 0.8 s apart (one gait cycle, the
+  0.81 s period of reports/robot.md, so the sideways sway of a step cancels within a sample and
+  stepping in place adds almost nothing), since the switch. "Walks 3 m without falling" (sec.
+  4.2's hardware criterion): reaches 3 m within `max_walk_time` after the switch and does not fall
+  before. (Displacement along x could never reach 3 m on circles of R_desired < 1.5 m.)
 - speed (sec. 4.3): pelvis displacement along floor x over `SPEED_WINDOW` = 10 s of steady walking
   (starting `TRANSIENT` = 4 s after the switch) / 10 s, m/s.
 - left touchdown: a 16 ms step k at which the left foot's normal force f_z crosses
@@ -79,6 +83,7 @@ TOUCHDOWN_FRAC = 0.1  # of mg: the left-touchdown threshold on f_z (about 6.9 N 
 MIN_SWING = 0.1  # s below the threshold before a touchdown counts (no chatter)
 N_FIXED = 100  # unperturbed steps for the fixed point d* (sec. 4.4)
 WALK_DISTANCE = 3.0  # m, sec. 4.2: "steady walking on the carpet floor for 3 m without falling"
+PATH_SAMPLE = 0.8  # s, sampling of a turning path's length: one gait cycle (module docstring)
 OBS_BUF = proxy.MAX_DELAY + 1
 _MIN_SWING_STEPS = max(1, int(round(MIN_SWING / robot.LEARN_DT)))
 
@@ -356,11 +361,35 @@ def distance_after(tr: Trace, t0) -> np.ndarray:
     return tr.pelvis[..., 0] - tr.pelvis[np.arange(len(i0)), i0, 0][:, None]
 
 
-def walks_distance(tr: Trace, t0, distance: float = WALK_DISTANCE) -> tuple[np.ndarray, np.ndarray]:
-    """(walked: (L,) bool, time_to_distance: (L,) s after t0, inf if not reached): the lane reached
-    `distance` m along floor x after t0 (per lane, s) before falling (sec. 4.2's 3 m criterion)."""
+def path_length_after(tr: Trace, t0, sample: float = PATH_SAMPLE) -> np.ndarray:
+    """(L, T) length of the pelvis's floor-plane path since t0 (per lane, s), m: the sum of the
+    displacements between samples `sample` s apart (t0, t0 + sample, ...), held constant between
+    samples (0 before t0)."""
     t0 = np.broadcast_to(np.asarray(t0, np.float64), (tr.t.shape[0],))
-    reached = (distance_after(tr, t0) >= distance) & (tr.t >= t0[:, None]) & ~tr.fell
+    L, T = tr.t.shape
+    dt = float(tr.t[0, 1] - tr.t[0, 0]) if T > 1 else 1.0
+    n = max(int(round(sample / dt)), 1)
+    out = np.zeros((L, T))
+    i0 = _index_at(tr, t0)
+    for lane in range(L):
+        idx = np.arange(i0[lane], T, n)
+        xy = tr.pelvis[lane, idx, :2]
+        cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))])
+        seg = np.searchsorted(idx, np.arange(T), side="right") - 1  # last sample at or before k
+        out[lane] = np.where(seg >= 0, cum[np.maximum(seg, 0)], 0.0)
+    return out
+
+
+def walks_distance(tr: Trace, t0, distance: float = WALK_DISTANCE, along_path=False) -> tuple[np.ndarray, np.ndarray]:
+    """(walked: (L,) bool, time_to_distance: (L,) s after t0, inf if not reached): the lane reached
+    `distance` m after t0 (per lane, s) before falling (sec. 4.2's 3 m criterion), measured along
+    floor x, or along the path (`path_length_after`) where `along_path` ((L,) bool or a bool)."""
+    t0 = np.broadcast_to(np.asarray(t0, np.float64), (tr.t.shape[0],))
+    along = np.broadcast_to(np.asarray(along_path, bool), (tr.t.shape[0],))
+    d = distance_after(tr, t0)
+    if along.any():
+        d = np.where(along[:, None], path_length_after(tr, t0), d)
+    reached = (d >= distance) & (tr.t >= t0[:, None]) & ~tr.fell
     any_r = reached.any(axis=1)
     first = np.argmax(reached, axis=1)
     tt = np.where(any_r, tr.t[np.arange(len(first)), first] - t0, np.inf)
@@ -572,13 +601,14 @@ def evaluate_transfer(model_nominal_mj, experiments: dict[str, list[Policy]], p:
     setup = proxy.apply_proxy(model_nominal_mj, pols[0].env, p)
     net, lanes = make_lanes(pols, obs_delay=setup.obs_delay, obs_noise=setup.obs_noise)
     sw = _switch_times(lanes)
+    along = np.array([_radius(pol.env) is not None for pol in pols])  # turning: along the path
 
     def done(tr):
-        ok, _ = walks_distance(tr, sw, distance)
+        ok, _ = walks_distance(tr, sw, distance, along)
         return bool(np.all(ok | tr.fell[:, -1]))
 
     tr = simulate(setup.model, net, lanes, float(sw.max()) + max_walk_time, seed, stop=done)
-    ok, tt = walks_distance(tr, sw, distance)
+    ok, tt = walks_distance(tr, sw, distance, along)
     ft = fall_time(tr)
     out = {}
     for name, ps in experiments.items():

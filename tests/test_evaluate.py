@@ -51,6 +51,31 @@ def test_return_map_of_a_known_sequence():
     assert abs(r2["eigenvalue"] - lam) > 0.005
 
 
+def test_walked_distance_along_a_turning_path():
+    """3 m along a circle of R 0.3 m at 0.1 m/s (with a gait's sway) is reached after about 30 s;
+    stepping in place with the same sway is not; along floor x the circle never gets there."""
+    dt, T = 0.016, 3000  # 48 s
+    t = dt * np.arange(1, T + 1)
+    sway = 0.02 * np.sin(2 * np.pi * t / ev.PATH_SAMPLE)  # one sway cycle per gait cycle
+    th = 0.1 * t / 0.3
+    circle = np.stack([0.3 * np.sin(th), -0.3 * (1 - np.cos(th)) + sway, 0 * t], -1)
+    in_place = np.stack([0 * t, sway, 0 * t], -1)
+    pel = np.stack([circle, in_place])
+    z = np.zeros((2, T))
+    tr = ev.Trace(t=np.stack([t, t]), com=pel, pelvis=pel, yaw=z, soles=np.zeros((2, T, 2, 3)),
+                  f_z=np.zeros((2, T, 2)), fell=np.zeros((2, T), bool), v_x=z, v_x_stance=z, h1=z, a5=z,
+                  perturbing=np.zeros((2, T), bool))
+    ok, tt = ev.walks_distance(tr, 0.0, 3.0, along_path=True)
+    assert ok.tolist() == [True, False]
+    assert 29.0 < tt[0] < 31.5  # the chords of 0.8 s samples are a little shorter than the arc
+    assert ev.path_length_after(tr, 0.0)[1, -1] < 0.05
+    ok_x, _ = ev.walks_distance(tr, 0.0, 3.0)
+    assert not ok_x.any()
+    # a fall before the distance: not walked
+    tr2 = tr._replace(fell=np.stack([t > 20.0, t > 20.0]))
+    assert not ev.walks_distance(tr2, 0.0, 3.0, along_path=True)[0].any()
+
+
 def test_fit_circle_exact_and_noisy():
     th = np.linspace(0.0, 1.5, 80)  # a quarter circle of a right turn from (0, 0) heading +x
     R = 0.5
