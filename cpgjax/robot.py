@@ -49,6 +49,7 @@ from cpgjax import checks, kinematics
 from cpgjax import feedback as fb
 from cpgjax import mapper as mp
 from cpgjax import oscillator as osc
+from cpgjax.paths import data_path
 
 LEARN_DT = 0.016  # s, the learning interval of the paper (sec. 4.1)
 PHYSICS_DT = 0.004  # s, physics step; must equal the XML's timestep (chosen by measurement, reports/robot.md)
@@ -56,7 +57,7 @@ N_SUBSTEPS = 4  # physics steps per learning step, LEARN_DT / PHYSICS_DT
 CPG_DT = 0.001  # s, Euler step of the CPG (RESEARCH sec. 1: 1 ms is within 0.1 % of 0.1 ms)
 CPG_SUBSTEPS = 4  # CPG steps per physics step, PHYSICS_DT / CPG_DT
 
-DEFAULT_XML = Path(__file__).resolve().parent.parent / "mjcf" / "qrio_like.xml"
+DEFAULT_XML = data_path("mjcf", "qrio_like.xml")
 
 # Static indices of mjcf/qrio_like.xml (load_model checks the names).
 PELVIS_BODY = 1
