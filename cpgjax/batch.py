@@ -7,6 +7,14 @@ a leading lane axis); the MJX model is an argument. Scan-of-vmap rather than vma
 the environment reset can sit under a batch-level `lax.cond` (it runs only on steps where a trial
 ended somewhere); the per-step work is the same.
 
+What the lanes start from and learn on (`run_sweep`): every lane's learner starts from its
+sweep's initial policy (`init_policy`, cpgjax/sweep.py; `sweep.init_weights`, else learner.init's
+zeros and trial.w_sigma0), and the batch's input ring has the length of its largest
+sensor.obs_delay (`delay_slots`; 0 = none, the program of a sweep without delay). The MJX model
+is `sweep_model(sw)`: mjcf/qrio_like.xml, or for a sweep with a [proxy] section the hardware
+proxy's (cpgjax/proxy.py; same shapes, so the same compiled program), whose per-lane torque limit,
+gyro cutoff and input delay and noise the sweep has put into the lanes' parameters.
+
 Host loop (`run_sweep`), after each chunk of `chunk_steps` learning steps:
 
 1. trial ends (a per-step `TrialRecord` of shape (n_steps, L)) become rows appended to
@@ -26,7 +34,8 @@ on `chunk_steps` either, except that a `max_steps` cap is rounded up to whole ch
 After every lane has stopped, two short evaluation phases run on the same compiled program with
 changed trial parameters: ``reference`` (the start-up controller alone: its walking speed is the
 bar for the speed milestone) and ``final`` (each lane's final policy, learning off, noise off:
-does it still walk 20 s, how fast). Their rows go to ``eval.csv``. A run that must end before its
+does it still walk 20 s, how fast), both on the model and with the input delay and noise the
+lanes learned with. Their rows go to ``eval.csv``. A run that must end before its
 slowest lane (a device budget) can ask for them at its cap (`finish=True`, `cpgjax sweep --finish`):
 lanes still running are then evaluated with their policy at the cut, and lanes.json says which
 lanes had not stopped. Resumed later, the run deletes that eval.csv as soon as learning moves on.
@@ -34,11 +43,13 @@ lanes had not stopped. Resumed later, the run deletes that eval.csv as soon as l
 Run directory (all plain files; `analysis/` reads only these):
 
     sweep.toml        copy of the sweep file
-    sweep.json        resolved sweep (cpgjax.sweep.resolved): every lane's parameters and seed
+    sweep.json        resolved sweep (cpgjax.sweep.resolved): every lane's parameters, seed and
+                      initial policy (path, hashes, source), the [proxy] parameters
     trials.csv        one row per finished trial (columns TRIAL_COLUMNS)
     eval.csv          evaluation rows: phase + TRIAL_COLUMNS
     run.json          one entry per invocation: wall and compile time, steps, device, commit, argv,
-                      model_sha256 (of mjcf/qrio_like.xml; `cpgjax export` refuses a changed model)
+                      model_sha256 (of mjcf/qrio_like.xml; `cpgjax export` refuses a changed model),
+                      proxy (the ProxyParams the model was built with, or null)
     lanes.json        per-lane summary (trials, success_trial, stopped, falls, NaNs, diverged, steps),
                       rewritten after every chunk
     snapshots/lane_LLL/trial_TTTTTT.npz   policy after TTTTTT trials (every snapshot_every)
@@ -131,7 +142,38 @@ run_chunk = jax.jit(_run_chunk, static_argnames=("n_steps",))
 run_chunk.__doc__ = """(state, records) after n_steps learning steps of every lane (records: TrialRecord
 of arrays (n_steps, L)). Jitted; n_steps is static."""
 
-init_batch = jax.jit(jax.vmap(trial.init_lane, in_axes=(None, 0, 0)))
+def _init_batch(model, P, keys, init=None, n_delay: int = 0):
+    return jax.vmap(partial(trial.init_lane, n_delay=n_delay), in_axes=(None, 0, 0, 0))(
+        model, P, keys, init)
+
+
+init_batch = jax.jit(_init_batch, static_argnames=("n_delay",))
+init_batch.__doc__ = """Fresh LaneState of every lane (trial.init_lane under vmap). init: stacked
+trial.PolicyWeights (None: learner.init's); n_delay (static): length of the input ring, at least
+`delay_slots(P)`. Jitted."""
+
+
+def delay_slots(P) -> int:
+    """The input-ring length a batch with stacked LaneParams P needs: its largest
+    sensor.obs_delay (0: no ring, trial.py)."""
+    d = np.asarray(P.sensor.obs_delay)
+    return int(d.max()) if d.size else 0
+
+
+def sweep_model(sw: sweep_mod.Sweep):
+    """(mjx.Model, model record) the lanes of `sw` learn on: mjcf/qrio_like.xml, or with a
+    [proxy] section its hardware proxy (cpgjax.proxy.proxy_mj_model: same shapes, so the same
+    compiled program). The record is JSON data for run.json: model_sha256 (of the XML the model is
+    built from) and proxy (the ProxyParams, or None)."""
+    from mujoco import mjx
+
+    from cpgjax import proxy, robot
+    mj, model = robot.load_model()
+    if sw.proxy is not None:
+        model = mjx.put_model(proxy.proxy_mj_model(mj, sw.proxy))
+    sha = hashlib.sha256(robot.DEFAULT_XML.read_text().encode()).hexdigest()
+    return model, {"model_sha256": sha,
+                   "proxy": sw.proxy._asdict() if sw.proxy is not None else None}
 
 LANE_AXIS = "lanes"  # the one mesh axis: lanes are split over devices, nothing else is
 
@@ -232,7 +274,7 @@ def _counters(lay: LaneLayout, S):
     """S's per-lane counters (step, trial, stopped, success_trial, snap_count, n_falls, n_nan,
     diverged) of the real lanes on host; the env, learner and snapshot ring stay on device (None)."""
     return real_lanes(lay, S._replace(env=None, learner=None, snap_w_mu=None, snap_w_c=None,
-                                      snap_w_sigma=None, snap_trial=None))
+                                      snap_w_sigma=None, snap_trial=None, obs_buf=None))
 
 
 def _atomic_write(path: Path, data: bytes) -> None:
@@ -383,18 +425,21 @@ def _eval_params(P, eval_trials: int, use_policy: float):
         snapshot_every=i(2**30)))
 
 
-def _evaluate(lay: LaneLayout, model, model_d, compiled, P, keys, lm, eval_trials) -> list[tuple]:
+def _evaluate(lay: LaneLayout, model, model_d, compiled, P, keys, lm, eval_trials,
+              n_delay: int) -> list[tuple]:
     """Rows (phase, *TRIAL_COLUMNS) of the reference and final-policy evaluation phases.
 
     lm: the real lanes' final learner state. Both phases use the same keys (fold_in(lane key,
     2)): the same switch times and resets, so the final policy and the start-up controller are
-    compared on paired trials. Initialised on the default device like the main run, then split."""
+    compared on paired trials. They run on the model and with the input delay and noise the lanes
+    learned with (only the exploration noise is off). Initialised on the default device like the
+    main run, then split."""
     rows = []
     ekeys = jax.vmap(lambda k: jax.random.fold_in(k, 2))(keys)
+    final = trial.PolicyWeights(w_mu=lm.w_mu, w_c=lm.w_c, w_sigma=lm.w_sigma)
     for phase, use_policy in (("reference", 0.0), ("final", 1.0)):
         Pe = _eval_params(P, eval_trials, use_policy)
-        S = init_batch(model, Pe, ekeys)
-        S = S._replace(learner=S.learner._replace(w_c=lm.w_c, w_mu=lm.w_mu, w_sigma=lm.w_sigma))
+        S = init_batch(model, Pe, ekeys, final, n_delay=n_delay)
         S, Pe = place_lanes(lay, S, stopped_phantoms=True), place_lanes(lay, Pe)
         while not bool(np.all(np.asarray(S.stopped))):
             S, rec = compiled(model_d, Pe, S)
@@ -411,17 +456,20 @@ def run_sweep(sw: sweep_mod.Sweep, out, chunk_steps: int = 500, max_steps: int |
     step counter reaches this (rounded up to whole chunks). max_seconds: stop after the chunk in
     which this wall time is exceeded (resumable later). checkpoint_every: chunks between Orbax
     checkpoints (one is always written when the loop ends). keep: checkpoints kept. model: an
-    mjx.Model (default: robot.load_model()'s). devices: the devices the lanes are split over
-    (default: every visible one; see "Several devices" in the module docstring). finish: run the
-    evaluation phases at the cap even if some lanes are still running (module docstring). Raises
-    ValueError if `out` holds another sweep.
+    mjx.Model (default: `sweep_model(sw)`, the nominal model or, for a sweep with a [proxy]
+    section, the proxy's; such a sweep refuses a caller's model). devices: the devices the lanes
+    are split over (default: every visible one; see "Several devices" in the module docstring).
+    finish: run the evaluation phases at the cap even if some lanes are still running (module
+    docstring). Raises ValueError if `out` holds another sweep.
     """
-    from cpgjax import robot
     t_start = time.time()
     for name, v, lo in (("chunk_steps", chunk_steps, 1), ("checkpoint_every", checkpoint_every, 1),
                         ("keep", keep, 1)):
         if not isinstance(v, int) or v < lo:
             raise ValueError(f"{name} must be an integer >= {lo}, got {v!r}")
+    if model is not None and sw.proxy is not None:
+        raise ValueError(f"{sw.path}: a sweep with a [proxy] section learns on the proxy model "
+                         "(batch.sweep_model); run_sweep does not take another model for it")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     res = sweep_mod.resolved(sw)
@@ -436,14 +484,15 @@ def run_sweep(sw: sweep_mod.Sweep, out, chunk_steps: int = 500, max_steps: int |
         _atomic_write(out / "sweep.toml", sw.source.encode())
         _write_json(sj, res)
 
-    model_sha256 = None  # a caller's own model is not a file we can name
     if model is None:
-        model = robot.load_model()[1]
-        model_sha256 = hashlib.sha256(robot.DEFAULT_XML.read_text().encode()).hexdigest()
+        model, model_info = sweep_model(sw)
+    else:  # a caller's own model is not a file we can name
+        model_info = {"model_sha256": None, "proxy": None}
     L = sw.n_lanes
     dt = float(sw.params[0].learner.dt)
     P = sweep_mod.stacked(sw.params)
     keys = sweep_mod.lane_keys(sw)
+    n_delay = delay_slots(P)
     pol = _Policy(sw.params[0].net)
     log = out / "trials.csv"
     ckdir = out / "checkpoints"
@@ -451,7 +500,7 @@ def run_sweep(sw: sweep_mod.Sweep, out, chunk_steps: int = 500, max_steps: int |
     lay = lane_layout(L, devices)
     n_dev = int(lay.mesh.devices.size)
     model_d, P_d = place_model(lay, model), place_lanes(lay, P)
-    template = jax.eval_shape(init_batch, model, P, keys)
+    template = jax.eval_shape(partial(init_batch, n_delay=n_delay), model, P, keys)
     resumed_from = checkpoint.latest_step(ckdir)
     if resumed_from is not None:
         S, meta, _ = checkpoint.restore(ckdir, template)
@@ -464,7 +513,7 @@ def run_sweep(sw: sweep_mod.Sweep, out, chunk_steps: int = 500, max_steps: int |
         if progress:
             print(f"[{sw.name}] resuming from checkpoint at step {resumed_from}", file=sys.stderr)
     else:
-        S = init_batch(model, P, keys)
+        S = init_batch(model, P, keys, sweep_mod.init_weights(sw), n_delay=n_delay)
         _atomic_write(log, (",".join(TRIAL_COLUMNS) + "\n").encode())
         chunks = 0
     S = place_lanes(lay, S, stopped_phantoms=True)
@@ -524,7 +573,7 @@ def run_sweep(sw: sweep_mod.Sweep, out, chunk_steps: int = 500, max_steps: int |
     complete = bool(np.all(H.stopped))
     if (complete or finish) and not (out / "eval.csv").exists() and sw.eval_trials > 0:
         rows = _evaluate(lay, model, model_d, call, P, keys, real_lanes(lay, S.learner),
-                         sw.eval_trials)
+                         sw.eval_trials, n_delay)
         _atomic_write(out / "eval.csv", (",".join(("phase",) + TRIAL_COLUMNS) + "\n"
                                          + "".join(",".join([r[0]] + [_fmt(v) for v in r[1:]]) + "\n"
                                                    for r in rows)).encode())
@@ -535,7 +584,7 @@ def run_sweep(sw: sweep_mod.Sweep, out, chunk_steps: int = 500, max_steps: int |
             "steps_from": step0, "steps_to": steps, "chunks_run": ran, "lanes": L,
             "trials": int(H.trial.sum()), "complete": complete,
             "evaluated_at_cap": bool(finish and not complete and (out / "eval.csv").exists()),
-            "resumed_from": resumed_from, "argv": sys.argv, "model_sha256": model_sha256,
+            "resumed_from": resumed_from, "argv": sys.argv, **model_info,
             **_device_info(lay)}
     runs = json.loads((out / "run.json").read_text()) if (out / "run.json").exists() else []
     _write_json(out / "run.json", runs + [info])

@@ -597,6 +597,8 @@ def _snapshot(run_dir: Path, lane: int, args) -> tuple[_Weights, int, str, dict]
 
 def _from_checkpoint(run_dir: Path, res: dict, lanes: list, lane: int, step_arg: str) -> tuple[_Weights, int, str]:
     """(weights, trials completed, origin) of `lane` in Orbax checkpoint `step_arg` of the run."""
+    from functools import partial
+
     import jax
 
     from cpgjax import batch, checkpoint, robot, sweep as sweep_mod
@@ -610,7 +612,8 @@ def _from_checkpoint(run_dir: Path, res: dict, lanes: list, lane: int, step_arg:
         raise ValueError(f"{ckdir}: no checkpoint {'found' if step is None else step}; saved steps: {have or 'none'}")
     model = robot.load_model()[1]
     keys = jax.numpy.stack([jax.random.PRNGKey(ln["seed"]) for ln in res["lanes"]])
-    template = jax.eval_shape(batch.init_batch, model, sweep_mod.stacked(lanes), keys)
+    P = sweep_mod.stacked(lanes)
+    template = jax.eval_shape(partial(batch.init_batch, n_delay=batch.delay_slots(P)), model, P, keys)
     S, _, step = checkpoint.restore(ckdir, template, step)
     lrn = S.learner
     w = _Weights(np.asarray(lrn.w_mu)[lane], np.asarray(lrn.w_sigma)[lane], np.asarray(lrn.w_c)[lane])

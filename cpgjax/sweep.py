@@ -9,6 +9,10 @@ File format (see sweeps/table1_straight.toml for a commented example)::
     seeds = 1                    # replicates per experiment (default 1), each with its own seed
     eval_trials = 3              # noise-free trials of the final policy and of the start-up
                                  # controller run after learning (default 3; 0 = none)
+    init_policy = "policies/p.npz"   # optional: every lane starts from this policy (below)
+
+    [proxy]                      # optional: learn on the hardware proxy (below); alone = defaults
+    torque_limit = 4.8           # any cpgjax.proxy.ProxyParams field
 
     [defaults]                   # parameter values for every experiment (optional)
     learner.rate_scale = 0.1
@@ -16,6 +20,7 @@ File format (see sweeps/table1_straight.toml for a commented example)::
     [[experiment]]               # one or more
     name = "kS0"                 # required, unique
     count = 4                    # experiments with these values (default 1; Table 1's column)
+    init_policy = "other.npz"    # optional: this experiment's initial policy (overrides [sweep]'s)
     reward.k_S = 0.0             # parameter values (override [defaults])
     [experiment.grid]            # optional: a Cartesian product of values, one group per point
     "learner.rate_scale" = [1.0, 0.1]
@@ -30,13 +35,45 @@ quoted keys (``"reward.k_S" = 1``); they name one field of the lane parameters:
     env.cpg_set                       name of the Matsuoka parameter set (cpgjax/oscillator.py)
     env.cpg.<MatsuokaParams field>    env.mapper.<MapperParams field>
     env.feedback.<FeedbackParams field>   env.robot.<RobotParams field>   (cpgjax/robot.py)
+    sensor.obs_delay, sensor.obs_noise    delay (learning steps) and noise (rad/s) of the policy's
+                                      input (cpgjax/trial.py SensorParams; default none)
     ngnet.n, ngnet.low, ngnet.high, ngnet.overlap   the NGnet grid (cpgjax/ngnet.py; same in all lanes)
+
+Initial policy (``init_policy``, sec. 4.6's online learning "with an initial policy"): a path,
+relative to the sweep file's directory (or absolute; given on the command line,
+``--set 'sweep.init_policy="PATH"'``, relative to the current directory), of either a
+``cpgjax-policy`` file (`cpgjax export`, cpgjax/export.py) or a policy snapshot of a run
+directory (``snapshots/lane_LLL/*.npz``, cpgjax/batch.py). Its lanes start with the file's
+w_mu, w_c and w_sigma (traces at zero) instead of `learner.init`'s zeros and ``trial.w_sigma0``
+(setting trial.w_sigma0 as well is an error). The file's NGnet (centres, scales, box) must be
+the sweep's. The file is read and checked here; a missing or malformed file, or another layout,
+is a ValueError naming it. The weights (a hash of their bytes) are part of the sweep's identity,
+so a run directory cannot be resumed with a changed file; sweep.json records the file's path,
+hash and source. An experiment's own init_policy wins over [sweep]'s; ``--set
+sweep.init_policy`` wins over both. Resume a run with the original sweep file: a relative path
+does not resolve from the run directory's copy.
+
+Hardware proxy (``[proxy]``, cpgjax/proxy.py): the lanes learn on the proxy model (its masses,
+joint friction and carpet-like contacts; `batch.sweep_model`) instead of mjcf/qrio_like.xml, and
+its per-lane effects become every lane's values: torque_limit -> env.robot.torque_limit,
+gyro_cutoff -> env.robot.gyro_cutoff, gyro_delay -> sensor.obs_delay, gyro_noise ->
+sensor.obs_noise (these four act like a level under [defaults]: [defaults], an experiment, a grid
+or --set may still set the lane keys, e.g. a grid over sensor.obs_noise on the proxy). Keys are
+ProxyParams fields, validated by `proxy.proxy_params`; omitted ones take its defaults, so a bare
+``[proxy]`` is the documented proxy. ``--set proxy.FIELD=VALUE`` sets one (and turns the proxy
+on). The proxy parameters are recorded in sweep.json and are part of the sweep's identity.
 
 Lanes are ordered experiment by experiment (file order), then grid point, then count, then
 seed replicate. Everything is validated here, before anything is traced: unknown sections or keys,
 values of the wrong type (a number where a number is expected, an integer for counts, a string
 for names) and values outside a constructor's range raise one ValueError naming the file, the
 experiment, the key and the allowed range.
+
+Identity (`resolved`'s sweep_id): a hash of every lane's parameters and seed, the NGnet, the
+initial policies' weights and the proxy. Parameters and sections added after run directories
+existed (sensor.obs_delay and sensor.obs_noise at their default 0, no init_policy, no [proxy])
+are left out of the hash, so a sweep that does not use them keeps the id it had before and its
+run directory still resumes.
 """
 from __future__ import annotations
 
@@ -50,9 +87,16 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-SWEEP_KEYS = {"name", "description", "seed", "seeds", "eval_trials"}
-EXPERIMENT_KEYS = {"name", "count", "grid"}
+SWEEP_KEYS = {"name", "description", "seed", "seeds", "eval_trials", "init_policy"}
+EXPERIMENT_KEYS = {"name", "count", "grid", "init_policy"}
+SECTIONS = ("sweep", "proxy", "defaults", "experiment")
 _NAME = re.compile(r"^[A-Za-z0-9_.\-]+$")
+# [proxy] field -> the lane parameter it sets (cpgjax/proxy.py: proxy_env and the controller's
+# input corruption); tests/test_proxy_learning.py checks this against proxy.proxy_env.
+PROXY_LANE_KEYS = {"torque_limit": "env.robot.torque_limit", "gyro_cutoff": "env.robot.gyro_cutoff",
+                   "gyro_delay": "sensor.obs_delay", "gyro_noise": "sensor.obs_noise"}
+# Parameters left out of sweep_id while at these values (module docstring, "Identity").
+_ID_OPTIONAL = {"sensor.obs_delay": 0, "sensor.obs_noise": 0.0}
 
 
 class Lane(NamedTuple):
@@ -60,8 +104,9 @@ class Lane(NamedTuple):
 
     experiment: the experiment's name, with the grid point appended (``name[key=value,...]``).
     group: the [[experiment]] name. index: 0..count-1. replicate: 0..seeds-1. seed: PRNGKey seed.
-    values: {dotted key: value} as given (defaults merged with the experiment's own and its grid
-    point), before defaults of the constructors.
+    values: {dotted key: value} as given (the [proxy]'s lane values, defaults merged with the
+    experiment's own and its grid point), before defaults of the constructors.
+    init: the lane's InitPolicy, or None (learner.init).
     """
 
     lane: int
@@ -71,10 +116,31 @@ class Lane(NamedTuple):
     replicate: int
     seed: int
     values: dict
+    init: Any = None
+
+
+class InitPolicy(NamedTuple):
+    """An initial policy read from a file (module docstring, "Initial policy").
+
+    path: absolute path (str). kind: "cpgjax-policy" or "snapshot". w_mu (K,), w_c (K,),
+    w_sigma (): float32 NumPy arrays. file_sha256, weights_sha256: hex digests of the file and of
+    the three arrays' bytes (the part of the sweep's identity). source: JSON data on where the
+    policy came from (a policy file's metadata source; a snapshot's lane and trial).
+    """
+
+    path: str
+    kind: str
+    w_mu: np.ndarray
+    w_c: np.ndarray
+    w_sigma: np.ndarray
+    file_sha256: str
+    weights_sha256: str
+    source: dict
 
 
 class Sweep(NamedTuple):
-    """A validated sweep. params: LaneParams of every lane (unstacked); see `stacked`."""
+    """A validated sweep. params: LaneParams of every lane (unstacked); see `stacked`.
+    proxy: cpgjax.proxy.ProxyParams of the [proxy] section, or None (the nominal model)."""
 
     name: str
     description: str
@@ -83,6 +149,7 @@ class Sweep(NamedTuple):
     eval_trials: int
     lanes: list
     params: list
+    proxy: Any = None
 
     @property
     def n_lanes(self) -> int:
@@ -115,6 +182,11 @@ def _build_ngnet(kw):
     return ngnet_grid(**kw)
 
 
+def _build_sensor(kw):
+    from cpgjax.trial import sensor_params
+    return sensor_params(**kw)
+
+
 def _build_env(kw):
     from cpgjax.robot import env_params
     flat = {k.split(".", 1)[1]: v for k, v in kw.items() if "." in k}
@@ -126,7 +198,8 @@ def _defaults_table() -> dict[str, Any]:
     from cpgjax import learner, reward, robot, startup, trial
     table: dict[str, Any] = {}
     for group, nt in (("learner", learner.KimuraParams()), ("reward", reward.RewardParams()),
-                      ("trial", trial.TrialParams()), ("startup", startup.startup_params())):
+                      ("trial", trial.TrialParams()), ("startup", startup.startup_params()),
+                      ("sensor", trial.SensorParams())):
         for f in nt._fields:
             table[f"{group}.{f}"] = getattr(nt, f)
     env = robot.env_params()
@@ -140,7 +213,8 @@ def _defaults_table() -> dict[str, Any]:
 
 
 _BUILDERS = {"learner": _build_learner, "reward": _build_reward, "trial": _build_trial,
-             "startup": _build_startup, "env": _build_env, "ngnet": _build_ngnet}
+             "startup": _build_startup, "env": _build_env, "ngnet": _build_ngnet,
+             "sensor": _build_sensor}
 
 
 def _flatten(table: dict, prefix: str = "") -> dict[str, Any]:
@@ -199,7 +273,8 @@ def _build_lane(where: str, values: dict[str, Any]):
             keys = ", ".join(f"{group}.{k}" for k in names) or f"{group} defaults"
             raise ValueError(f"{where}: {keys}: {exc}") from None
     return LaneParams(env=built["env"], learner=built["learner"], reward=built["reward"],
-                      startup=built["startup"], trial=built["trial"], net=built["ngnet"])
+                      startup=built["startup"], trial=built["trial"], net=built["ngnet"],
+                      sensor=built["sensor"])
 
 
 def _check_lane_consistency(where: str, lanes_params) -> None:
@@ -219,7 +294,8 @@ def _check_lane_consistency(where: str, lanes_params) -> None:
 def parse_overrides(items: list[str]) -> dict[str, Any]:
     """`--set KEY=VALUE` items -> {KEY: value}, each VALUE read as a TOML value (1, 0.1, "a", [1, 2]).
 
-    KEY is a [sweep] key written `sweep.KEY` (e.g. sweep.seeds=10) or a parameter key
+    KEY is a [sweep] key written `sweep.KEY` (e.g. sweep.seeds=10, sweep.init_policy="p.npz"), a
+    [proxy] field written `proxy.FIELD` (e.g. proxy.friction=0.8) or a parameter key
     (e.g. trial.trials_after_success=100); parameter overrides win over [defaults], the experiments'
     own values and grids (a key swept by a grid cannot be overridden)."""
     out = {}
@@ -236,22 +312,95 @@ def parse_overrides(items: list[str]) -> dict[str, Any]:
     return out
 
 
+def _sha256_file(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def read_init_policy(path, net) -> InitPolicy:
+    """The initial policy in file `path` (a cpgjax-policy file or an engine snapshot, module
+    docstring) for a sweep whose NGnet is `net`. ValueError naming the file when it is missing,
+    unreadable, malformed (missing arrays, wrong shapes, NaN) or of another NGnet layout."""
+    import zipfile
+
+    from cpgjax import export
+    path = Path(path)
+    fname = str(path)
+    if not path.is_file():
+        raise ValueError(f"{fname}: no such policy file")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            files = list(z.files)
+            snap = {k: z[k] for k in files if k != "metadata"}
+    except (zipfile.BadZipFile, OSError, ValueError, EOFError) as exc:
+        raise ValueError(f"{fname}: not a policy file (not a readable .npz archive: {exc})") from exc
+    if "metadata" in files:  # a cpgjax-policy file: its own validating reader
+        pf = export.read_policy_file(path)
+        arrays, kind = pf.arrays, "cpgjax-policy"
+        source = {"format": export.FORMAT_NAME, "created_utc": pf.metadata["created_utc"],
+                  "source": pf.metadata["source"]}
+    else:  # a snapshot of a run directory (cpgjax/batch.py _Policy.save)
+        arrays = {k: snap[k] for k in export.ARRAY_SHAPES if k in snap}
+        export._check_arrays(arrays, f"{fname} (policy snapshot)", exc=ValueError)
+        arrays, kind = {k: v.astype(np.float32) for k, v in arrays.items()}, "snapshot"
+        source = {k: int(snap[k]) for k in ("lane", "trial") if k in snap and np.shape(snap[k]) == ()}
+    for k in ("centres", "scales", "x_low", "x_high"):
+        mine, theirs = np.asarray(getattr(net, k), np.float32), arrays[k]
+        if mine.shape != theirs.shape or not np.allclose(mine, theirs, rtol=0, atol=1e-6):
+            box = lambda lo, hi: f"{np.asarray(lo).tolist()}..{np.asarray(hi).tolist()} rad/s"  # noqa: E731
+            raise ValueError(f"{fname}: the policy's NGnet ({arrays['centres'].shape[0]} basis functions "
+                             f"over {box(arrays['x_low'], arrays['x_high'])}) is not the sweep's "
+                             f"({net.centres.shape[0]} over {box(net.x_low, net.x_high)}; they differ "
+                             f"in {k}): set ngnet.n, ngnet.low, ngnet.high, ngnet.overlap to the "
+                             "policy's layout")
+    w = {k: np.asarray(arrays[k], np.float32) for k in ("w_mu", "w_c", "w_sigma")}
+    digest = hashlib.sha256(b"".join(w[k].tobytes() for k in ("w_mu", "w_c", "w_sigma"))).hexdigest()
+    return InitPolicy(str(path.resolve()), kind, w["w_mu"], w["w_c"], w["w_sigma"],
+                      _sha256_file(path), digest, source)
+
+
+def _proxy_section(where: str, table) -> Any:
+    """ProxyParams of a [proxy] table (field = value; omitted fields take the defaults)."""
+    from cpgjax import proxy
+    if not isinstance(table, dict):
+        raise ValueError(f"{where}: must be a table of ProxyParams fields")
+    defaults = proxy.ProxyParams()
+    kw = {}
+    for key, v in table.items():
+        if key not in defaults._fields:
+            raise ValueError(f"{where}: unknown key {key!r}; ProxyParams fields: "
+                             f"{', '.join(defaults._fields)}")
+        kw[key] = _check_type(where, key, v, getattr(defaults, key))
+    try:
+        return proxy.proxy_params(**kw)
+    except ValueError as exc:
+        raise ValueError(f"{where}: {exc}") from None
+
+
 def parse(text: str, path: str = "<string>", overrides: dict[str, Any] | None = None) -> Sweep:
     """Validate a sweep given as TOML text (see the module docstring), with optional `overrides`
-    (see `parse_overrides`). ValueError on any problem."""
+    (see `parse_overrides`). ValueError on any problem; relative init_policy paths are relative to
+    `path`'s directory (the current directory for a string)."""
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ValueError(f"{path}: not valid TOML: {exc}") from None
     overrides = dict(overrides or {})
     head_over = {k.split(".", 1)[1]: overrides.pop(k) for k in list(overrides) if k.startswith("sweep.")}
-    unknown = set(doc) - {"sweep", "defaults", "experiment"}
+    proxy_over = {k.split(".", 1)[1]: overrides.pop(k) for k in list(overrides) if k.startswith("proxy.")}
+    unknown = set(doc) - set(SECTIONS)
     if unknown:
-        raise ValueError(f"{path}: unknown section(s) {sorted(unknown)}; allowed: [sweep], "
+        raise ValueError(f"{path}: unknown section(s) {sorted(unknown)}; allowed: [sweep], [proxy], "
                          "[defaults], [[experiment]]")
     head = doc.get("sweep")
     if not isinstance(head, dict):
         raise ValueError(f"{path}: missing [sweep] table (with at least name = \"...\")")
+    base = Path(path).parent  # init_policy paths in the file are relative to it
+    if isinstance(head_over.get("init_policy"), str):  # ... and on the command line to the cwd
+        head_over["init_policy"] = str(Path.cwd() / head_over["init_policy"])
     head = {**head, **head_over}
     bad = set(head) - SWEEP_KEYS
     if bad:
@@ -270,6 +419,23 @@ def parse(text: str, path: str = "<string>", overrides: dict[str, Any] | None = 
         if not isinstance(v, int) or isinstance(v, bool) or not lo <= v <= hi:
             raise ValueError(f"{path}: [sweep] {key} must be an integer in [{lo}, {hi}], got {v!r}")
         ints[key] = v
+
+    def policy_path(where: str, v) -> Path | None:
+        if v is None:
+            return None
+        if not isinstance(v, str) or not v:
+            raise ValueError(f"{where}: init_policy must be a path (a string), got {v!r}")
+        return base / v  # an absolute v stays absolute
+    head_policy = policy_path(f"{path}: [sweep]", head.get("init_policy"))
+
+    proxy_p = None
+    if "proxy" in doc or proxy_over:
+        table = doc.get("proxy", {})
+        if not isinstance(table, dict):
+            raise ValueError(f"{path}: [proxy]: must be a table of ProxyParams fields")
+        proxy_p = _proxy_section(f"{path}: [proxy]", {**table, **proxy_over})
+    proxy_values = ({key: getattr(proxy_p, f) for f, key in PROXY_LANE_KEYS.items()}
+                    if proxy_p is not None else {})
 
     allowed = _defaults_table()
 
@@ -294,7 +460,7 @@ def parse(text: str, path: str = "<string>", overrides: dict[str, Any] | None = 
     experiments = doc.get("experiment")
     if not isinstance(experiments, list) or not experiments:
         raise ValueError(f"{path}: no [[experiment]] tables (need at least one)")
-    lanes, params, seen = [], [], set()
+    lanes, params, seen, where_of = [], [], set(), []
     for i, exp in enumerate(experiments):
         ename = exp.get("name")
         where = f"{path}: experiment {i + 1}"
@@ -311,6 +477,8 @@ def parse(text: str, path: str = "<string>", overrides: dict[str, Any] | None = 
         grid = exp.get("grid", {})
         if not isinstance(grid, dict):
             raise ValueError(f"{where}: grid must be a table of lists")
+        own_policy = policy_path(where, exp.get("init_policy"))
+        init_path = (head_policy if "init_policy" in head_over else own_policy or head_policy)
         own = check_values(where, {k: v for k, v in exp.items() if k not in EXPERIMENT_KEYS})
         axes = []
         for key, vals in _flatten(grid).items():
@@ -323,17 +491,31 @@ def parse(text: str, path: str = "<string>", overrides: dict[str, Any] | None = 
             axes.append([(key, v) for v in vals])
         for point in itertools.product(*axes):
             pvals = check_values(where, {k: v for k, v in point}) if point else {}
-            values = {**defaults, **own, **pvals, **forced}
+            values = {**proxy_values, **defaults, **own, **pvals, **forced}
             label = ename + (("[" + ",".join(f"{k}={v}" for k, v in pvals.items()) + "]") if pvals else "")
+            if init_path is not None and "trial.w_sigma0" in values:
+                raise ValueError(f"{path}: experiment {label!r}: trial.w_sigma0 has no effect on lanes "
+                                 f"that start from init_policy (the file's w_sigma is used)")
             lp = _build_lane(f"{path}: experiment {label!r}", values)
             for c in range(count):
                 for s in range(ints["seeds"]):
                     lane = len(lanes)
                     lanes.append(Lane(lane, label, ename, c, s, ints["seed"] + lane,
-                                      {k: _jsonable(v) for k, v in values.items()}))
+                                      {k: _jsonable(v) for k, v in values.items()}, init_path))
                     params.append(lp)
+                    where_of.append(where)
     _check_lane_consistency(path, params)
-    return Sweep(name, description, str(path), text, ints["eval_trials"], lanes, params)
+    # initial policies: read once per file, checked against the (common) NGnet, before any compile
+    read: dict[Path, InitPolicy] = {}
+    for i, ln in enumerate(lanes):
+        if ln.init is not None:
+            if ln.init not in read:
+                try:
+                    read[ln.init] = read_init_policy(ln.init, params[0].net)
+                except ValueError as exc:
+                    raise ValueError(f"{where_of[i]}: init_policy: {exc}") from None
+            lanes[i] = ln._replace(init=read[ln.init])
+    return Sweep(name, description, str(path), text, ints["eval_trials"], lanes, params, proxy_p)
 
 
 def load(path, overrides: dict[str, Any] | None = None) -> Sweep:
@@ -369,24 +551,44 @@ def flat_params(tree, prefix: str = "") -> dict[str, Any]:
 
 def resolved(sw: Sweep) -> dict:
     """The sweep as JSON-able data: every lane's full parameter values (constructor defaults
-    included) and seed, the shared NGnet layout, and `sweep_id`, a hash of all that (chunking and
-    checkpoint settings are not part of it: they do not change results)."""
+    included), seed and initial policy (path, kind, hashes, source), the shared NGnet layout, the
+    [proxy] parameters, and `sweep_id`, a hash of all that but the initial policies' paths, file
+    hashes and sources (their weights' hash is in it) and the optional keys of the module
+    docstring's "Identity" at their defaults (chunking and checkpoint settings are not part of it
+    either: they do not change results)."""
     net = sw.params[0].net
+    lanes = []
+    for ln, p in zip(sw.lanes, sw.params):
+        entry = {"lane": ln.lane, "experiment": ln.experiment, "group": ln.group,
+                 "index": ln.index, "replicate": ln.replicate, "seed": ln.seed,
+                 "values": ln.values, "params": flat_params(p)}
+        if ln.init is not None:
+            entry["init_policy"] = {"path": ln.init.path, "kind": ln.init.kind,
+                                    "file_sha256": ln.init.file_sha256,
+                                    "weights_sha256": ln.init.weights_sha256,
+                                    "source": ln.init.source}
+        lanes.append(entry)
     body = {
         "name": sw.name, "description": sw.description, "eval_trials": sw.eval_trials,
         "ngnet": {k: np.asarray(getattr(net, k)).tolist() for k in net._fields},
-        "lanes": [{"lane": ln.lane, "experiment": ln.experiment, "group": ln.group,
-                   "index": ln.index, "replicate": ln.replicate, "seed": ln.seed,
-                   "values": ln.values, "params": flat_params(p)}
-                  for ln, p in zip(sw.lanes, sw.params)],
+        "lanes": lanes,
     }
-    body["sweep_id"] = hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()[:16]
+    if sw.proxy is not None:
+        body["proxy"] = sw.proxy._asdict()
+    ident = {**body, "lanes": [
+        {**{k: v for k, v in e.items() if k != "init_policy"},
+         "params": {k: v for k, v in e["params"].items()
+                    if not (k in _ID_OPTIONAL and v == _ID_OPTIONAL[k])},
+         **({"init_policy": e["init_policy"]["weights_sha256"]} if "init_policy" in e else {})}
+        for e in lanes]}
+    body["sweep_id"] = hashlib.sha256(json.dumps(ident, sort_keys=True).encode()).hexdigest()[:16]
     return body
 
 
 def params_from_resolved(res: dict, lane: int):
     """The LaneParams of `lane`, rebuilt (and validated) from `resolved()` data (a run directory's
-    sweep.json): every field from its recorded value, the NGnet from the recorded arrays."""
+    sweep.json): every field from its recorded value (fields a sweep.json written before they
+    existed lacks take their defaults), the NGnet from the recorded arrays."""
     import jax.numpy as jnp
     from cpgjax.ngnet import NGnet
     entry = res["lanes"][lane]
@@ -412,6 +614,18 @@ def stacked(params: list):
         return jnp.asarray(a)
 
     return jax.tree.map(stack, *params)
+
+
+def init_weights(sw: Sweep):
+    """trial.PolicyWeights of every lane, stacked (L, K), (L, K), (L,) float32: the lane's
+    init_policy, or learner.init's w_mu = w_c = 0 and w_sigma = trial.w_sigma0."""
+    import jax.numpy as jnp
+    from cpgjax.trial import PolicyWeights
+    K = int(sw.params[0].net.centres.shape[0])
+    zero = np.zeros(K, np.float32)
+    rows = [(ln.init.w_mu, ln.init.w_c, ln.init.w_sigma) if ln.init is not None
+            else (zero, zero, np.float32(p.trial.w_sigma0)) for ln, p in zip(sw.lanes, sw.params)]
+    return PolicyWeights(*(jnp.asarray(np.stack(col).astype(np.float32)) for col in zip(*rows)))
 
 
 def lane_keys(sw: Sweep):

@@ -35,15 +35,36 @@ Protocol (paper sec. 4.2; every number is a `TrialParams` default):
   completed trials reaches a multiple of `snapshot_every` = 50; the host writes it out after each
   chunk.
 
+- Initial policy: a fresh lane's learner has w_mu = w_c = 0 and w_sigma = `w_sigma0`
+  (`learner.init`), unless `init_lane` is given `PolicyWeights` (a sweep's `init_policy`, e.g. the
+  policy learned in simulation that sec. 4.6's online learning starts from; cpgjax/sweep.py).
+
+Policy input (`SensorParams`): the learner and the start-up controller read x_k, the
+environment's filtered gyro obs_k (roll, pitch rate) delayed by `obs_delay` learning steps and
+corrupted by white noise of std `obs_noise` rad/s (the hardware proxy's sensor, cpgjax/proxy.py;
+the same corruption as cpgjax/evaluate.py's controller):
+
+    x_k = obs_{k - obs_delay} + obs_noise * n_k,   n_k ~ N(0, I_2),
+
+with obs_j = 0 for j before the trial's first step (the robot stands still at reset, as the
+gyro filter starts at 0). The past inputs live in a ring of the lane state (`LaneState.obs_buf`,
+newest first) whose length is the batch's largest obs_delay (`init_lane`'s n_delay: a static
+shape, 0 = no ring, the program of a sweep without delay). The TD update of the move k -> k+1
+uses x_{k+1}, the very input the policy acts on at step k+1 within the trial (same delay, same
+noise draw; after a trial's last step the next one starts from a reset robot and an empty ring).
+With obs_delay = 0 and obs_noise = 0 (the defaults) x_k = obs_k exactly.
+
 Randomness: each lane has one root key; step k of the lane (its global step counter `step`) uses
 fold_in(fold_in(key, 1), step), split into the exploration noise, the reset key and the next
-switch time. A resumed lane therefore draws exactly what an uninterrupted one draws.
+switch time, and fold_in(fold_in(key, 3), step) for the input noise n_k. A resumed lane therefore
+draws exactly what an uninterrupted one draws.
 
 Order inside one 16 ms learning step k (cpgjax/learner.py's order: update then act, for x_k):
-observe b_k = basis(obs_k); act (policy after the switch, start-up controller before) -> a5_k;
-physics step -> obs_{k+1}, h1, v_x, fell; reward r_{k+1}; `learner.update` with b_{k+1}, r_{k+1}
-(the TD error of the move k -> k+1, terminal on a fall); then, if the trial ended, record it and
-reset (environment by the batch, learner traces by `begin_trial`, next switch time drawn).
+observe b_k = basis(x_k); act (policy after the switch, start-up controller before) -> a5_k;
+physics step -> obs_{k+1}, h1, v_x, fell; reward r_{k+1}; `learner.update` with b_{k+1} =
+basis(x_{k+1}), r_{k+1} (the TD error of the move k -> k+1, terminal on a fall); then, if the trial
+ended, record it and reset (environment by the batch, learner traces by `begin_trial`, input
+ring cleared, next switch time drawn).
 """
 from __future__ import annotations
 
@@ -128,12 +149,41 @@ def trial_params(**kw) -> TrialParams:
     return TrialParams(**out)
 
 
+class SensorParams(NamedTuple):
+    """Corruption of the policy input x (module docstring), per lane.
+
+    obs_delay: learning steps (16 ms each) by which x lags the filtered gyro, integer in
+               [0, proxy.MAX_DELAY]; 0 = none (the default).
+    obs_noise: rad/s, standard deviation of the white noise added to each rate of x per step,
+               >= 0; 0 = none (the default).
+    """
+
+    obs_delay: int = 0
+    obs_noise: float = 0.0
+
+
+def sensor_params(**kw) -> SensorParams:
+    """SensorParams with validated values (ValueError naming the field and its range):
+    obs_delay an integer in [0, proxy.MAX_DELAY], obs_noise finite in [0, 5] rad/s (the proxy's
+    ranges, cpgjax/proxy.py)."""
+    from cpgjax.proxy import MAX_DELAY
+    f = checks.with_defaults(SensorParams, kw)
+    d = f["obs_delay"]
+    checks.require(isinstance(d, int) and not isinstance(d, bool) and 0 <= d <= MAX_DELAY,
+                   f"obs_delay must be an integer in [0, {MAX_DELAY}] (learning steps), got {d!r}")
+    noise = float(checks.in_range("obs_noise", f["obs_noise"], 0.0, 5.0))
+    return SensorParams(int(d), noise)
+
+
 class LaneParams(NamedTuple):
     """Everything one lane needs; stacked along a leading lane axis for the batch.
 
     env: robot.EnvParams (CPG, mapper, feedback, robot). learner: KimuraParams.
     reward: RewardParams. startup: startup.StartupParams. trial: TrialParams.
     net: ngnet.NGnet (the same layout in every lane: K must agree for stacking).
+    sensor: SensorParams (policy-input delay and noise; default none). Not part of an exported
+    policy file's parameters (cpgjax/export.py PARAM_GROUPS): files written before it existed
+    load unchanged.
     """
 
     env: object
@@ -142,6 +192,15 @@ class LaneParams(NamedTuple):
     startup: object
     trial: TrialParams
     net: ngnet.NGnet
+    sensor: SensorParams = SensorParams()
+
+
+class PolicyWeights(NamedTuple):
+    """Initial learner weights of a lane (`init_lane`): w_mu (K,), w_c (K,), w_sigma () float32."""
+
+    w_mu: jax.Array
+    w_c: jax.Array
+    w_sigma: jax.Array
 
 
 class LaneState(NamedTuple):
@@ -158,6 +217,10 @@ class LaneState(NamedTuple):
     diverged: bool, the learner's weights turned non-finite and the lane stopped (trial.py docstring).
     snap_w_mu (S, K), snap_w_c (S, K), snap_w_sigma (S,): policy ring buffer, slot = count % S.
     snap_trial (S,) int32: trials completed at each snapshot. snap_count: int32 snapshots taken.
+    obs_buf (D, 2) float32: the last D filtered-gyro observations obs_{k-1}, ..., obs_{k-D}, newest
+    first, for the input delay (D = the batch's largest obs_delay; D = 0: an empty array, which
+    checkpoints store as nothing, so a batch without delay has the leaves it had before the ring
+    existed). Last field on purpose: a zero-size leaf at the end leaves the other leaves' order.
     """
 
     env: object
@@ -180,6 +243,7 @@ class LaneState(NamedTuple):
     snap_w_sigma: jax.Array
     snap_trial: jax.Array
     snap_count: jax.Array
+    obs_buf: jax.Array
 
 
 class TrialRecord(NamedTuple):
@@ -221,6 +285,31 @@ def _step_keys(key: jax.Array, step: jax.Array):
     return jax.random.split(k, 3)
 
 
+def _input_key(key: jax.Array, step: jax.Array) -> jax.Array:
+    """Key of the input noise n_k of lane step `step`: fold_in(fold_in(key, 3), step)."""
+    return jax.random.fold_in(jax.random.fold_in(key, 3), step)
+
+
+def policy_input(sp: SensorParams, obs_buf: jax.Array, obs: jax.Array, key: jax.Array) -> jax.Array:
+    """x_k (2,), rad/s: obs_{k - obs_delay} + obs_noise * n_k (module docstring).
+
+    obs_buf: (D, 2) obs_{k-1}, ..., obs_{k-D} (newest first; D >= obs_delay, D = 0 allowed when
+    obs_delay = 0). obs: (2,) obs_k. key: the step's input-noise key. Exactly obs_k when
+    obs_delay = 0 and obs_noise = 0.
+    """
+    if obs_buf.shape[0]:  # static: a ring exists in this batch
+        x = jnp.concatenate([obs[None], obs_buf])[sp.obs_delay]
+    else:
+        x = obs
+    noisy = x + sp.obs_noise * jax.random.normal(key, (2,), jnp.float32)
+    return jnp.where(sp.obs_noise > 0, noisy, x)
+
+
+def _push(obs_buf: jax.Array, obs: jax.Array) -> jax.Array:
+    """The ring after step k: obs_k in front, the oldest entry dropped."""
+    return jnp.concatenate([obs[None], obs_buf[:-1]]) if obs_buf.shape[0] else obs_buf
+
+
 def _draw_switch_step(p: LaneParams, key: jax.Array) -> jax.Array:
     """Switch time in learning steps after reset: the robot's settle and CPG ramp
     (robot.settle_time + robot.ramp_time) plus U(switch_min, switch_max) s of start-up walking."""
@@ -233,14 +322,21 @@ def _walk_steps(p: LaneParams) -> jax.Array:
     return jnp.round(p.trial.walk_time / p.learner.dt).astype(jnp.int32)
 
 
-def init_lane(model, p: LaneParams, key: jax.Array) -> LaneState:
-    """Fresh lane: reset robot, initial learner (w_sigma = trial.w_sigma0), first switch time drawn.
+def init_lane(model, p: LaneParams, key: jax.Array, init: PolicyWeights | None = None,
+              n_delay: int = 0) -> LaneState:
+    """Fresh lane: reset robot, initial learner, first switch time drawn, empty input ring.
 
     key: (2,) uint32 root key (jax.random.PRNGKey(seed)). Initial draws use fold_in(key, 0).
+    init: the learner's initial weights; None = `learner.init` (w_mu = w_c = 0) with
+    w_sigma = trial.w_sigma0. Traces start at zero either way. n_delay: length D of the input
+    ring (static; >= every lane's sensor.obs_delay, see `LaneState.obs_buf`).
     """
     k_env, k_switch = jax.random.split(jax.random.fold_in(key, 0))
     K = p.net.centres.shape[0]
     lrn = learner.init(K, 0.0)._replace(w_sigma=jnp.asarray(p.trial.w_sigma0, jnp.float32))
+    if init is not None:
+        f32 = lambda v: jnp.asarray(v, jnp.float32)  # noqa: E731
+        lrn = lrn._replace(w_mu=f32(init.w_mu), w_c=f32(init.w_c), w_sigma=f32(init.w_sigma))
     i32 = lambda v: jnp.asarray(v, jnp.int32)  # noqa: E731
     f32 = lambda v: jnp.asarray(v, jnp.float32)  # noqa: E731
     S = SNAPSHOT_SLOTS
@@ -250,7 +346,8 @@ def init_lane(model, p: LaneParams, key: jax.Array) -> LaneState:
         speed_sum=f32(0.0), streak=i32(0), success_trial=i32(-1), stopped=jnp.asarray(False),
         n_falls=i32(0), n_nan=i32(0), diverged=jnp.asarray(False), snap_w_mu=jnp.zeros((S, K), jnp.float32),
         snap_w_c=jnp.zeros((S, K), jnp.float32), snap_w_sigma=jnp.zeros((S,), jnp.float32),
-        snap_trial=jnp.full((S,), -1, jnp.int32), snap_count=i32(0))
+        snap_trial=jnp.full((S,), -1, jnp.int32), snap_count=i32(0),
+        obs_buf=jnp.zeros((n_delay, 2), jnp.float32))
 
 
 def _finite_or(x, fallback):
@@ -274,11 +371,12 @@ def advance(model, p: LaneParams, s: LaneState):
 
     # Act on x_k (eq 17 after the switch, the hand-designed controller before it).
     obs = _finite_or(env.obs, 0.0)
-    b = ngnet.basis(p.net, obs)
+    x = policy_input(p.sensor, s.obs_buf, obs, _input_key(s.key, s.step))
+    b = ngnet.basis(p.net, x)
     noise = p.trial.noise_scale * jax.random.normal(k_noise, (), jnp.float32)
     lrn_acted, v = learner.act(p.learner, s.learner, b, noise)
     a5 = jnp.where(learning, saturate(v, p.env.feedback.a5_max),               # eq 15
-                   startup.startup_a5(p.startup, p.env.feedback, obs))
+                   startup.startup_a5(p.startup, p.env.feedback, x))
 
     env2 = robot.step(model, p.env, env, a5)
     nan = (env2.nan | ~jnp.all(jnp.isfinite(env2.obs)) | ~jnp.isfinite(env2.h1)
@@ -288,8 +386,10 @@ def advance(model, p: LaneParams, s: LaneState):
     r = jnp.where(nan, p.reward.fall_reward,                                   # eq 29
                   reward(p.reward, env2.h1, v_x, fell, _finite_or(env2.v_x_stance, 0.0)))
 
-    # TD error of the move k -> k+1 and the weight update (terminal on a fall).
-    b2 = ngnet.basis(p.net, _finite_or(env2.obs, 0.0))
+    # TD error of the move k -> k+1 and the weight update (terminal on a fall), on x_{k+1}.
+    obs_buf = _push(s.obs_buf, obs)
+    x2 = policy_input(p.sensor, obs_buf, _finite_or(env2.obs, 0.0), _input_key(s.key, s.step + 1))
+    b2 = ngnet.basis(p.net, x2)
     lrn_upd = learner.update(p.learner, lrn_acted, b2, r, fell)
     finite = (jnp.all(jnp.isfinite(lrn_upd.w_c)) & jnp.all(jnp.isfinite(lrn_upd.w_mu))
               & jnp.isfinite(lrn_upd.w_sigma) & jnp.isfinite(v))
@@ -333,7 +433,8 @@ def advance(model, p: LaneParams, s: LaneState):
         n_nan=s.n_nan + (ended & nan).astype(jnp.int32), diverged=s.diverged | diverged,
         snap_w_mu=put(s.snap_w_mu, lrn.w_mu), snap_w_c=put(s.snap_w_c, lrn.w_c),
         snap_w_sigma=put(s.snap_w_sigma, lrn.w_sigma), snap_trial=put(s.snap_trial, trial),
-        snap_count=s.snap_count + snap.astype(jnp.int32))
+        snap_count=s.snap_count + snap.astype(jnp.int32),
+        obs_buf=jnp.where(ended, jnp.zeros_like(obs_buf), obs_buf))
     return new, record, k_reset
 
 
