@@ -170,13 +170,13 @@ def test_init_policy_weights_reach_the_sweep_and_its_identity(files, online, mon
 
 def test_proxy_online_file_is_sec_4_6():
     """sweeps/proxy_online.toml: k_S = k_H = 10, h' = 0.275, 20 s trials, 200 trials, straight and
-    R = 0.3 m (Table 2's settings), the default proxy, every lane from the shipped reference policy
-    (sweeps/policies/make_reference.py)."""
-    from cpgjax.evaluate import reference_policy
+    R = 0.3 m (Table 2's settings), the default proxy, each experiment from its shipped policy
+    learned in simulation (sweeps/policies/tables_gpu_*.npz, exported from the GPU run)."""
+    from cpgjax import export
     sw = sweep.load(ROOT / "sweeps" / "proxy_online.toml")
     assert sw.proxy == proxy.proxy_params() and sw.n_lanes == 10
     assert sorted({ln.group for ln in sw.lanes}) == ["circle_R0.3", "straight"]
-    ref = reference_policy(2.0)
+    files = {"straight": "tables_gpu_kS10_lane448.npz", "circle_R0.3": "tables_gpu_R0.3_lane541.npz"}
     for ln, p in zip(sw.lanes, sw.params):
         assert (p.reward.k_S, p.reward.k_H, p.reward.h_prime) == (10.0, 10.0, 0.275)
         assert (p.trial.walk_time, p.trial.max_trials, p.learner.rate_scale) == (20.0, 200, 0.1)
@@ -184,9 +184,23 @@ def test_proxy_online_file_is_sec_4_6():
         turning = ln.group == "circle_R0.3"
         assert float(p.env.mapper.R_desired) == (0.3 if turning else np.inf)
         assert (p.reward.v_x_source, p.env.mapper.lateral_correction) == ((1.0, 0.0) if turning else (0.0, 1.0))
-        assert ln.init.path == str(ROOT / "sweeps" / "policies" / "reference_k2.npz")
-        np.testing.assert_allclose(ln.init.w_mu, ref.w_mu, atol=1e-5)
-        assert not np.any(ln.init.w_c) and float(ln.init.w_sigma) == 0.0
+        path = ROOT / "sweeps" / "policies" / files[ln.group]
+        assert ln.init.path == str(path)
+        lp = export.load_policy(path)  # the lane starts from exactly the file's learner weights
+        np.testing.assert_array_equal(ln.init.w_mu, lp.learner_state.w_mu)
+        np.testing.assert_array_equal(ln.init.w_c, lp.learner_state.w_c)
+        assert float(ln.init.w_sigma) == float(lp.learner_state.w_sigma)
+        # the learned policy's turning controller matches the experiment's
+        assert float(lp.lane_params.env.mapper.R_desired) == float(p.env.mapper.R_desired)
+
+
+def test_shipped_reference_policy_is_mu_2_roll_rate():
+    """sweeps/policies/reference_k2.npz (make_reference.py): w_mu of mu = 2 x roll rate, no critic."""
+    from cpgjax import export
+    from cpgjax.evaluate import reference_policy
+    lp = export.load_policy(ROOT / "sweeps" / "policies" / "reference_k2.npz")
+    np.testing.assert_allclose(lp.learner_state.w_mu, reference_policy(2.0).w_mu, atol=1e-5)
+    assert not np.any(lp.learner_state.w_c) and float(lp.learner_state.w_sigma) == 0.0
 
 
 def test_sweep_ids_without_the_new_keys_are_the_old_formula():
