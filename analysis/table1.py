@@ -125,24 +125,48 @@ def load_run(run_dir) -> dict:
             by_lane[r["lane"]].append(r)
     for rows in by_lane.values():
         rows.sort(key=lambda r: r["trial"])
+    if sweep.get("workers", 1) > 1:
+        by_lane = _team_rows(sweep, by_lane)
     return {"dir": d, "sweep": sweep, "trials": by_lane, "eval": evals,
             "lanes_json": {x["lane"]: x for x in lanes_json}, "runs": runs}
 
 
+def _team_rows(sweep: dict, by_lane: dict) -> dict:
+    """Experiments run by teams of workers (sweep.json `workers` > 1): each team's trials in the
+    order they ended (learning step, then lane), renumbered 1, 2, ... as the experiment's trials,
+    under the team's first lane; the other workers' lanes get no rows of their own. Success is
+    then the experiment's: 20 successive fall-free trials in that order, whichever worker ran them
+    (the engine's own stop rule counts per worker)."""
+    out = {ln["lane"]: [] for ln in sweep["lanes"]}
+    for ln in sweep["lanes"]:
+        lead = ln["lane"] - ln.get("worker", 0)
+        out[lead] += [{**r, "worker_trial": r["trial"]} for r in by_lane[ln["lane"]]]
+    for lead, rows in out.items():
+        rows.sort(key=lambda r: (r["step"], r["lane"]))
+        for i, r in enumerate(rows):
+            r["trial"] = i + 1
+    return out
+
+
 def lane_results(run: dict) -> list[dict]:
-    """Per-lane results: success, trials to success, speeds, milestone, evaluation."""
+    """Per-experiment results: success, trials to success, speeds, milestone, evaluation. One row
+    per lane, or per team of workers (its first lane) when the sweep has `workers` > 1."""
     out = []
+    team = run["sweep"].get("workers", 1) > 1
     for ln in run["sweep"]["lanes"]:
+        if ln.get("worker", 0):
+            continue
         lane, p = ln["lane"], ln["params"]
         rows = run["trials"][ln["lane"]]
         fell = np.array([r["fell"] for r in rows], bool)
         speed = np.array([r["speed"] for r in rows])
         need = int(p["trial.success_trials"])
         streak, success = 0, None
+        success_step = None
         for i, f in enumerate(fell):
             streak = 0 if f else streak + 1
             if streak >= need:
-                success = i + 1
+                success, success_step = i + 1, int(rows[i]["step"])
                 break
         ref = [r for r in run["eval"] if r["lane"] == lane and r["phase"] == "reference"]
         fin = [r for r in run["eval"] if r["lane"] == lane and r["phase"] == "final"]
@@ -157,7 +181,8 @@ def lane_results(run: dict) -> list[dict]:
             "k_S": float(p["reward.k_S"]),
             "R_desired": float(p.get("env.mapper.R_desired", math.inf)),
             "variant": ln["experiment"][len(ln["group"]):],
-            "trials": len(rows), "success_trial": success, "falls": int(fell.sum()),
+            "trials": len(rows), "success_trial": success, "success_step": success_step,
+            "falls": int(fell.sum()), "team": team,
             "nans": int(sum(r["nan"] for r in rows)), "stopped": lj.get("stopped"),
             "engine_success_trial": lj.get("success_trial"),
             "ref_speed": ref_speed,
@@ -234,14 +259,14 @@ def table1_markdown(res: list[dict]) -> str:
 def lanes_markdown(res: list[dict]) -> str:
     walk = sorted({r["walk_time"] for r in res})
     walk = f"{walk[0]:g} s" if len(walk) == 1 else "the trial time"
-    head = ("| lane | experiment | seed | k_S | trials run | trials to success | falls | NaN | "
+    head = ("| lane | experiment | seed | k_S | trials run | trials to success | learning steps at success | falls | NaN | "
             f"start-up speed (m/s) | final speed, no noise (m/s) | final walks {walk} | "
             "speed milestone (trial) | final sigma | learner diverged |")
-    lines = [head, "|" + "---|" * 14]
+    lines = [head, "|" + "---|" * 15]
     for r in res:
         walks = {None: "—", True: "yes", False: "no"}[r["final_walks"]]
         lines.append(f"| {r['lane']} | {r['experiment']} | {r['seed']} | {r['k_S']:g} | "
-                     f"{r['trials']} | {_f(r['success_trial'])} | {r['falls']} | {r['nans']} | "
+                     f"{r['trials']} | {_f(r['success_trial'])} | {_f(r['success_step'])} | {r['falls']} | {r['nans']} | "
                      f"{_f(r['ref_speed'], '{:.3f}')} | {_f(r['final_speed'], '{:.3f}')} | {walks} | "
                      f"{_f(r['milestone'])} | {_f(r['last_sigma'], '{:.3f}')} | "
                      f"{'yes' if r['diverged'] else 'no'} |")
@@ -266,7 +291,8 @@ def write_report(run_dir) -> Path:
     if not res:
         raise ValueError(f"{run_dir}: no straight-walking lanes (every lane has a finite R_desired)")
     sw = run["sweep"]
-    mismatch = [r["lane"] for r in res if r["stopped"] and r["engine_success_trial"] != r["success_trial"]]
+    mismatch = [r["lane"] for r in res if r["stopped"] and not r["team"]
+                and r["engine_success_trial"] != r["success_trial"]]
     lane = typical_lane(res)
     fig9 = figures.fig9(run, lane, d / "fig9.png")
     figures.fig9_lanes(run, d / "fig9_lanes.png")
@@ -277,6 +303,15 @@ def write_report(run_dir) -> Path:
              f"{len(res)} lanes, {n_stopped} stopped, {sum(r['diverged'] for r in res)} with a diverged "
              f"learner; {sum(r['trials'] for r in res)} trials logged.",
              ""]
+    if res and res[0]["team"]:
+        st = [r["success_step"] for r in res if r["success_step"] is not None]
+        lines += [f"Every experiment is a team of {sw['workers']} workers sharing one learner "
+                  f"(`[sweep] workers`, increments combined by {sw.get('worker_update', 'sum')}; "
+                  "cpgjax/trial.py share_weights): a row is an experiment, its trials are its workers' "
+                  "in the order they ended. Learning steps at success, per worker (the lane clock): "
+                  f"mean {_f(float(np.mean(st)) if st else None)} "
+                  f"({_f(float(np.mean(st)) * float(sw['lanes'][0]['params']['learner.dt']) if st else None, '{:.0f}')} s "
+                  "simulated).", ""]
     if n_stopped < len(res):
         lines += ["**The run is not complete**: lanes still running are counted with the trials "
                   "they have so far (their success may still come).", ""]

@@ -132,15 +132,15 @@ class RunResult(NamedTuple):
     compile_s: float
 
 
-def _run_chunk(model, P, S, n_steps: int):
+def _run_chunk(model, P, S, n_steps: int, workers: int = 1, worker_update: str = "sum"):
     def body(s, _):
-        return trial.step_batch(model, P, s)
+        return trial.step_batch(model, P, s, workers, worker_update)
     return jax.lax.scan(body, S, None, length=n_steps)
 
 
-run_chunk = jax.jit(_run_chunk, static_argnames=("n_steps",))
+run_chunk = jax.jit(_run_chunk, static_argnames=("n_steps", "workers", "worker_update"))
 run_chunk.__doc__ = """(state, records) after n_steps learning steps of every lane (records: TrialRecord
-of arrays (n_steps, L)). Jitted; n_steps is static."""
+of arrays (n_steps, L)). Jitted; n_steps, workers and worker_update (trial.step_batch) are static."""
 
 def _init_batch(model, P, keys, init=None, n_delay: int = 0):
     return jax.vmap(partial(trial.init_lane, n_delay=n_delay), in_axes=(None, 0, 0, 0))(
@@ -175,6 +175,7 @@ def sweep_model(sw: sweep_mod.Sweep):
     return model, {"model_sha256": sha,
                    "proxy": sw.proxy._asdict() if sw.proxy is not None else None}
 
+
 LANE_AXIS = "lanes"  # the one mesh axis: lanes are split over devices, nothing else is
 
 
@@ -183,7 +184,7 @@ def lane_mesh(devices=None) -> Mesh:
     return Mesh(np.array(list(jax.devices() if devices is None else devices)), (LANE_AXIS,))
 
 
-def sharded_chunk(mesh: Mesh, n_steps: int):
+def sharded_chunk(mesh: Mesh, n_steps: int, workers: int = 1, worker_update: str = "sum"):
     """run_chunk split over `mesh`: jit(shard_map(scan of step_batch)).
 
     P and S (leading lane axis) are split into contiguous blocks of L / n_devices lanes, the model
@@ -193,9 +194,11 @@ def sharded_chunk(mesh: Mesh, n_steps: int):
     lanes that did not end keep their state bit for bit in either branch). L must be divisible by
     the device count (run_sweep pads with stopped phantom lanes). check_vma=False: the body uses
     no collectives, and the type check would reject the cond's branches (MJX mixes replicated
-    model constants into the per-device state)."""
+    model constants into the per-device state). With workers = M > 1 (teams sharing a learner,
+    trial.share_weights) a device's block must hold whole teams (`lane_layout` pads so)."""
     lanes, rep = PartitionSpec(LANE_AXIS), PartitionSpec()
-    f = jax.shard_map(partial(_run_chunk, n_steps=n_steps), mesh=mesh, in_specs=(rep, lanes, lanes),
+    f = jax.shard_map(partial(_run_chunk, n_steps=n_steps, workers=workers, worker_update=worker_update),
+                      mesh=mesh, in_specs=(rep, lanes, lanes),
                       out_specs=(lanes, PartitionSpec(None, LANE_AXIS)), check_vma=False)
     sh = lambda spec: NamedSharding(mesh, spec)  # noqa: E731
     return jax.jit(f, in_shardings=(sh(rep), sh(lanes), sh(lanes)),
@@ -205,27 +208,28 @@ def sharded_chunk(mesh: Mesh, n_steps: int):
 _COMPILED: dict = {}
 
 
-def compiled_chunk(model, P, S, n_steps: int, mesh: Mesh | None = None):
-    """(executable, compile seconds) of `sharded_chunk(mesh, n_steps)` for these argument shapes,
+def compiled_chunk(model, P, S, n_steps: int, mesh: Mesh | None = None, workers: int = 1,
+                   worker_update: str = "sum"):
+    """(executable, compile seconds) of `sharded_chunk(mesh, n_steps, workers, worker_update)` for these argument shapes,
     compiled once per process (0 s when cached; the persistent compilation cache speeds the first
     one up). mesh: default `lane_mesh()` (all devices). The executable takes P and S split on
     the mesh and the model replicated on it (`place_lanes`, `place_model`; on one device, any
     arrays). Raises ValueError if the lane count is not divisible by the device count."""
     mesh = lane_mesh() if mesh is None else mesh
     n_lanes, n_dev = int(np.shape(S.stopped)[0]), mesh.devices.size
-    if n_lanes % n_dev:
-        raise ValueError(f"{n_lanes} lanes cannot be split evenly over {n_dev} devices: pad the "
-                         "batch (run_sweep does) or use another mesh")
+    if n_lanes % (n_dev * workers):
+        raise ValueError(f"{n_lanes} lanes cannot be split evenly over {n_dev} devices in teams of "
+                         f"{workers}: pad the batch (run_sweep does) or use another mesh")
 
     def sig(x):
         return f"{np.shape(x)}{np.dtype(x.dtype if hasattr(x, 'dtype') else np.asarray(x).dtype).str}"
     spec = jax.tree.map(sig, (model, P, S))
-    key = (n_steps, tuple(d.id for d in mesh.devices.flat), jax.tree.structure((model, P, S)),
+    key = (n_steps, workers, worker_update, tuple(d.id for d in mesh.devices.flat), jax.tree.structure((model, P, S)),
            tuple(jax.tree.leaves(spec)))
     if key in _COMPILED:
         return _COMPILED[key], 0.0
     t0 = time.time()
-    exe = sharded_chunk(mesh, n_steps).lower(model, P, S).compile()
+    exe = sharded_chunk(mesh, n_steps, workers, worker_update).lower(model, P, S).compile()
     _COMPILED[key] = exe
     return exe, time.time() - t0
 
@@ -239,11 +243,12 @@ class LaneLayout(NamedTuple):
     n_padded: int
 
 
-def lane_layout(n_lanes: int, devices=None) -> LaneLayout:
-    """LaneLayout of `n_lanes` lanes over `devices` (default: all visible)."""
+def lane_layout(n_lanes: int, devices=None, workers: int = 1) -> LaneLayout:
+    """LaneLayout of `n_lanes` lanes over `devices` (default: all visible), padded so that every
+    device holds whole teams of `workers` lanes (n_lanes is a multiple of workers)."""
     mesh = lane_mesh(devices)
-    n_dev = mesh.devices.size
-    return LaneLayout(mesh, n_lanes, -(-n_lanes // n_dev) * n_dev)
+    unit = mesh.devices.size * workers
+    return LaneLayout(mesh, n_lanes, -(-n_lanes // unit) * unit)
 
 
 def place_model(lay: LaneLayout, model):
@@ -497,7 +502,7 @@ def run_sweep(sw: sweep_mod.Sweep, out, chunk_steps: int = 500, max_steps: int |
     log = out / "trials.csv"
     ckdir = out / "checkpoints"
 
-    lay = lane_layout(L, devices)
+    lay = lane_layout(L, devices, sw.workers)
     n_dev = int(lay.mesh.devices.size)
     model_d, P_d = place_model(lay, model), place_lanes(lay, P)
     template = jax.eval_shape(partial(init_batch, n_delay=n_delay), model, P, keys)
@@ -528,7 +533,7 @@ def run_sweep(sw: sweep_mod.Sweep, out, chunk_steps: int = 500, max_steps: int |
     def call(m, p, s):
         nonlocal compile_s
         if not exe:
-            fn, compile_s = compiled_chunk(m, p, s, chunk_steps, lay.mesh)
+            fn, compile_s = compiled_chunk(m, p, s, chunk_steps, lay.mesh, sw.workers, sw.worker_update)
             exe.append(fn)
         return exe[0](m, p, s)
 

@@ -10,6 +10,9 @@ File format (see sweeps/table1_straight.toml for a commented example)::
     eval_trials = 3              # noise-free trials of the final policy and of the start-up
                                  # controller run after learning (default 3; 0 = none)
     init_policy = "policies/p.npz"   # optional: every lane starts from this policy (below)
+    workers = 1                  # lanes per experiment sharing one learner (default 1 = the
+                                 # paper; beyond it: cpgjax/trial.py share_weights, issue 6)
+    worker_update = "sum"        # how a team's increments combine: "sum" (default) or "mean"
 
     [proxy]                      # optional: learn on the hardware proxy (below); alone = defaults
     torque_limit = 4.8           # any cpgjax.proxy.ProxyParams field
@@ -64,7 +67,8 @@ ProxyParams fields, validated by `proxy.proxy_params`; omitted ones take its def
 on). The proxy parameters are recorded in sweep.json and are part of the sweep's identity.
 
 Lanes are ordered experiment by experiment (file order), then grid point, then count, then
-seed replicate. Everything is validated here, before anything is traced: unknown sections or keys,
+seed replicate, then worker (with `workers` = M > 1 every experiment is a team of M consecutive
+lanes, each with its own seed, sharing one learner). Everything is validated here, before anything is traced: unknown sections or keys,
 values of the wrong type (a number where a number is expected, an integer for counts, a string
 for names) and values outside a constructor's range raise one ValueError naming the file, the
 experiment, the key and the allowed range.
@@ -87,7 +91,8 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-SWEEP_KEYS = {"name", "description", "seed", "seeds", "eval_trials", "init_policy"}
+SWEEP_KEYS = {"name", "description", "seed", "seeds", "eval_trials", "init_policy", "workers",
+              "worker_update"}
 EXPERIMENT_KEYS = {"name", "count", "grid", "init_policy"}
 SECTIONS = ("sweep", "proxy", "defaults", "experiment")
 _NAME = re.compile(r"^[A-Za-z0-9_.\-]+$")
@@ -107,6 +112,7 @@ class Lane(NamedTuple):
     values: {dotted key: value} as given (the [proxy]'s lane values, defaults merged with the
     experiment's own and its grid point), before defaults of the constructors.
     init: the lane's InitPolicy, or None (learner.init).
+    worker: 0..workers-1, the lane's place in its experiment's team (`[sweep] workers`).
     """
 
     lane: int
@@ -117,6 +123,7 @@ class Lane(NamedTuple):
     seed: int
     values: dict
     init: Any = None
+    worker: int = 0
 
 
 class InitPolicy(NamedTuple):
@@ -140,7 +147,9 @@ class InitPolicy(NamedTuple):
 
 class Sweep(NamedTuple):
     """A validated sweep. params: LaneParams of every lane (unstacked); see `stacked`.
-    proxy: cpgjax.proxy.ProxyParams of the [proxy] section, or None (the nominal model)."""
+    proxy: cpgjax.proxy.ProxyParams of the [proxy] section, or None (the nominal model).
+    workers, worker_update: lanes per experiment sharing one learner and how their increments
+    combine (`[sweep] workers`, cpgjax/trial.py share_weights); 1 = the paper's protocol."""
 
     name: str
     description: str
@@ -150,6 +159,8 @@ class Sweep(NamedTuple):
     lanes: list
     params: list
     proxy: Any = None
+    workers: int = 1
+    worker_update: str = "sum"
 
     @property
     def n_lanes(self) -> int:
@@ -414,11 +425,14 @@ def parse(text: str, path: str = "<string>", overrides: dict[str, Any] | None = 
         raise ValueError(f"{path}: [sweep] description must be a string, got {description!r}")
     ints = {}
     for key, default, lo, hi in (("seed", 0, 0, 2**31 - 1), ("seeds", 1, 1, 100_000),
-                                 ("eval_trials", 3, 0, 1000)):
+                                 ("eval_trials", 3, 0, 1000), ("workers", 1, 1, 1024)):
         v = head.get(key, default)
         if not isinstance(v, int) or isinstance(v, bool) or not lo <= v <= hi:
             raise ValueError(f"{path}: [sweep] {key} must be an integer in [{lo}, {hi}], got {v!r}")
         ints[key] = v
+    worker_update = head.get("worker_update", "sum")
+    if worker_update not in ("sum", "mean"):
+        raise ValueError(f"{path}: [sweep] worker_update must be \"sum\" or \"mean\", got {worker_update!r}")
 
     def policy_path(where: str, v) -> Path | None:
         if v is None:
@@ -499,11 +513,12 @@ def parse(text: str, path: str = "<string>", overrides: dict[str, Any] | None = 
             lp = _build_lane(f"{path}: experiment {label!r}", values)
             for c in range(count):
                 for s in range(ints["seeds"]):
-                    lane = len(lanes)
-                    lanes.append(Lane(lane, label, ename, c, s, ints["seed"] + lane,
-                                      {k: _jsonable(v) for k, v in values.items()}, init_path))
-                    params.append(lp)
-                    where_of.append(where)
+                    for w in range(ints["workers"]):
+                        lane = len(lanes)
+                        lanes.append(Lane(lane, label, ename, c, s, ints["seed"] + lane,
+                                          {k: _jsonable(v) for k, v in values.items()}, init_path, w))
+                        params.append(lp)
+                        where_of.append(where)
     _check_lane_consistency(path, params)
     # initial policies: read once per file, checked against the (common) NGnet, before any compile
     read: dict[Path, InitPolicy] = {}
@@ -515,7 +530,8 @@ def parse(text: str, path: str = "<string>", overrides: dict[str, Any] | None = 
                 except ValueError as exc:
                     raise ValueError(f"{where_of[i]}: init_policy: {exc}") from None
             lanes[i] = ln._replace(init=read[ln.init])
-    return Sweep(name, description, str(path), text, ints["eval_trials"], lanes, params, proxy_p)
+    return Sweep(name, description, str(path), text, ints["eval_trials"], lanes, params, proxy_p,
+                 ints["workers"], worker_update)
 
 
 def load(path, overrides: dict[str, Any] | None = None) -> Sweep:
@@ -562,6 +578,8 @@ def resolved(sw: Sweep) -> dict:
         entry = {"lane": ln.lane, "experiment": ln.experiment, "group": ln.group,
                  "index": ln.index, "replicate": ln.replicate, "seed": ln.seed,
                  "values": ln.values, "params": flat_params(p)}
+        if sw.workers > 1:
+            entry["worker"] = ln.worker
         if ln.init is not None:
             entry["init_policy"] = {"path": ln.init.path, "kind": ln.init.kind,
                                     "file_sha256": ln.init.file_sha256,
@@ -575,6 +593,8 @@ def resolved(sw: Sweep) -> dict:
     }
     if sw.proxy is not None:
         body["proxy"] = sw.proxy._asdict()
+    if sw.workers > 1:  # absent at 1, so the ids of sweeps written before workers existed stay
+        body["workers"], body["worker_update"] = sw.workers, sw.worker_update
     ident = {**body, "lanes": [
         {**{k: v for k, v in e.items() if k != "init_policy"},
          "params": {k: v for k, v in e["params"].items()

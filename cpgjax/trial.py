@@ -444,12 +444,15 @@ def reset_where(model, p: LaneParams, s: LaneState, ended: jax.Array, key: jax.A
     return s._replace(env=jax.tree.map(lambda a, c: jnp.where(ended, a, c), fresh, s.env))
 
 
-def step_batch(model, P: LaneParams, S: LaneState):
+def step_batch(model, P: LaneParams, S: LaneState, workers: int = 1, worker_update: str = "sum"):
     """One learning step of every lane (leading lane axis on P and S); model is shared.
 
     The environment reset runs under a batch-level `lax.cond`, only on steps where some lane's
     trial ended (under vmap a per-lane cond would compute it every step). Lanes that had already
     stopped keep their state exactly (`where`) and report no trial ends.
+
+    workers, worker_update (static): with workers = M > 1 the lanes form teams of M consecutive
+    lanes that share one learner (`share_weights`); M = 1 is the paper's one learner per lane.
     """
     new, rec, k_reset = jax.vmap(advance, in_axes=(None, 0, 0))(model, P, S)
     need = rec.ended & ~S.stopped
@@ -459,4 +462,52 @@ def step_batch(model, P: LaneParams, S: LaneState):
         lambda n: n, new)
     new = jax.tree.map(lambda old, nw: jnp.where(
         S.stopped.reshape(S.stopped.shape + (1,) * (nw.ndim - 1)), old, nw), S, new)
+    if workers > 1:
+        new = share_weights(S, new, workers, worker_update)
     return new, rec._replace(ended=need)
+
+
+WORKER_UPDATES = ("sum", "mean")
+
+
+def share_weights(S: LaneState, new: LaneState, workers: int, worker_update: str = "sum") -> LaneState:
+    """Several workers per experiment (beyond the paper; issue 6's lever): teams of `workers` = M
+    consecutive lanes share the learner's weights (w_c, w_mu, w_sigma).
+
+    Each lane of a team runs its own robot, trial protocol, random draws and eligibility traces,
+    and computes its own TD error with the shared critic, as a single learner would. The team's
+    weights then move by the sum ("sum": every worker's experience counts as much as in the
+    sequential protocol, so the weights move about M times as fast per step) or the mean ("mean":
+    the step size of one learner, less noisy) of its workers' increments of this step; every
+    worker of the team holds the result. A stopped lane contributes nothing and keeps its weights;
+    a lane whose own update diverged contributes nothing (trial.advance discarded it). A policy
+    snapshot taken at this step holds the shared weights. The team is synchronous: one update per
+    16 ms step, the A2C arrangement rather than A3C's.
+
+    S: the state before the step, new: after it (both (L, ...), L a multiple of M).
+    """
+    if worker_update not in WORKER_UPDATES:
+        raise ValueError(f"worker_update must be one of {WORKER_UPDATES}, got {worker_update!r}")
+    L = S.stopped.shape[0]
+    if L % workers:
+        raise ValueError(f"{L} lanes do not form teams of {workers} workers")
+
+    def combine(old, nw):
+        d = (nw - old).reshape((L // workers, workers) + old.shape[1:])
+        tot = d.mean(1) if worker_update == "mean" else d.sum(1)
+        shared = old + jnp.repeat(tot, workers, axis=0)
+        return jnp.where(S.stopped.reshape((L,) + (1,) * (old.ndim - 1)), old, shared)
+
+    lrn = new.learner._replace(**{k: combine(getattr(S.learner, k), getattr(new.learner, k))
+                                  for k in ("w_c", "w_mu", "w_sigma")})
+    took = new.snap_count > S.snap_count  # re-take this step's snapshot with the shared weights
+    slot = S.snap_count % SNAPSHOT_SLOTS
+    hot = took[:, None] & (jnp.arange(SNAPSHOT_SLOTS)[None, :] == slot[:, None])  # (L, slots)
+
+    def put(buf, val):
+        return jnp.where(hot.reshape(hot.shape + (1,) * (buf.ndim - 2)),
+                         val.reshape((L, 1) + val.shape[1:]), buf)
+
+    return new._replace(learner=lrn, snap_w_mu=put(new.snap_w_mu, lrn.w_mu),
+                        snap_w_c=put(new.snap_w_c, lrn.w_c),
+                        snap_w_sigma=put(new.snap_w_sigma, lrn.w_sigma))
