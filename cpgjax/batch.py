@@ -401,9 +401,9 @@ def _commit() -> str:
         return "?"
 
 
-def _device_info(lay: LaneLayout) -> dict:
+def _device_info(lay: LaneLayout, commit: str) -> dict:
     d = lay.mesh.devices.flat[0]
-    return {"commit": _commit(), "backend": jax.default_backend(),
+    return {"commit": commit, "backend": jax.default_backend(),
             "device": getattr(d, "device_kind", str(d)),
             "n_devices": int(lay.mesh.devices.size), "lanes_padded": lay.n_padded,
             "host": socket.gethostname(),
@@ -468,6 +468,7 @@ def run_sweep(sw: sweep_mod.Sweep, out, chunk_steps: int = 500, max_steps: int |
     docstring). Raises ValueError if `out` holds another sweep.
     """
     t_start = time.time()
+    commit = _commit()  # of the code this process runs (taken now: the tree may change meanwhile)
     for name, v, lo in (("chunk_steps", chunk_steps, 1), ("checkpoint_every", checkpoint_every, 1),
                         ("keep", keep, 1)):
         if not isinstance(v, int) or v < lo:
@@ -590,7 +591,7 @@ def run_sweep(sw: sweep_mod.Sweep, out, chunk_steps: int = 500, max_steps: int |
             "trials": int(H.trial.sum()), "complete": complete,
             "evaluated_at_cap": bool(finish and not complete and (out / "eval.csv").exists()),
             "resumed_from": resumed_from, "argv": sys.argv, **model_info,
-            **_device_info(lay)}
+            **_device_info(lay, commit)}
     runs = json.loads((out / "run.json").read_text()) if (out / "run.json").exists() else []
     _write_json(out / "run.json", runs + [info])
     return RunResult(out, steps, chunks, int(H.trial.sum()), complete, resumed_from,
