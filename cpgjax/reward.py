@@ -59,6 +59,12 @@ def reward_params(**kw) -> RewardParams:
     return RewardParams(k_H, h_prime, k_S, fall, src)
 
 
+def reward_velocity(params: RewardParams, v_x: jax.Array, v_x_stance: jax.Array) -> jax.Array:
+    """Eq 29's v_x, m/s: the pelvis velocity over the ground (v_x_source 0, sec. 3.3) or the stance
+    leg's velocity relative to the pelvis (v_x_source 1, the turning walk of sec. 4.5)."""
+    return jnp.where(jnp.asarray(params.v_x_source) > 0.5, v_x_stance, v_x)
+
+
 def reward(params: RewardParams, h1: jax.Array, v_x: jax.Array, fell: jax.Array,
            v_x_stance: jax.Array | None = None) -> jax.Array:
     """Immediate reward r (eq 29), or `fall_reward` where `fell` is true.
@@ -70,7 +76,6 @@ def reward(params: RewardParams, h1: jax.Array, v_x: jax.Array, fell: jax.Array,
     (so a lane with v_x_source = 1 would silently get the pelvis velocity).
     Broadcasts over leading axes; jit/vmap-safe (no Python branching on traced values).
     """
-    v_st = v_x if v_x_stance is None else v_x_stance
-    v = jnp.where(jnp.asarray(params.v_x_source) > 0.5, v_st, v_x)  # sec. 3.3 or sec. 4.5
+    v = reward_velocity(params, v_x, v_x if v_x_stance is None else v_x_stance)
     r = params.k_H * (h1 - params.h_prime) + params.k_S * v  # eq 29
     return jnp.where(fell, params.fall_reward, r)

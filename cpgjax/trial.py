@@ -76,7 +76,7 @@ import jax.numpy as jnp
 from cpgjax import checks, learner, ngnet
 from cpgjax.feedback import saturate
 from cpgjax.learner import KimuraParams, LearnerState
-from cpgjax.reward import RewardParams, reward
+from cpgjax.reward import RewardParams, reward, reward_velocity
 
 # Slots of the per-lane policy snapshot ring buffer. The host empties it after every chunk, so a
 # chunk may hold at most this many snapshots per lane (batch.py checks and says so otherwise).
@@ -211,7 +211,7 @@ class LaneState(NamedTuple):
     trial: int32 trials completed. trial_step: int32 steps into the current trial.
     switch_step: int32 trial_step at which the learner takes over in this trial.
     ret: float32 accumulated post-switch reward of the current trial.
-    speed_sum: float32 sum of v_x (m/s) over its post-switch steps.
+    speed_sum: float32 sum of eq 29's v_x (m/s, `reward.reward_velocity`) over its post-switch steps.
     streak: int32 successive fall-free trials. success_trial: int32 trials completed at success
     (-1 before). stopped: bool. n_falls, n_nan: int32 counts over the lane's trials.
     diverged: bool, the learner's weights turned non-finite and the lane stopped (trial.py docstring).
@@ -253,7 +253,9 @@ class TrialRecord(NamedTuple):
     ret: accumulated post-switch reward. length: post-switch walking time, s (0 = fell before the
     switch). switch_time: time of the switch after reset, s (settle + ramp + start-up walking).
     fell: bool (falls include NaN).
-    nan: bool, the physics went non-finite. speed: mean post-switch v_x, m/s (0 if none).
+    nan: bool, the physics went non-finite. speed: mean post-switch v_x of eq 29, m/s (0 if none):
+    the pelvis velocity over the ground, or for a turning lane (reward.v_x_source = 1) the stance
+    leg's velocity relative to the pelvis, its speed along its path.
     sigma: exploration sigma (eq 33) at the end of the trial. step: int32 lane clock after it.
     """
 
@@ -382,9 +384,9 @@ def advance(model, p: LaneParams, s: LaneState):
     nan = (env2.nan | ~jnp.all(jnp.isfinite(env2.obs)) | ~jnp.isfinite(env2.h1)
            | ~jnp.isfinite(env2.v_x))
     fell = env2.fell | nan
-    v_x = _finite_or(env2.v_x, 0.0)
+    v_x, v_st = _finite_or(env2.v_x, 0.0), _finite_or(env2.v_x_stance, 0.0)
     r = jnp.where(nan, p.reward.fall_reward,                                   # eq 29
-                  reward(p.reward, env2.h1, v_x, fell, _finite_or(env2.v_x_stance, 0.0)))
+                  reward(p.reward, env2.h1, v_x, fell, v_st))
 
     # TD error of the move k -> k+1 and the weight update (terminal on a fall), on x_{k+1}.
     obs_buf = _push(s.obs_buf, obs)
@@ -402,7 +404,7 @@ def advance(model, p: LaneParams, s: LaneState):
     timeout = trial_step >= s.switch_step + _walk_steps(p)
     ended = fell | timeout
     ret = s.ret + jnp.where(walking, r, 0.0)
-    speed_sum = s.speed_sum + jnp.where(walking, v_x, 0.0)
+    speed_sum = s.speed_sum + jnp.where(walking, reward_velocity(p.reward, v_x, v_st), 0.0)
     n_walk = jnp.maximum(trial_step - s.switch_step, 0)
     t = p.trial
     record = TrialRecord(

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from analysis import table1
-from cpgjax import batch, checkpoint, cli, robot, sweep
+from cpgjax import batch, checkpoint, cli, robot, sweep, trial
 
 CHUNK = 40
 SWEEP = """
@@ -144,6 +144,23 @@ def test_kill_and_resume_equals_uninterrupted(sw, model, full, tmp_path):
     sb, _, _ = checkpoint.restore(out / "checkpoints", template)
     for a, b in zip(jax.tree.leaves(sa), jax.tree.leaves(sb)):
         np.testing.assert_array_equal(a, b)
+
+
+def test_trial_speed_is_the_rewards_velocity(sw, model):
+    """The logged speed is eq 29's v_x: the pelvis velocity, or for a turning lane (v_x_source 1)
+    the stance leg's velocity relative to the pelvis (on a circle the pelvis x velocity averages
+    to about 0)."""
+    P = sweep.stacked(sw.params)
+    S = batch.init_batch(model, P, sweep.lane_keys(sw))
+    S, _ = batch.run_chunk(model, P, S, n_steps=CHUNK)
+    S = S._replace(switch_step=S.trial_step, speed_sum=jnp.zeros_like(S.speed_sum))  # next: 1st post-switch step
+    adv = jax.jit(jax.vmap(trial.advance, in_axes=(None, 0, 0)))
+    for src in (0.0, 1.0):
+        Pq = P._replace(reward=P.reward._replace(v_x_source=jnp.full_like(P.reward.v_x_source, src)))
+        new, rec, _ = adv(model, Pq, S)
+        v = np.asarray(new.env.v_x_stance if src else new.env.v_x)
+        np.testing.assert_allclose(np.asarray(rec.speed), v, rtol=1e-6)
+    assert np.abs(np.asarray(new.env.v_x_stance) - np.asarray(new.env.v_x)).max() > 1e-3
 
 
 def test_nan_lane_is_a_counted_fall_and_leaves_other_lanes_alone(sw, model):
