@@ -15,8 +15,9 @@ noise and delay, mass and friction errors, and a floor that is not the rigid pla
   an mjx.Model with the same shapes as the nominal one (so the same compiled rollout serves both);
 - modified `EnvParams` (torque limit, gyro filter), applied per lane by cpgjax/robot.py;
 - the policy-input corruption (delay, noise), applied by the evaluation controller
-  (`cpgjax.evaluate`), because the robot environment's observation is the filtered gyro and its
-  sensor model has no delay or noise.
+  (`cpgjax.evaluate`) and, for learning on the proxy (a sweep's `[proxy]` section), by the trial
+  loop (`cpgjax.trial.SensorParams`), because the robot environment's observation is the filtered
+  gyro and its sensor model has no delay or noise.
 
 The reflex of eq 14 keeps using the *model's* total weight mg (cpgjax/robot.py computes it from the
 model it is given); on the proxy that is the proxy's mass, a difference of 1.6 % of mg with the
