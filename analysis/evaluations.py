@@ -92,7 +92,8 @@ def figure(res: dict, path) -> Path:
         ax.set_xlabel("policy in the series (e.g. snapshot every 50 trials)")
         ax.set_title(f"walks {res['distance_m']:g} m on the hardware proxy (o) or not (x)", fontsize=8)
     elif what == "turning-paths":
-        for r, c in zip(res["rows"], ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple")):
+        for i, r in enumerate(res["rows"]):  # every path (a colour each, cycling after 10)
+            c = f"C{i % 10}"
             xy = np.asarray(r["path"])
             ax.plot(xy[:, 0], xy[:, 1], "-", color=c, lw=1,
                     label=f"R_desired {r['R_desired']:g} m: fit {_f(r.get('radius'), '{:.2f}')} m")

@@ -170,6 +170,18 @@ def test_turning_paths_curve_right_with_the_desired_radius(models, ref2, tmp_pat
     assert "| 0.5 | 0.5" in _rendered(res, tmp_path)
 
 
+def test_turning_figure_draws_every_path(tmp_path):
+    """Fig. 14 draws all its paths: a 7th path far from the others changes the image."""
+    from analysis import evaluations as figs
+    th = np.linspace(0, 6, 50)
+    row = lambda R, dx: {"R_desired": R, "radius": R, "path": np.stack(  # noqa: E731
+        [dx + R * np.sin(th), -R + R * np.cos(th)], 1).tolist()}
+    base = {"what": "turning-paths", "rows": [row(0.3, 0.0)] * 6}
+    far = {"what": "turning-paths", "rows": base["rows"] + [row(0.3, 2.0)]}
+    a, b = figs.figure(base, tmp_path / "a.png"), figs.figure(far, tmp_path / "b.png")
+    assert a.read_bytes() != b.read_bytes()
+
+
 def test_transfer_reports_the_first_policy_walking_on_the_proxy(models, tmp_path):
     mj, _ = models
     series = [ev.reference_policy(k) for k in (0.0, 0.5, 2.0)]  # a5 = 0 walks backward and falls
