@@ -142,6 +142,7 @@ run_chunk = jax.jit(_run_chunk, static_argnames=("n_steps", "workers", "worker_u
 run_chunk.__doc__ = """(state, records) after n_steps learning steps of every lane (records: TrialRecord
 of arrays (n_steps, L)). Jitted; n_steps, workers and worker_update (trial.step_batch) are static."""
 
+
 def _init_batch(model, P, keys, init=None, n_delay: int = 0):
     return jax.vmap(partial(trial.init_lane, n_delay=n_delay), in_axes=(None, 0, 0, 0))(
         model, P, keys, init)
@@ -210,11 +211,11 @@ _COMPILED: dict = {}
 
 def compiled_chunk(model, P, S, n_steps: int, mesh: Mesh | None = None, workers: int = 1,
                    worker_update: str = "sum"):
-    """(executable, compile seconds) of `sharded_chunk(mesh, n_steps, workers, worker_update)` for these argument shapes,
-    compiled once per process (0 s when cached; the persistent compilation cache speeds the first
+    """(executable, compile seconds) of `sharded_chunk(mesh, n_steps, workers, worker_update)` for
+    these argument shapes, compiled once per process (0 s when cached; the persistent compilation cache speeds the first
     one up). mesh: default `lane_mesh()` (all devices). The executable takes P and S split on
     the mesh and the model replicated on it (`place_lanes`, `place_model`; on one device, any
-    arrays). Raises ValueError if the lane count is not divisible by the device count."""
+    arrays). Raises ValueError if the lane count is not divisible into whole teams per device."""
     mesh = lane_mesh() if mesh is None else mesh
     n_lanes, n_dev = int(np.shape(S.stopped)[0]), mesh.devices.size
     if n_lanes % (n_dev * workers):
@@ -224,8 +225,8 @@ def compiled_chunk(model, P, S, n_steps: int, mesh: Mesh | None = None, workers:
     def sig(x):
         return f"{np.shape(x)}{np.dtype(x.dtype if hasattr(x, 'dtype') else np.asarray(x).dtype).str}"
     spec = jax.tree.map(sig, (model, P, S))
-    key = (n_steps, workers, worker_update, tuple(d.id for d in mesh.devices.flat), jax.tree.structure((model, P, S)),
-           tuple(jax.tree.leaves(spec)))
+    key = (n_steps, workers, worker_update, tuple(d.id for d in mesh.devices.flat),
+           jax.tree.structure((model, P, S)), tuple(jax.tree.leaves(spec)))
     if key in _COMPILED:
         return _COMPILED[key], 0.0
     t0 = time.time()
