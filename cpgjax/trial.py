@@ -480,7 +480,7 @@ def share_weights(S: LaneState, new: LaneState, workers: int, worker_update: str
     and computes its own TD error with the shared critic, as a single learner would. The team's
     weights then move by the sum ("sum": every worker's experience counts as much as in the
     sequential protocol, so the weights move about M times as fast per step) or the mean ("mean":
-    the step size of one learner, less noisy) of its workers' increments of this step; every
+    the step size of one learner, averaged over M experiences) of its workers' increments of this step; every
     worker of the team holds the result. A stopped lane contributes nothing and keeps its weights;
     a lane whose own update diverged contributes nothing (trial.advance discarded it). A policy
     snapshot taken at this step holds the shared weights. The team is synchronous: one update per
