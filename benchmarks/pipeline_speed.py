@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import json
 import platform
-import subprocess
 import time
 from pathlib import Path
 
@@ -101,14 +100,6 @@ def bench_bare(model, data, n: int, steps: int, repeats: int) -> dict:
             "bare_bytes": _memory(exe)}
 
 
-def _commit() -> str:
-    try:
-        return subprocess.run(["git", "describe", "--always", "--dirty"], capture_output=True, text=True,
-                              cwd=ROOT, timeout=5).stdout.strip() or "?"
-    except (OSError, subprocess.SubprocessError):
-        return "?"
-
-
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--batches", default="1,16,64", help="comma-separated lane counts")
@@ -120,7 +111,7 @@ def main(argv=None) -> int:
     _, model = robot.load_model()
     d = jax.devices()[0]
     header = {"device": getattr(d, "device_kind", str(d)), "backend": jax.default_backend(),
-              "jax": jax.__version__, "host": platform.node(), "commit": _commit(),
+              "jax": jax.__version__, "host": platform.node(), "commit": batch.source_commit(),
               "steps_per_call": args.steps, "repeats": args.repeats}
     print(f"# {header}")
     print("| lanes | pipeline lane-steps/s | bare lane-steps/s | pipeline / bare | trials/s | "

@@ -392,7 +392,7 @@ def lane_summary(S) -> list[dict]:
             for i in range(len(a["trial"]))]
 
 
-def _commit() -> str:
+def source_commit() -> str:
     """`git describe`-style commit of the source tree (with -dirty), or '?' outside git."""
     import subprocess
     try:
@@ -469,7 +469,7 @@ def run_sweep(sw: sweep_mod.Sweep, out, chunk_steps: int = 500, max_steps: int |
     docstring). Raises ValueError if `out` holds another sweep.
     """
     t_start = time.time()
-    commit = _commit()  # of the code this process runs (taken now: the tree may change meanwhile)
+    commit = source_commit()  # of the code this process runs (taken now: the tree may change meanwhile)
     for name, v, lo in (("chunk_steps", chunk_steps, 1), ("checkpoint_every", checkpoint_every, 1),
                         ("keep", keep, 1)):
         if not isinstance(v, int) or v < lo:

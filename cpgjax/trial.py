@@ -423,7 +423,7 @@ def advance(model, p: LaneParams, s: LaneState):
                     | ((success_trial < 0) & (trial >= t.max_trials_without_success)))
     snap = ended & (trial % t.snapshot_every == 0)
     slot = s.snap_count % SNAPSHOT_SLOTS
-    put = lambda buf, val: jnp.where(snap, buf.at[slot].set(val), buf)  # noqa: E731
+    put = lambda buf, val: _put_slot(buf, val, slot, snap)  # noqa: E731
 
     new = LaneState(
         env=env2, learner=learner.begin_trial_where(ended, lrn), key=s.key, step=s.step + 1,
@@ -438,6 +438,11 @@ def advance(model, p: LaneParams, s: LaneState):
         snap_count=s.snap_count + snap.astype(jnp.int32),
         obs_buf=jnp.where(ended, jnp.zeros_like(obs_buf), obs_buf))
     return new, record, k_reset
+
+
+def _put_slot(buf: jax.Array, val: jax.Array, slot: jax.Array, take: jax.Array) -> jax.Array:
+    """One lane's snapshot ring `buf` (S, ...) with slot `slot` set to `val` where `take`."""
+    return jnp.where(take, buf.at[slot].set(val), buf)
 
 
 def reset_where(model, p: LaneParams, s: LaneState, ended: jax.Array, key: jax.Array) -> LaneState:
@@ -504,12 +509,7 @@ def share_weights(S: LaneState, new: LaneState, workers: int, worker_update: str
                                   for k in ("w_c", "w_mu", "w_sigma")})
     took = new.snap_count > S.snap_count  # re-take this step's snapshot with the shared weights
     slot = S.snap_count % SNAPSHOT_SLOTS
-    hot = took[:, None] & (jnp.arange(SNAPSHOT_SLOTS)[None, :] == slot[:, None])  # (L, slots)
-
-    def put(buf, val):
-        return jnp.where(hot.reshape(hot.shape + (1,) * (buf.ndim - 2)),
-                         val.reshape((L, 1) + val.shape[1:]), buf)
-
-    return new._replace(learner=lrn, snap_w_mu=put(new.snap_w_mu, lrn.w_mu),
-                        snap_w_c=put(new.snap_w_c, lrn.w_c),
-                        snap_w_sigma=put(new.snap_w_sigma, lrn.w_sigma))
+    put = jax.vmap(_put_slot)
+    return new._replace(learner=lrn, snap_w_mu=put(new.snap_w_mu, lrn.w_mu, slot, took),
+                        snap_w_c=put(new.snap_w_c, lrn.w_c, slot, took),
+                        snap_w_sigma=put(new.snap_w_sigma, lrn.w_sigma, slot, took))
