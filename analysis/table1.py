@@ -284,7 +284,7 @@ def typical_lane(res: list[dict]) -> int:
 
 def write_report(run_dir) -> Path:
     """Write run_dir/report.md, fig9.png, fig9_lanes.png and fig10.png; return the report path."""
-    from analysis import figures
+    from analysis import figures, progress
     run = load_run(run_dir)
     d = run["dir"]
     res = straight_results(run)
@@ -338,7 +338,7 @@ def write_report(run_dir) -> Path:
         lines += [f"Fig. 10 (lane {lane}, {fig10[1]}): policy mean mu(x) over (roll rate, pitch "
                   f"rate): ![fig10]({fig10[0].name})", ""]
     if run["runs"]:
-        lines += ["## How it ran", "", "| started (UTC) | wall s | compile s | steps | device | "
+        lines += ["## How it ran", ""] + progress.markdown(d, len(sw["lanes"])) + ["| started (UTC) | wall s | compile s | steps | device | "
                   "commit | command |", "|---|---|---|---|---|---|---|"]
         for r in run["runs"]:
             lines.append(f"| {r.get('started_utc', '')[:19]} | {r.get('wall_s')} | "

@@ -52,6 +52,10 @@ Run directory (all plain files; `analysis/` reads only these):
                       proxy (the ProxyParams the model was built with, or null)
     lanes.json        per-lane summary (trials, success_trial, stopped, falls, NaNs, diverged, steps),
                       rewritten after every chunk
+    progress.csv      one row per chunk (columns PROGRESS_COLUMNS): the invocation (index into
+                      run.json), the step reached, the wall and compile seconds since that
+                      invocation started, lanes running, succeeded, and stopped after a success,
+                      trials: how a sweep's wall time was spent (analysis/progress.py)
     snapshots/lane_LLL/trial_TTTTTT.npz   policy after TTTTTT trials (every snapshot_every)
     snapshots/lane_LLL/final.npz          policy when the lane stopped
     snapshots/lane_LLL/last.npz           policy at the end of the latest invocation
@@ -412,6 +416,17 @@ def _device_info(lay: LaneLayout, commit: str) -> dict:
             "jax": jax.__version__}
 
 
+PROGRESS_COLUMNS = ("invocation", "chunk", "step", "wall_s", "compile_s", "running", "succeeded",
+                    "succeeded_stopped", "trials")
+
+
+def _progress_row(invocation: int, chunks: int, wall: float, compile_s: float, H) -> str:
+    ok = H.success_trial >= 0
+    return (f"{invocation},{chunks},{int(H.step.max())},{wall:.3f},{compile_s:.3f},"
+            f"{int(np.sum(~H.stopped))},{int(np.sum(ok))},{int(np.sum(ok & H.stopped))},"
+            f"{int(H.trial.sum())}\n")
+
+
 def _progress(name, step, dt, trials, t_trials, steps_run, wall, S, L):
     stopped = np.asarray(S.stopped)
     succ = int(np.sum(np.asarray(S.success_trial) >= 0))
@@ -540,6 +555,10 @@ def run_sweep(sw: sweep_mod.Sweep, out, chunk_steps: int = 500, max_steps: int |
         return exe[0](m, p, s)
 
     H = _counters(lay, S)  # the real lanes' counters, on host
+    invocation = len(json.loads((out / "run.json").read_text())) if (out / "run.json").exists() else 0
+    prog = out / "progress.csv"
+    if not prog.exists():
+        _atomic_write(prog, (",".join(PROGRESS_COLUMNS) + "\n").encode())
     written = H.snap_count.copy()
     was_stopped = H.stopped.copy()
     step0 = int(H.step.max())
@@ -567,6 +586,8 @@ def run_sweep(sw: sweep_mod.Sweep, out, chunk_steps: int = 500, max_steps: int |
         _write_json(out / "lanes.json", lane_summary(H))  # current, so a killed run is reportable
         was_stopped = H.stopped.copy()
         chunks += 1
+        with open(prog, "a") as f:
+            f.write(_progress_row(invocation, chunks, time.time() - t_start, compile_s, H))
         ran += 1
         if ran % checkpoint_every == 0:
             _checkpoint(ckdir, real_lanes(lay, S), res, log, chunks, keep)

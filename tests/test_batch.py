@@ -102,6 +102,7 @@ def test_short_sweep_end_to_end(sw, full):
     # the report reads only the run directory
     assert cli.main(["report", str(out)]) == 0
     text = (out / "report.md").read_text()
+    assert re.search(r"all 3 lanes stopped: \d+ s", text) and "Protocol time: every lane" in text
     assert "| 1 | 3 | 2 |" in text and "| **Sum (average)** | 27 | 3 |" in text
     # beside the table: final policy walks k/3 lanes, their mean speed, milestones reached
     assert re.search(r"\| \*\*Sum \(average\)\*\* \| 27 \| 3 \|.* \| [0-3]/3 \| -?\d\.\d{3} \| [0-3]/3", text)
@@ -144,6 +145,18 @@ def test_kill_and_resume_equals_uninterrupted(sw, model, full, tmp_path):
     sb, _, _ = checkpoint.restore(out / "checkpoints", template)
     for a, b in zip(jax.tree.leaves(sa), jax.tree.leaves(sb)):
         np.testing.assert_array_equal(a, b)
+    # progress.csv: one row per chunk of each invocation, its clock and counters
+    prog = table1._read_csv(out / "progress.csv")
+    runs = json.loads((out / "run.json").read_text())
+    assert [r["invocation"] for r in prog] == [0] * 5 + [1] * (len(prog) - 5)
+    for inv, run in enumerate(runs):
+        mine = [r for r in prog if r["invocation"] == inv]
+        assert len(mine) == run["chunks_run"] and mine[-1]["step"] == run["steps_to"]
+        assert all(0 < a["wall_s"] <= b["wall_s"] <= run["wall_s"] for a, b in zip(mine, mine[1:]))
+    lanes = json.loads((out / "lanes.json").read_text())
+    assert prog[-1]["running"] == 0 and prog[-1]["trials"] == sum(ln["trials"] for ln in lanes)
+    assert prog[-1]["succeeded"] == prog[-1]["succeeded_stopped"] == sum(
+        ln["success_trial"] is not None for ln in lanes)
 
 
 def test_trial_speed_is_the_rewards_velocity(sw, model):

@@ -1,0 +1,28 @@
+#!/usr/bin/env bash
+# Here (not on the GPU machine): pack MJX-Warp (warp-lang, mujoco_warp) into parts that fit the
+# device tool's carry limit next to .whl, for benchmarks/gpu_setup.sh to unpack once all parts have
+# arrived on a warm machine. warp-lang's wheel (about 149 MB) exceeds one call's 64 MiB; without its
+# CPU compiler (warp-clang.so, not needed on the GPU), examples and tests, xz packs it to about 80 MB.
+#   bash benchmarks/warp_payload.sh 20M,30M,30M      -> .warp/a (with SHA256), .warp/b, .warp/c
+# Wheels: the warp-lang version mujoco-mjx pins for its [warp] extra, and mujoco-warp.
+set -euo pipefail
+sizes=${1:-20M,30M,30M}
+tmp=$(mktemp -d)
+python3 -m pip download -q --no-deps -d "$tmp/whl" "warp-lang==1.18.0" "mujoco-warp==4.0.0"
+mkdir "$tmp/pay"
+for w in "$tmp"/whl/*.whl; do (cd "$tmp/pay" && python3 -m zipfile -e "$w" .); done
+rm -rf "$tmp/pay/warp/bin/warp-clang.so" "$tmp/pay/warp/examples" "$tmp/pay/warp/tests"
+tar -cf - -C "$tmp/pay" . | xz -9 -T0 > "$tmp/warp.tar.xz"
+rm -rf .warp && mkdir .warp
+letters=(a b c d e f g h); off=0; i=0
+for s in ${sizes//,/ }; do
+  d=.warp/${letters[$i]}; mkdir -p "$d"
+  n=$(numfmt --from=iec "$s")
+  tail -c +$((off + 1)) "$tmp/warp.tar.xz" | head -c "$n" > "$d/warp.tar.xz.$(printf %02d $i)"
+  off=$((off + n)); i=$((i + 1))
+done
+[ "$off" -ge "$(stat -c %s "$tmp/warp.tar.xz")" ] || { echo "parts too small for $(stat -c %s "$tmp/warp.tar.xz") bytes" >&2; exit 1; }
+sha256sum "$tmp/warp.tar.xz" > .warp/a/SHA256
+find .warp -type f -size 0 -delete
+du -sh .warp/*
+rm -rf "$tmp"
