@@ -135,8 +135,9 @@ def _team_rows(sweep: dict, by_lane: dict) -> dict:
     """Experiments run by teams of workers (sweep.json `workers` > 1): each team's trials in the
     order they ended (learning step, then lane), renumbered 1, 2, ... as the experiment's trials,
     under the team's first lane; the other workers' lanes get no rows of their own. Success is
-    then the experiment's: 20 successive fall-free trials in that order, whichever worker ran them
-    (the engine's own stop rule counts per worker)."""
+    then the experiment's: 20 successive fall-free trials in that order, whichever worker ran them,
+    as the engine counts it (cpgjax/trial.py team_protocol: its success trial, in lanes.json, and
+    its stop rule count the team's trials in this order)."""
     out = {ln["lane"]: [] for ln in sweep["lanes"]}
     for ln in sweep["lanes"]:
         lead = ln["lane"] - ln.get("worker", 0)

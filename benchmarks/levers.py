@@ -7,6 +7,8 @@
              variants of the same chunk: a plain jit(scan) without shard_map, scan unroll, the
              lane state donated to the call, and the physics timestep 8 ms (2 physics steps per
              16 ms learning step instead of 4)
+    learn    a sweep run with the physics timestep changed (default 8 ms), for the learning
+             outcome beside the nominal 4 ms run of the same sweep
     attrib   where a step goes: the bare physics (4 mjx.step), + the controller (robot.step: CPG,
              mapper, IK, reflexes, per-lane model), + the learner and trial protocol (the full
              pipeline), same lanes, same batch
@@ -68,16 +70,17 @@ def variant_model(mj: mujoco.MjModel, change: dict) -> mujoco.MjModel:
     return m
 
 
-def _time(exe, args, repeats: int, carry_index: int):
-    """(seconds of `repeats` calls, last output); each call's output feeds the next call's argument
-    at `carry_index` (the state)."""
+def _time(exe, args, repeats: int, carry_index: int, chunk: bool = False):
+    """(seconds of `repeats` calls, last output); each call's output (its first element where
+    `chunk`: a pipeline chunk returns (state, records)) feeds the next call's argument at
+    `carry_index`."""
     args = list(args)
     out = jax.block_until_ready(exe(*args))
-    args[carry_index] = out[0] if isinstance(out, tuple) else out
+    args[carry_index] = out[0] if chunk else out
     t0 = time.perf_counter()
     for _ in range(repeats):
         out = exe(*args)
-        args[carry_index] = out[0] if isinstance(out, tuple) else out
+        args[carry_index] = out[0] if chunk else out
     jax.block_until_ready(out)
     return time.perf_counter() - t0, out
 
@@ -141,7 +144,7 @@ def pipeline_variant(model, P, S, steps: int, repeats: int, variant: str) -> dic
         donate = (2,) if variant == "donate" else ()
         exe, compile_s = _compile(chunk, model, P, S, donate_argnums=donate)
     S = jax.tree.map(jnp.copy, S)  # a donated call consumes its input
-    wall, (S2, rec) = _time(exe, (model, P, S), repeats, 2)
+    wall, (S2, rec) = _time(exe, (model, P, S), repeats, 2, chunk=True)
     return {"lane_steps_per_s": n * steps * repeats / wall, "compile_s": compile_s,
             "trials_ended": int(np.asarray(rec.ended).sum())}
 
@@ -157,6 +160,20 @@ def timestep_variant(P, keys, timestep: float, steps: int, repeats: int) -> dict
         S = batch.init_batch(mv, P, keys)
         return {**pipeline_variant(mv, P, S, steps, repeats, "jit(scan)"),
                 "physics_steps_per_learning_step": robot.N_SUBSTEPS}
+    finally:
+        robot.PHYSICS_DT, robot.N_SUBSTEPS, robot.CPG_SUBSTEPS, robot.CPG_DT = saved
+
+
+def learn_at_timestep(sweep_file: Path, out: Path, timestep: float, max_seconds: float | None):
+    """Run a sweep with the physics timestep changed (as `timestep_variant`), to compare what the
+    learner does with the nominal 4 ms run of the same sweep file (`cpgjax report` on both)."""
+    import robot_behaviour
+
+    from cpgjax import sweep
+    saved = (robot.PHYSICS_DT, robot.N_SUBSTEPS, robot.CPG_SUBSTEPS, robot.CPG_DT)
+    try:
+        _, mv = robot_behaviour._variant_model(timestep, 2)
+        return batch.run_sweep(sweep.load(sweep_file), out, model=mv, max_seconds=max_seconds)
     finally:
         robot.PHYSICS_DT, robot.N_SUBSTEPS, robot.CPG_SUBSTEPS, robot.CPG_DT = saved
 
@@ -217,13 +234,23 @@ def _print(r: dict):
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("part", choices=["options", "shape", "attrib"])
+    ap.add_argument("part", choices=["options", "shape", "attrib", "learn"])
     ap.add_argument("--batches", default="1,27", help="comma-separated lane counts")
     ap.add_argument("--steps", type=int, default=100, help="learning steps (16 ms) per timed call")
     ap.add_argument("--repeats", type=int, default=2, help="timed calls per variant")
     ap.add_argument("--variants", default="", help="';'-separated variant names (default: all of the part)")
     ap.add_argument("--json", type=Path, default=None, help="write the rows here (rewritten after each batch)")
+    ap.add_argument("--sweep", type=Path, default=None, help="learn: the sweep file")
+    ap.add_argument("--out", type=Path, default=None, help="learn: the run directory")
+    ap.add_argument("--timestep", type=float, default=0.008, help="learn: physics timestep, s")
+    ap.add_argument("--max-seconds", type=float, default=None, help="learn: wall-time cap")
     args = ap.parse_args(argv)
+    if args.part == "learn":
+        if args.sweep is None or args.out is None:
+            ap.error("learn needs --sweep and --out")
+        r = learn_at_timestep(args.sweep, args.out, args.timestep, args.max_seconds)
+        print(f"{r.trials} trials, {r.steps} steps, {r.wall_s:.0f} s, complete {r.complete}")
+        return 0
     print(f"# {_header(args)}")
     print("| lanes | variant | lane-steps/s | compile s | other |\n| ---: | --- | ---: | ---: | --- |", flush=True)
     run(args)

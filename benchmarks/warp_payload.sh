@@ -18,7 +18,8 @@ letters=(a b c d e f g h); off=0; i=0
 for s in ${sizes//,/ }; do
   d=.warp/${letters[$i]}; mkdir -p "$d"
   n=$(numfmt --from=iec "$s")
-  tail -c +$((off + 1)) "$tmp/warp.tar.xz" | head -c "$n" > "$d/warp.tar.xz.$(printf %02d $i)"
+  dd if="$tmp/warp.tar.xz" of="$d/warp.tar.xz.$(printf %02d $i)" iflag=skip_bytes,count_bytes \
+     skip="$off" count="$n" status=none
   off=$((off + n)); i=$((i + 1))
 done
 [ "$off" -ge "$(stat -c %s "$tmp/warp.tar.xz")" ] || { echo "parts too small for $(stat -c %s "$tmp/warp.tar.xz") bytes" >&2; exit 1; }

@@ -41,6 +41,13 @@ its four spheres' pyramidal constraint forces, N) and the number of penetrating 
 The JAX side reads the forces as cpgjax.robot does; the Warp side from its contact pool and
 per-lane constraint rows (`warp_foot_forces`).
 
+cpgjax.robot with a Warp model (checked on the CPU, not changed): per-lane model fields
+(`_lane_model`: gravity, gains, force range) vmap fine, but `reset` and the NaN fallback of `step`
+call `mjx.make_data(mjx.Model)` (Warp needs the MjModel and a naconmax for all lanes), `_foot_forces`
+reads `_impl.contact` / `_impl.efc_force` (Warp: the shared `contact__*` pool and `efc__force`,
+as in `warp_foot_forces`; CONTACT_FOOT's static order does not hold), `load_model` checks
+`_impl.contact.geom`, and the NaN merge `jax.tree.map(jnp.where)` must be `Data.where`.
+
     python benchmarks/warp_speed.py --batches 1,4 --steps 5 --json /tmp/warp_speed_cpu.json
     PYTHONPATH=/tmp/site:$PWD python benchmarks/warp_speed.py --json $OUT/warp_speed_gpu.json
 """

@@ -22,10 +22,11 @@ Protocol (paper sec. 4.2; every number is a `TrialParams` default):
 - Success: `success_trials` = 20 successive trials without a fall. `success_trial` is the number of
   trials completed when that happens (the 20th fall-free trial; Table 1's "trials").
 - Stop: `trials_after_success` = 3000 trials after success, or `max_trials_without_success` =
-  5000 trials without success. A stopped lane keeps stepping inside the batch (vmap runs every
-  lane) but its state is frozen by `where()`, so its results do not change; the physics of a
-  stopped lane is wasted work (see cpgjax/batch.py for the measured cost and why lanes are not
-  compacted).
+  5000 trials without success. A team of workers sharing one learner (`step_batch` with workers
+  > 1) counts success and stops as one experiment (`team_protocol`). A stopped lane keeps
+  stepping inside the batch (vmap runs every lane) but its state is frozen by `where()`, so its
+  results do not change; the physics of a stopped lane is wasted work (see cpgjax/batch.py for
+  the measured cost and why lanes are not compacted).
 - A learner whose weights turn non-finite (the update diverged: sigma collapsing to 0 blows up
   the 1/sigma^2 of the mean's gradient, RESEARCH sec. 7) cannot act again: the step's update is
   discarded (the lane keeps its last finite weights), the trial ends as a counted fall with the
@@ -214,6 +215,13 @@ class LaneState(NamedTuple):
     speed_sum: float32 sum of eq 29's v_x (m/s, `reward.reward_velocity`) over its post-switch steps.
     streak: int32 successive fall-free trials. success_trial: int32 trials completed at success
     (-1 before). stopped: bool. n_falls, n_nan: int32 counts over the lane's trials.
+    In a team of workers (`step_batch` with workers > 1, while the team learns) `trial`, `n_falls`,
+    `n_nan` and the snapshot ring stay the worker's own (trials.csv rows and snapshot files count
+    the worker's trials; a snapshot is taken every snapshot_every of the worker's own trials),
+    while `streak` and `success_trial` are the team's (`team_protocol`): its streak over its
+    trials in the order they ended, and its success trial numbered in team trials, the same on
+    every running worker; the team's trial count is the sum of its workers' `trial`. A stopped
+    worker keeps the values it had when it stopped.
     diverged: bool, the learner's weights turned non-finite and the lane stopped (trial.py docstring).
     snap_w_mu (S, K), snap_w_c (S, K), snap_w_sigma (S,): policy ring buffer, slot = count % S.
     snap_trial (S,) int32: trials completed at each snapshot. snap_count: int32 snapshots taken.
@@ -363,6 +371,8 @@ def advance(model, p: LaneParams, s: LaneState):
     next trial's counters, switch time and fresh learner traces, but its `env` is still the final
     state of the ended trial: the batch resets it (`reset_where`) so that the costly reset runs
     only on steps where some lane ended. Stopped lanes are not frozen here (see `step_batch`).
+    The success streak and stop rule here are the lane's own; in a team of workers `step_batch`
+    replaces them by the team's (`team_protocol`).
     """
     robot, startup = _robot(), _startup()
     k_noise, k_reset, k_switch = _step_keys(s.key, s.step)
@@ -459,7 +469,8 @@ def step_batch(model, P: LaneParams, S: LaneState, workers: int = 1, worker_upda
     stopped keep their state exactly (`where`) and report no trial ends.
 
     workers, worker_update (static): with workers = M > 1 the lanes form teams of M consecutive
-    lanes that share one learner (`share_weights`); M = 1 is the paper's one learner per lane.
+    lanes that share one learner (`share_weights`) and count success and stop as one experiment
+    (`team_protocol`); M = 1 is the paper's one learner per lane (neither function runs).
     """
     new, rec, k_reset = jax.vmap(advance, in_axes=(None, 0, 0))(model, P, S)
     need = rec.ended & ~S.stopped
@@ -470,6 +481,7 @@ def step_batch(model, P: LaneParams, S: LaneState, workers: int = 1, worker_upda
     new = jax.tree.map(lambda old, nw: jnp.where(
         S.stopped.reshape(S.stopped.shape + (1,) * (nw.ndim - 1)), old, nw), S, new)
     if workers > 1:
+        new = team_protocol(P.trial, S, new, need, rec.fell, workers)
         new = share_weights(S, new, workers, worker_update)
     return new, rec._replace(ended=need)
 
@@ -489,7 +501,9 @@ def share_weights(S: LaneState, new: LaneState, workers: int, worker_update: str
     worker of the team holds the result. A stopped lane contributes nothing and keeps its weights;
     a lane whose own update diverged contributes nothing (trial.advance discarded it). A policy
     snapshot taken at this step holds the shared weights. The team is synchronous: one update per
-    16 ms step, the A2C arrangement rather than A3C's.
+    16 ms step, the A2C arrangement rather than A3C's. A worker whose update diverged stops alone
+    (its team goes on) holding the team's finite weights of that step; the team's success and
+    stop rule are `team_protocol`'s.
 
     S: the state before the step, new: after it (both (L, ...), L a multiple of M).
     """
@@ -513,3 +527,78 @@ def share_weights(S: LaneState, new: LaneState, workers: int, worker_update: str
     return new._replace(learner=lrn, snap_w_mu=put(new.snap_w_mu, lrn.w_mu, slot, took),
                         snap_w_c=put(new.snap_w_c, lrn.w_c, slot, took),
                         snap_w_sigma=put(new.snap_w_sigma, lrn.w_sigma, slot, took))
+
+
+def team_counters(ended: jax.Array, fell: jax.Array, streak: jax.Array, success_trial: jax.Array,
+                  n_trials: jax.Array, success_trials: jax.Array):
+    """A team's success bookkeeping over one step's trial ends (`team_protocol`).
+
+    The team's trials are its workers' trials in the order they ended: learning step, then lane
+    (analysis/table1.py `_team_rows`). This step's ends are taken in lane order: a fall resets the
+    streak to 0, a fall-free end adds 1; the team succeeds at the first end where the streak
+    reaches `success_trials`, and its success trial is the team's trial count at that end.
+
+    ended, fell: (T, M) bool, T teams of M workers in lane order; which workers ended a trial at
+    this step and whether it was a fall (fell is read only where ended).
+    streak, success_trial, n_trials: (T,) int32, the team's streak, success trial (-1 = none yet)
+    and trial count before this step. success_trials: (T,) int32, the success criterion.
+    Returns the (T,) int32 streak, success_trial and n_trials after this step.
+    """
+    M = ended.shape[1]
+    ok = ended & ~fell
+    n = n_trials[:, None] + jnp.cumsum(ended, 1, dtype=jnp.int32)      # team trial number of each end
+    ok_cum = jnp.cumsum(ok, 1, dtype=jnp.int32)                        # fall-free ends up to each worker
+    last_fall = jax.lax.cummax(jnp.where(ended & fell, jnp.arange(M), -1), axis=1)
+    since = ok_cum - jnp.take_along_axis(ok_cum, jnp.maximum(last_fall, 0), 1)
+    run = jnp.where(last_fall >= 0, since, streak[:, None] + ok_cum)   # streak after each worker
+    hit = ended & (run >= success_trials[:, None])
+    first = jnp.argmax(hit, 1)[:, None]
+    new_success = (success_trial < 0) & jnp.any(hit, 1)
+    success_trial = jnp.where(new_success, jnp.take_along_axis(n, first, 1)[:, 0], success_trial)
+    return run[:, -1], success_trial, n[:, -1]
+
+
+def team_protocol(t: TrialParams, S: LaneState, new: LaneState, ended: jax.Array, fell: jax.Array,
+                  workers: int) -> LaneState:
+    """The success and stop rule of sec. 4.2 for teams of `workers` = M consecutive lanes sharing
+    one learner (beyond the paper; `share_weights`): a team is one experiment.
+
+    The team's trials are its workers' trials in the order they ended (learning step, then lane),
+    numbered 1, 2, ...: the analysis's definition (analysis/table1.py `_team_rows`). Its trial
+    count is the sum of its workers' `trial`; its streak and success trial are `team_counters`'.
+    Every worker of the team stops at the step where the team's count reaches max_trials,
+    success_trial + trials_after_success, or max_trials_without_success without success (the
+    workers that end a trial at the same step may carry the count up to M - 1 past it). A worker
+    whose learner diverged still stops alone (trial.advance). Each running worker holds the
+    team's streak and success_trial, its own trial count (`LaneState`). The team's parameters are
+    its first worker's (a sweep gives every worker of an experiment the same).
+
+    The rule applies to teams that learn (trial.learn = 1). With learn = 0 nothing is shared (the
+    weights do not move) and each lane keeps its own counters and stop rule: the evaluation
+    phases (cpgjax/batch.py `_evaluate`) run each lane's eval_trials trials.
+
+    t: TrialParams (L,). S: state before the step; new: after `advance`, the reset and the freeze
+    of stopped lanes (both (L, ...), L a multiple of M). ended: (L,) bool, trials that ended at
+    this step in lanes that were running; fell: (L,) bool, whether each was a fall.
+    Returns `new` with the team's streak, success_trial and stopped on its running workers.
+    """
+    L = S.stopped.shape[0]
+    if L % workers:
+        raise ValueError(f"{L} lanes do not form teams of {workers} workers")
+    team = lambda x: x.reshape(L // workers, workers)  # noqa: E731
+    lead = lambda x: team(x)[:, 0]  # noqa: E731
+    # before the step every running worker holds the team's values: take its first running one's
+    first = jnp.argmax(team(~S.stopped), 1)[:, None]
+    pick = lambda x: jnp.take_along_axis(team(x), first, 1)[:, 0]  # noqa: E731
+    streak, success, n = team_counters(team(ended), team(fell), pick(S.streak),
+                                       pick(S.success_trial), team(S.trial).sum(1),
+                                       lead(t.success_trials))
+    stop = team(ended).any(1) & (
+        (n >= lead(t.max_trials))
+        | ((success >= 0) & (n >= success + lead(t.trials_after_success)))
+        | ((success < 0) & (n >= lead(t.max_trials_without_success))))
+    rep = lambda x: jnp.repeat(x, workers)  # noqa: E731
+    on = rep(lead(t.learn) > 0) & ~S.stopped
+    return new._replace(streak=jnp.where(on, rep(streak), new.streak),
+                        success_trial=jnp.where(on, rep(success), new.success_trial),
+                        stopped=jnp.where(on, new.diverged | rep(stop), new.stopped))

@@ -1,8 +1,11 @@
 """Several workers per experiment sharing one learner (cpgjax/trial.py share_weights, `[sweep]
 workers`): the shared update is exactly the sum (or mean) of the workers' own increments, teams
-stay apart, stopped workers keep their weights, and a team sweep runs end to end into a report
-with one row per experiment. Real MJX robot, tiny settings."""
+stay apart, stopped workers keep their weights, a team counts success and stops as one
+experiment (trial.team_protocol, against a plain loop and against analysis/table1), one worker
+per experiment is the per-lane protocol, and a team sweep runs end to end into a report with one
+row per experiment. Real MJX robot, tiny settings."""
 import json
+import random
 
 import jax
 import numpy as np
@@ -23,9 +26,10 @@ env.robot.ramp_time = 0.3
 trial.switch_min = 0.2
 trial.switch_max = 0.3
 trial.walk_time = 0.8
-trial.success_trials = 2
-trial.trials_after_success = 1
-trial.max_trials_without_success = 6
+trial.noise_scale = 8.0
+trial.success_trials = 3
+trial.trials_after_success = 2
+trial.max_trials_without_success = 8
 trial.snapshot_every = 2
 [[experiment]]
 name = "kS1"
@@ -116,3 +120,143 @@ def test_team_sweep_end_to_end_and_report(sw, model, tmp_path):
     assert [q["step"] for q in merged] == sorted(q["step"] for q in merged)
     text = table1.write_report(tmp_path).read_text()
     assert "team of 2 workers" in text
+    # the engine's team protocol is the analysis's: success trial, one stop step, the stop rule
+    ev = table1._read_csv(tmp_path / "eval.csv")
+    p = sw.params[0].trial
+    succeeded = 0
+    for x in res:
+        team = [S[x["lane"]], S[x["lane"] + 1]]
+        rows = run["trials"][x["lane"]]
+        assert not any(w["diverged"] for w in team)
+        assert team[0]["success_trial"] == team[1]["success_trial"] == x["success_trial"]
+        assert team[0]["steps"] == team[1]["steps"]  # every worker stops at the team's step
+        assert sum(w["trials"] for w in team) == len(rows)
+        limit = min(x["success_trial"] + p.trials_after_success if x["success_trial"] is not None
+                    else p.max_trials_without_success, p.max_trials)
+        stop_step = rows[limit - 1]["step"]  # the step whose ends carry the team's count to limit
+        assert team[0]["steps"] == stop_step and rows[-1]["step"] == stop_step
+        succeeded += x["success_trial"] is not None
+        for w in (x["lane"], x["lane"] + 1):  # the evaluation runs every worker's own trials
+            for phase in ("reference", "final"):
+                assert sum(1 for q in ev if q["lane"] == w and q["phase"] == phase) == sw.eval_trials
+    assert succeeded  # the success branch of the stop rule was exercised
+
+
+def _team_reference(events, teams, M, t, learn):
+    """Plain-loop team protocol: per step, the team's running workers' ends in lane order (the
+    analysis's order). events: per step a list of (lane, kind), kind "ok", "fall" or "diverge"
+    (a fall that stops that worker alone). Yields per step the per-lane (streak, success_trial,
+    stopped) as the engine should hold them; a team with learn = 0 is left out (None)."""
+    st = [{"streak": 0, "success": -1, "n": 0} for _ in range(teams)]
+    lanes = [(0, -1, False)] * (teams * M)
+    for ev in events:
+        kind = dict(ev)
+        out = list(lanes)
+        for g in range(teams):
+            ids = range(g * M, (g + 1) * M)
+            run = [i for i in ids if not lanes[i][2]]
+            ends = [i for i in run if i in kind]
+            T = st[g]
+            for i in ends:
+                T["n"] += 1
+                T["streak"] = 0 if kind[i] != "ok" else T["streak"] + 1
+                if T["success"] < 0 and T["streak"] >= t["success_trials"]:
+                    T["success"] = T["n"]
+            limit = (T["success"] + t["trials_after_success"] if T["success"] >= 0
+                     else t["max_trials_without_success"])
+            stop = bool(ends) and T["n"] >= min(limit, t["max_trials"])
+            for i in run:
+                out[i] = (T["streak"], T["success"], stop or kind.get(i) == "diverge")
+        lanes = out
+        yield [None if not learn[i // M] else x for i, x in enumerate(lanes)]
+
+
+def test_team_protocol_matches_a_plain_loop():
+    """team_protocol on hand-made trial ends (3 teams of 3 workers; several ends per step, falls
+    among them, a diverging first worker, a team that does not learn) against _team_reference."""
+    M, teams, L = 3, 3, 9
+    tp = dict(success_trials=3, trials_after_success=4, max_trials_without_success=30, max_trials=60)
+    learn = [1.0, 1.0, 0.0]
+    t = trial.TrialParams(**{k: np.full(L, v, np.int32) for k, v in tp.items()},
+                          learn=np.repeat(np.asarray(learn, np.float32), M))
+    # hand-made first steps (team 0): ok, ok, fall at one step (lane order matters); a success in
+    # the middle of a step; a stop at a step where one worker ends; then random steps, with team
+    # 1's first worker diverging at step 5
+    events = [[(0, "ok"), (1, "ok"), (2, "fall")], [(0, "ok")],
+              [(0, "ok"), (1, "ok"), (2, "fall")], [(1, "ok"), (2, "ok")], [(1, "ok")]]
+    rng = random.Random(7)
+    for k in range(5, 60):
+        events.append([(i, "diverge") if (i, k) == (3, 5) else (i, rng.choice(["ok", "ok", "fall"]))
+                       for i in range(L) if (i, k) == (3, 5) or rng.random() < 0.45])
+    step = jax.jit(trial.team_protocol, static_argnums=5)
+    none = trial.LaneState(*[None] * len(trial.LaneState._fields))
+    i32 = lambda v: np.asarray(v, np.int32)  # noqa: E731
+    S = none._replace(trial=i32([0] * L), streak=i32([0] * L), success_trial=i32([-1] * L),
+                      stopped=np.zeros(L, bool), diverged=np.zeros(L, bool))
+    stops = set()
+    for k, (ev, want) in enumerate(zip(events, _team_reference(events, teams, M, tp, learn))):
+        kind = dict(ev)
+        run = ~S.stopped
+        ended = np.array([i in kind for i in range(L)]) & run
+        fell = np.array([kind.get(i, "ok") != "ok" for i in range(L)])
+        div = np.array([kind.get(i) == "diverge" for i in range(L)]) & run
+        # what advance gives a running lane (its own counters, here noise that must be replaced)
+        noise = i32(rng.choices(range(-1, 9), k=L))
+        new = S._replace(trial=S.trial + ended, diverged=S.diverged | div,
+                         streak=np.where(run, noise, S.streak),
+                         success_trial=np.where(run, noise[::-1], S.success_trial),
+                         stopped=S.stopped | (run & (noise > 5)) | div)
+        out = jax.tree.map(np.asarray, step(t, S, new, ended, fell, M))
+        for i in range(L):
+            if want[i] is None:  # no team: the lane's own values pass through
+                assert (out.streak[i], out.success_trial[i], out.stopped[i]) == \
+                    (new.streak[i], new.success_trial[i], new.stopped[i]), (k, i)
+            else:
+                assert (out.streak[i], out.success_trial[i], out.stopped[i]) == want[i], (k, i)
+        stops |= {(i // M, k) for i in range(L) if out.stopped[i] and not S.stopped[i]}
+        S = out._replace(trial=np.asarray(new.trial), diverged=np.asarray(new.diverged))
+    assert (0, 4) in stops and S.success_trial[0] == 6  # team 0: success mid-step, stop at 6 + 4
+    assert (1, 5) in stops and S.diverged[3] and not S.diverged[4:6].any()  # team 1's lead alone ...
+    assert any(g == 1 and k > 5 for g, k in stops) and S.stopped[3:6].all()  # ... the team later
+
+
+def test_one_worker_is_the_per_lane_protocol(sw, model):
+    """workers = 1: step_batch keeps the paper's per-lane rule (streak, success trial, stop, each
+    lane on its own trials, checked against the records), and team_protocol with teams of one
+    worker gives exactly advance's bookkeeping. Lanes 1 and 3 explore with 10 x the noise: they
+    fall (the streak resets) and stop without success; lanes 0 and 2 succeed."""
+    P = sweep.stacked(sw.params)
+    L = P.trial.learn.shape[0]
+    i = lambda v: np.full(L, v, np.int32)  # noqa: E731
+    P = P._replace(trial=P.trial._replace(success_trials=i(2), trials_after_success=i(1),
+                                          max_trials_without_success=i(2),
+                                          noise_scale=np.asarray([1, 10, 1, 10], np.float32)))
+    S = batch.init_batch(model, P, sweep.lane_keys(sw))
+    one = jax.jit(trial.step_batch)
+    team = jax.jit(trial.team_protocol, static_argnums=5)
+    ref = [{"streak": 0, "success": -1, "n": 0, "stopped": False, "falls": 0} for _ in range(L)]
+    fields = ("trial", "streak", "success_trial", "stopped")
+    for k in range(300):
+        new, rec = one(model, P, S)
+        same = team(P.trial, S, new, rec.ended, rec.fell, 1)
+        got = {f: np.asarray(getattr(new, f)) for f in fields}
+        ended, fell = np.asarray(rec.ended), np.asarray(rec.fell)
+        for f in fields[1:]:
+            np.testing.assert_array_equal(getattr(same, f), got[f], err_msg=f"{f} at {k}")
+        for n, R in enumerate(ref):
+            if ended[n]:
+                R["n"] += 1
+                R["streak"] = 0 if fell[n] else R["streak"] + 1
+                R["falls"] += int(fell[n])
+                if R["success"] < 0 and R["streak"] >= 2:
+                    R["success"] = R["n"]
+                R["stopped"] = R["n"] >= (R["success"] + 1 if R["success"] >= 0 else 2)
+            assert tuple(got[f][n] for f in fields) == \
+                (R["n"], R["streak"], R["success"], R["stopped"]), (k, n)
+        S = new
+        if bool(np.all(S.stopped)):
+            break
+    assert np.all(S.stopped)
+    assert [R["success"] > 0 for R in ref] == [True, False, True, False]  # both stop branches
+    assert ref[1]["falls"] and ref[3]["falls"]
+    assert len({int(s) for s in S.step}) > 1  # the lanes stopped on their own, at different steps
