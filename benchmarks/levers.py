@@ -7,8 +7,8 @@
              variants of the same chunk: a plain jit(scan) without shard_map, scan unroll, the
              lane state donated to the call, and the physics timestep 8 ms (2 physics steps per
              16 ms learning step instead of 4)
-    learn    a sweep run with the physics timestep changed (default 8 ms), for the learning
-             outcome beside the nominal 4 ms run of the same sweep
+    learn    a sweep run at another physics timestep (`--set sweep.physics_dt`, default 8 ms),
+             for the learning outcome beside the nominal 4 ms run of the same sweep
     attrib   where a step goes: the bare physics (4 mjx.step), + the controller (robot.step: CPG,
              mapper, IK, reflexes, per-lane model), + the learner and trial protocol (the full
              pipeline), same lanes, same batch
@@ -127,19 +127,20 @@ def controller_only(model, P, S, steps: int, repeats: int) -> dict:
     return {"lane_steps_per_s": n * steps * repeats / wall, "compile_s": compile_s}
 
 
-def pipeline_variant(model, P, S, steps: int, repeats: int, variant: str) -> dict:
+def pipeline_variant(model, P, S, steps: int, repeats: int, variant: str, physics=robot.NOMINAL) -> dict:
     """The full pipeline's chunk in one of the program shapes: "engine" (batch.compiled_chunk:
     jit(shard_map(scan))), "jit(scan)", "unroll 2", "unroll 8" (scan unroll), "donate" (the
-    engine's chunk with the lane state's buffers donated)."""
+    engine's chunk with the lane state's buffers donated). physics: the robot.Physics `model` was
+    built with."""
     n = S.stopped.shape[0]
     if variant == "engine":
         lay = batch.lane_layout(n, jax.devices()[:1])
-        exe, compile_s = batch.compiled_chunk(model, P, S, steps, lay.mesh)
+        exe, compile_s = batch.compiled_chunk(model, P, S, steps, lay.mesh, physics=physics)
     else:
         unroll = {"jit(scan)": 1, "unroll 2": 2, "unroll 8": 8, "donate": 1}[variant]
 
         def chunk(model, P, S):
-            return jax.lax.scan(lambda s, _: trial.step_batch(model, P, s), S, None,
+            return jax.lax.scan(lambda s, _: trial.step_batch(model, P, s, physics=physics), S, None,
                                 length=steps, unroll=unroll)
         donate = (2,) if variant == "donate" else ()
         exe, compile_s = _compile(chunk, model, P, S, donate_argnums=donate)
@@ -150,32 +151,21 @@ def pipeline_variant(model, P, S, steps: int, repeats: int, variant: str) -> dic
 
 
 def timestep_variant(P, keys, timestep: float, steps: int, repeats: int) -> dict:
-    """The full pipeline (as "jit(scan)") with the physics timestep changed in the XML and in
-    robot.py's constants (PHYSICS_DT, N_SUBSTEPS; the CPG stays at 1 ms), as
-    benchmarks/robot_behaviour.py `options` does; the constants are restored afterwards."""
-    import robot_behaviour
-    saved = (robot.PHYSICS_DT, robot.N_SUBSTEPS, robot.CPG_SUBSTEPS, robot.CPG_DT)
-    try:
-        _, mv = robot_behaviour._variant_model(timestep, 2)
-        S = batch.init_batch(mv, P, keys)
-        return {**pipeline_variant(mv, P, S, steps, repeats, "jit(scan)"),
-                "physics_steps_per_learning_step": robot.N_SUBSTEPS}
-    finally:
-        robot.PHYSICS_DT, robot.N_SUBSTEPS, robot.CPG_SUBSTEPS, robot.CPG_DT = saved
+    """The full pipeline (as "jit(scan)") at another physics timestep (robot.Physics, the CPG
+    stays at 1 ms; what `[sweep] physics_dt` selects)."""
+    ph = robot.physics(timestep)
+    _, mv = robot.load_model(physics=ph)
+    S = batch.init_batch(mv, P, keys)
+    return {**pipeline_variant(mv, P, S, steps, repeats, "jit(scan)", ph),
+            "physics_steps_per_learning_step": ph.n_substeps}
 
 
 def learn_at_timestep(sweep_file: Path, out: Path, timestep: float, max_seconds: float | None):
-    """Run a sweep with the physics timestep changed (as `timestep_variant`), to compare what the
+    """Run a sweep at another physics timestep (`--set sweep.physics_dt`), to compare what the
     learner does with the nominal 4 ms run of the same sweep file (`cpgjax report` on both)."""
-    import robot_behaviour
-
     from cpgjax import sweep
-    saved = (robot.PHYSICS_DT, robot.N_SUBSTEPS, robot.CPG_SUBSTEPS, robot.CPG_DT)
-    try:
-        _, mv = robot_behaviour._variant_model(timestep, 2)
-        return batch.run_sweep(sweep.load(sweep_file), out, model=mv, max_seconds=max_seconds)
-    finally:
-        robot.PHYSICS_DT, robot.N_SUBSTEPS, robot.CPG_SUBSTEPS, robot.CPG_DT = saved
+    return batch.run_sweep(sweep.load(sweep_file, {"sweep.physics_dt": timestep}), out,
+                           max_seconds=max_seconds)
 
 
 def _header(args) -> dict:

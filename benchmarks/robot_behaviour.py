@@ -47,12 +47,13 @@ def sole_geoms(m):
     return [[m.geom(f"sole_{s}_{c}").id for c in ("fl", "fr", "bl", "br")] for s in ("l", "r")]
 
 
-def rollout(mx, m, P, S, n_steps, push_t=None, push_f=None, push_dur=0.016, timed=False):
+def rollout(mx, m, P, S, n_steps, push_t=None, push_f=None, push_dur=0.016, timed=False, physics=robot.NOMINAL):
     """Run lanes (params P, start-up params S: a5 = startup_a5) for n_steps learning steps.
 
     push_t (L,) s and push_f (L, 3) N: a force on the pelvis COM (floor frame) during
     [push_t, push_t + push_dur). Returns (numpy traces, each (L, n_steps, ...), wall seconds):
     the wall time includes the compile unless `timed`, which runs twice and times the second run.
+    physics: the robot.Physics `mx` was built with.
     """
     L = jax.tree.leaves(P)[0].shape[0]
     if push_t is None:
@@ -68,7 +69,7 @@ def rollout(mx, m, P, S, n_steps, push_t=None, push_f=None, push_dur=0.016, time
             on = (st.t >= pt) & (st.t < pt + push_dur)
             xfrc = jnp.zeros_like(st.data.xfrc_applied).at[robot.PELVIS_BODY, :3].set(jnp.where(on, pf, 0.0))
             st = st._replace(data=st.data.replace(xfrc_applied=xfrc))
-            st = robot.step(mx, p, st, a5)
+            st = robot.step(mx, p, st, a5, physics)
             q = st.data.qpos
             yaw = jnp.arctan2(2 * (q[3] * q[6] + q[4] * q[5]), 1 - 2 * (q[5] ** 2 + q[6] ** 2))
             bottom = st.data.geom_xpos[geoms, 2].min(-1) - radius  # (2,) lowest sphere bottom per foot
@@ -310,35 +311,27 @@ def exp_variants(duration, seeds=4, noise=0.05):
 
 
 def _variant_model(timestep, iterations):
-    """A temporary copy of the XML with another timestep / iteration count, and the matching
-    robot.py constants (PHYSICS_DT, N_SUBSTEPS; the CPG stays at 1 ms where it divides)."""
+    """(MjModel, mjx.Model, robot.Physics) of a temporary copy of the XML with another solver
+    iteration count, at physics timestep `timestep` (robot.Physics; the CPG stays at 1 ms)."""
     xml = robot.DEFAULT_XML.read_text()
-    xml = re.sub(r'timestep="[0-9.]+"', f'timestep="{timestep}"', xml)
     xml = re.sub(r' iterations="[0-9]+"', f' iterations="{iterations}"', xml)
     path = Path(tempfile.mkdtemp()) / "variant.xml"
     path.write_text(xml)
-    robot.PHYSICS_DT = timestep
-    robot.N_SUBSTEPS = int(round(robot.LEARN_DT / timestep))
-    robot.CPG_SUBSTEPS = max(1, int(round(timestep / 0.001)))
-    robot.CPG_DT = timestep / robot.CPG_SUBSTEPS
-    return robot.load_model(path)
+    ph = robot.physics(timestep)
+    return (*robot.load_model(path, ph), ph)
 
 
 def exp_options(duration, variants=((0.004, 1), (0.004, 2), (0.004, 3), (0.002, 2), (0.001, 4))):
-    saved = (robot.PHYSICS_DT, robot.N_SUBSTEPS, robot.CPG_SUBSTEPS, robot.CPG_DT)
     rows = []
-    try:
-        for ts, it in variants:
-            m, mx = _variant_model(ts, it)
-            P = stack([robot.env_params(A_x=0.0), robot.env_params()])
-            S = stack([startup.startup_params(k5=0.0), startup.startup_params(k5=1.0)])
-            n = int(round(duration / robot.LEARN_DT))
-            tr, wall = rollout(mx, m, P, S, n, timed=True)
-            for i, name in enumerate(("stepping", "walking k5=1")):
-                rows.append(dict(timestep=ts, iterations=it, run=name, wall_s=wall,
-                                 ms_per_learning_step=1e3 * wall / n, **metrics(tr, i)))
-    finally:
-        robot.PHYSICS_DT, robot.N_SUBSTEPS, robot.CPG_SUBSTEPS, robot.CPG_DT = saved
+    for ts, it in variants:
+        m, mx, ph = _variant_model(ts, it)
+        P = stack([robot.env_params(A_x=0.0), robot.env_params()])
+        S = stack([startup.startup_params(k5=0.0), startup.startup_params(k5=1.0)])
+        n = int(round(duration / robot.LEARN_DT))
+        tr, wall = rollout(mx, m, P, S, n, timed=True, physics=ph)
+        for i, name in enumerate(("stepping", "walking k5=1")):
+            rows.append(dict(timestep=ts, iterations=it, run=name, wall_s=wall,
+                             ms_per_learning_step=1e3 * wall / n, **metrics(tr, i)))
     cols = ["timestep", "iterations", "run", "fell_at", "period", "roll_amp_deg", "h1_mean", "v_x", "drift_xy_m",
             "drift_yaw_deg", "ms_per_learning_step"]
     return rows, cols, None

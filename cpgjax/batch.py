@@ -136,15 +136,17 @@ class RunResult(NamedTuple):
     compile_s: float
 
 
-def _run_chunk(model, P, S, n_steps: int, workers: int = 1, worker_update: str = "sum"):
+def _run_chunk(model, P, S, n_steps: int, workers: int = 1, worker_update: str = "sum",
+               physics=None):
     def body(s, _):
-        return trial.step_batch(model, P, s, workers, worker_update)
+        return trial.step_batch(model, P, s, workers, worker_update, physics)
     return jax.lax.scan(body, S, None, length=n_steps)
 
 
-run_chunk = jax.jit(_run_chunk, static_argnames=("n_steps", "workers", "worker_update"))
+run_chunk = jax.jit(_run_chunk, static_argnames=("n_steps", "workers", "worker_update", "physics"))
 run_chunk.__doc__ = """(state, records) after n_steps learning steps of every lane (records: TrialRecord
-of arrays (n_steps, L)). Jitted; n_steps, workers and worker_update (trial.step_batch) are static."""
+of arrays (n_steps, L)). Jitted; n_steps, workers, worker_update and physics (trial.step_batch: the
+robot.Physics the model was built with, None = nominal) are static."""
 
 
 def _init_batch(model, P, keys, init=None, n_delay: int = 0):
@@ -168,17 +170,18 @@ def delay_slots(P) -> int:
 def sweep_model(sw: sweep_mod.Sweep):
     """(mjx.Model, model record) the lanes of `sw` learn on: mjcf/qrio_like.xml, or with a
     [proxy] section its hardware proxy (cpgjax.proxy.proxy_mj_model: same shapes, so the same
-    compiled program). The record is JSON data for run.json: model_sha256 (of the XML the model is
-    built from) and proxy (the ProxyParams, or None)."""
+    compiled program), with the sweep's timestep (`sw.physics`, robot.load_model). The record is
+    JSON data for run.json: model_sha256 (of the XML the model is built from), proxy (the
+    ProxyParams, or None) and physics_dt (s)."""
     from mujoco import mjx
 
     from cpgjax import proxy, robot
-    mj, model = robot.load_model()
+    mj, model = robot.load_model(physics=sw.physics)
     if sw.proxy is not None:
         model = mjx.put_model(proxy.proxy_mj_model(mj, sw.proxy))
     sha = hashlib.sha256(robot.DEFAULT_XML.read_text().encode()).hexdigest()
-    return model, {"model_sha256": sha,
-                   "proxy": sw.proxy._asdict() if sw.proxy is not None else None}
+    return model, {"model_sha256": sha, "proxy": sw.proxy._asdict() if sw.proxy is not None else None,
+                   "physics_dt": sw.physics.physics_dt}
 
 
 LANE_AXIS = "lanes"  # the one mesh axis: lanes are split over devices, nothing else is
@@ -189,7 +192,8 @@ def lane_mesh(devices=None) -> Mesh:
     return Mesh(np.array(list(jax.devices() if devices is None else devices)), (LANE_AXIS,))
 
 
-def sharded_chunk(mesh: Mesh, n_steps: int, workers: int = 1, worker_update: str = "sum"):
+def sharded_chunk(mesh: Mesh, n_steps: int, workers: int = 1, worker_update: str = "sum",
+                  physics=None):
     """run_chunk split over `mesh`: jit(shard_map(scan of step_batch)).
 
     P and S (leading lane axis) are split into contiguous blocks of L / n_devices lanes, the model
@@ -200,9 +204,11 @@ def sharded_chunk(mesh: Mesh, n_steps: int, workers: int = 1, worker_update: str
     the device count (run_sweep pads with stopped phantom lanes). check_vma=False: the body uses
     no collectives, and the type check would reject the cond's branches (MJX mixes replicated
     model constants into the per-device state). With workers = M > 1 (teams sharing a learner,
-    trial.share_weights) a device's block must hold whole teams (`lane_layout` pads so)."""
+    trial.share_weights) a device's block must hold whole teams (`lane_layout` pads so).
+    physics: the robot.Physics the model was built with (None = nominal)."""
     lanes, rep = PartitionSpec(LANE_AXIS), PartitionSpec()
-    f = jax.shard_map(partial(_run_chunk, n_steps=n_steps, workers=workers, worker_update=worker_update),
+    f = jax.shard_map(partial(_run_chunk, n_steps=n_steps, workers=workers, worker_update=worker_update,
+                              physics=physics),
                       mesh=mesh, in_specs=(rep, lanes, lanes),
                       out_specs=(lanes, PartitionSpec(None, LANE_AXIS)), check_vma=False)
     sh = lambda spec: NamedSharding(mesh, spec)  # noqa: E731
@@ -214,8 +220,9 @@ _COMPILED: dict = {}
 
 
 def compiled_chunk(model, P, S, n_steps: int, mesh: Mesh | None = None, workers: int = 1,
-                   worker_update: str = "sum"):
-    """(executable, compile seconds) of `sharded_chunk(mesh, n_steps, workers, worker_update)` for
+                   worker_update: str = "sum", physics=None):
+    """(executable, compile seconds) of `sharded_chunk(mesh, n_steps, workers, worker_update,
+    physics)` for
     these argument shapes, compiled once per process (0 s when cached; the persistent compilation cache speeds the first
     one up). mesh: default `lane_mesh()` (all devices). The executable takes P and S split on
     the mesh and the model replicated on it (`place_lanes`, `place_model`; on one device, any
@@ -229,12 +236,12 @@ def compiled_chunk(model, P, S, n_steps: int, mesh: Mesh | None = None, workers:
     def sig(x):
         return f"{np.shape(x)}{np.dtype(x.dtype if hasattr(x, 'dtype') else np.asarray(x).dtype).str}"
     spec = jax.tree.map(sig, (model, P, S))
-    key = (n_steps, workers, worker_update, tuple(d.id for d in mesh.devices.flat),
+    key = (n_steps, workers, worker_update, physics, tuple(d.id for d in mesh.devices.flat),
            jax.tree.structure((model, P, S)), tuple(jax.tree.leaves(spec)))
     if key in _COMPILED:
         return _COMPILED[key], 0.0
     t0 = time.time()
-    exe = sharded_chunk(mesh, n_steps, workers, worker_update).lower(model, P, S).compile()
+    exe = sharded_chunk(mesh, n_steps, workers, worker_update, physics).lower(model, P, S).compile()
     _COMPILED[key] = exe
     return exe, time.time() - t0
 
@@ -478,7 +485,8 @@ def run_sweep(sw: sweep_mod.Sweep, out, chunk_steps: int = 500, max_steps: int |
     which this wall time is exceeded (resumable later). checkpoint_every: chunks between Orbax
     checkpoints (one is always written when the loop ends). keep: checkpoints kept. model: an
     mjx.Model (default: `sweep_model(sw)`, the nominal model or, for a sweep with a [proxy]
-    section, the proxy's; such a sweep refuses a caller's model). devices: the devices the lanes
+    section, the proxy's; such a sweep refuses a caller's model; a caller's model must have the
+    sweep's timestep, `[sweep] physics_dt`). devices: the devices the lanes
     are split over (default: every visible one; see "Several devices" in the module docstring).
     finish: run the evaluation phases at the cap even if some lanes are still running (module
     docstring). Raises ValueError if `out` holds another sweep.
@@ -492,6 +500,13 @@ def run_sweep(sw: sweep_mod.Sweep, out, chunk_steps: int = 500, max_steps: int |
     if model is not None and sw.proxy is not None:
         raise ValueError(f"{sw.path}: a sweep with a [proxy] section learns on the proxy model "
                          "(batch.sweep_model); run_sweep does not take another model for it")
+    if model is None:
+        model, model_info = sweep_model(sw)
+    else:  # a caller's own model is not a file we can name
+        model_info = {"model_sha256": None, "proxy": None, "physics_dt": sw.physics.physics_dt}
+    if abs(float(model.opt.timestep) - sw.physics.physics_dt) > 1e-7:  # float32 in MJX
+        raise ValueError(f"{sw.path}: the model's timestep {float(model.opt.timestep):.6g} s is not the "
+                         f"sweep's physics_dt {sw.physics.physics_dt} s (robot.load_model(physics=...))")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     res = sweep_mod.resolved(sw)
@@ -506,10 +521,6 @@ def run_sweep(sw: sweep_mod.Sweep, out, chunk_steps: int = 500, max_steps: int |
         _atomic_write(out / "sweep.toml", sw.source.encode())
         _write_json(sj, res)
 
-    if model is None:
-        model, model_info = sweep_model(sw)
-    else:  # a caller's own model is not a file we can name
-        model_info = {"model_sha256": None, "proxy": None}
     L = sw.n_lanes
     dt = float(sw.params[0].learner.dt)
     P = sweep_mod.stacked(sw.params)
@@ -550,7 +561,8 @@ def run_sweep(sw: sweep_mod.Sweep, out, chunk_steps: int = 500, max_steps: int |
     def call(m, p, s):
         nonlocal compile_s
         if not exe:
-            fn, compile_s = compiled_chunk(m, p, s, chunk_steps, lay.mesh, sw.workers, sw.worker_update)
+            fn, compile_s = compiled_chunk(m, p, s, chunk_steps, lay.mesh, sw.workers, sw.worker_update,
+                                           sw.physics)
             exe.append(fn)
         return exe[0](m, p, s)
 

@@ -94,7 +94,8 @@ _MIN_SWING_STEPS = max(1, int(round(MIN_SWING / robot.LEARN_DT)))
 class Policy(NamedTuple):
     """A policy to evaluate. net: ngnet.NGnet; w_mu (K,); w_sigma (); env: robot.EnvParams (one
     lane); startup: startup.StartupParams; label: str; meta: dict (k_S, R_desired, trial, source:
-    whatever is known; JSON data)."""
+    whatever is known; JSON data); physics: the robot.Physics it learned with and is evaluated
+    with (its run's `[sweep] physics_dt`, its file's controller physics_dt; nominal otherwise)."""
 
     net: ngnet.NGnet
     w_mu: np.ndarray
@@ -103,6 +104,7 @@ class Policy(NamedTuple):
     startup: object
     label: str
     meta: dict
+    physics: robot.Physics = robot.NOMINAL
 
 
 def fit_roll_gain_weights(net: ngnet.NGnet, k: float, n_fit: int = 61) -> tuple[np.ndarray, float]:
@@ -154,7 +156,8 @@ def policy_from_file(path) -> Policy:
     meta = {"source": str(path), "k_S": float(np.asarray(p.reward.k_S)), "R_desired": _radius(p.env),
             "trial": src.get("trial"), "lane": src.get("lane"), "experiment": src.get("experiment")}
     return Policy(lp.net, np.asarray(lp.learner_state.w_mu, np.float32), float(np.asarray(lp.learner_state.w_sigma)),
-                  p.env, p.startup, f"{Path(path).name}", meta)
+                  p.env, p.startup, f"{Path(path).name}", meta,
+                  robot.physics(lp.metadata["controller"]["physics_dt"], lp.metadata["controller"]["cpg_dt"]))
 
 
 def policies_from_run(run_dir, lane: int, which: str = "latest") -> list[Policy]:
@@ -167,6 +170,7 @@ def policies_from_run(run_dir, lane: int, which: str = "latest") -> list[Policy]
     if not 0 <= lane < len(res["lanes"]):
         raise ValueError(f"{d}: lane must be in [0, {len(res['lanes']) - 1}], got {lane}")
     lp = sweep_mod.params_from_resolved(res, lane)
+    phys = sweep_mod.physics_from_resolved(res)
     ld = d / "snapshots" / f"lane_{lane:03d}"
     if which == "snapshots":
         files = sorted(ld.glob("trial_*.npz"))
@@ -187,7 +191,7 @@ def policies_from_run(run_dir, lane: int, which: str = "latest") -> list[Policy]
                 "group": ln["group"], "trial": n_trial, "k_S": float(np.asarray(lp.reward.k_S)),
                 "R_desired": _radius(lp.env)}
         out.append(Policy(lp.net, w_mu, w_sigma, lp.env, lp.startup,
-                          f"lane {lane} ({ln['experiment']}) trial {n_trial}", meta))
+                          f"lane {lane} ({ln['experiment']}) trial {n_trial}", meta, phys))
     return out
 
 
@@ -239,7 +243,7 @@ class Trace(NamedTuple):
     perturbing: np.ndarray  # bool, the target (q5 - q6) was scaled during this step
 
 
-def _lane_step(model, net, lane: Lane, c: Carry):
+def _lane_step(model, net, lane: Lane, c: Carry, physics: robot.Physics):
     env = c.env
     ctl = lane.ctrl
     buf = jnp.concatenate([env.obs[None], c.buf[:-1]], axis=0)
@@ -252,7 +256,7 @@ def _lane_step(model, net, lane: Lane, c: Carry):
     win = (env.t >= ctl.perturb_start) & (env.t < ctl.perturb_end) & ~c.pert_done
     mp = lane.env.mapper
     mp = mp._replace(A_x=jnp.where(win, ctl.perturb_scale, 1.0) * mp.A_x)  # target (q5 - q6) scaled
-    env2 = robot.step(model, lane.env._replace(mapper=mp), env, a5)
+    env2 = robot.step(model, lane.env._replace(mapper=mp), env, a5, physics)
     thr = TOUCHDOWN_FRAC * robot.total_weight(model)
     below = env2.f_z[0] < thr
     touchdown = ~below & (c.swing >= _MIN_SWING_STEPS)
@@ -267,15 +271,15 @@ def _lane_step(model, net, lane: Lane, c: Carry):
     return Carry(env2, buf, key, swing, c.pert_done | ends), log
 
 
-def _chunk(model, net, lanes: Lane, carry: Carry):
+def _chunk(model, net, lanes: Lane, carry: Carry, physics: robot.Physics = robot.NOMINAL):
     def one(lane, c):
         def body(cc, _):
-            return _lane_step(model, net, lane, cc)
+            return _lane_step(model, net, lane, cc, physics)
         return jax.lax.scan(body, c, None, length=CHUNK)
     return jax.vmap(one)(lanes, carry)
 
 
-run_chunk = jax.jit(_chunk)
+run_chunk = jax.jit(_chunk, static_argnames=("physics",))
 
 
 @jax.jit
@@ -317,18 +321,23 @@ def make_lanes(policies: list[Policy], *, switch_time: float | None = None, obs_
     return policies[0].net, L
 
 
-def simulate(model, net, lanes: Lane, duration: float, seed: int = 0, stop=None) -> Trace:
+def simulate(model, net, lanes: Lane, duration: float, seed: int = 0, stop=None,
+             physics: robot.Physics = robot.NOMINAL) -> Trace:
     """Run every lane for `duration` s (rounded up to whole CHUNKs of 16 ms steps) from reset.
 
     stop(trace_so_far) -> bool, checked on the host after each chunk, ends the run early (e.g.
-    every lane has fallen or reached its distance). Returns the host-side Trace (L, T, ...)."""
+    every lane has fallen or reached its distance). physics: the lanes' robot.Physics (static;
+    `model` must have its timestep: ValueError otherwise). Returns the host-side Trace (L, T, ...)."""
+    if abs(float(model.opt.timestep) - physics.physics_dt) > 1e-7:  # float32 in MJX
+        raise ValueError(f"the model's timestep {float(model.opt.timestep):.6g} s is not the policies' physics_dt "
+                         f"{physics.physics_dt} s (build it with robot.load_model(physics=...))")
     L = int(np.shape(lanes.ctrl.switch_time)[0])
     keys = jax.random.split(jax.random.PRNGKey(seed), L)
     carry = _reset(model, lanes, keys)
     n_chunks = max(1, math.ceil(duration / robot.LEARN_DT / CHUNK))
     parts = []
     for _ in range(n_chunks):
-        carry, log = run_chunk(model, net, lanes, carry)
+        carry, log = run_chunk(model, net, lanes, carry, physics=physics)
         parts.append(jax.tree.map(np.asarray, log))
         if stop is not None and stop(_trace(parts)):
             break
@@ -460,6 +469,16 @@ def fit_circle(xy) -> dict:
     return {"centre": c.tolist(), "radius": R, "rms": res}
 
 
+def physics_of(policies: list[Policy]) -> robot.Physics:
+    """The one robot.Physics of a batch of policies (ValueError if they learned with several: one
+    batch is one compiled program on one model)."""
+    found = sorted({p.physics for p in policies})
+    if len(found) != 1:
+        raise ValueError(f"policies of one evaluation must share their physics timestep, got physics_dt "
+                         f"{[f.physics_dt for f in found]}: evaluate them separately")
+    return found[0]
+
+
 def _mg(model) -> float:
     return float(robot.total_weight(model))
 
@@ -478,7 +497,7 @@ def evaluate_velocity(model, policies: list[Policy], *, seed: int = 0, x_key: st
     net, lanes = make_lanes(policies)
     sw = _switch_times(lanes)
     t0 = sw + TRANSIENT
-    tr = simulate(model, net, lanes, float(np.max(t0)) + SPEED_WINDOW + 0.1, seed)
+    tr = simulate(model, net, lanes, float(np.max(t0)) + SPEED_WINDOW + 0.1, seed, physics=physics_of(policies))
     v = mean_speed(tr, t0)
     ft = fall_time(tr)
     rows = [{"label": p.label, "x": p.meta.get(x_key), "speed": None if np.isnan(v[i]) else float(v[i]),
@@ -518,7 +537,7 @@ def evaluate_stability(model, policy: Policy, *, n_perturb: int = 50, seed: int 
     scale = rng.uniform(*scale_range, n_perturb)
     net, lanes = make_lanes([pol] * n_perturb, perturb_start=start, perturb_end=start + max_duration,
                             perturb_min=min_duration, perturb_scale=scale)
-    tr = simulate(model, net, lanes, float(start.max()) + max_duration + 2.0, seed)
+    tr = simulate(model, net, lanes, float(start.max()) + max_duration + 2.0, seed, physics=policy.physics)
     mg = _mg(model)
     fixed, pairs, lost = [], [], 0
     for i in range(n_perturb):
@@ -565,7 +584,7 @@ def evaluate_slopes(model, policy: Policy, *, slopes_deg=tuple(range(-8, 9)), se
         ok, _ = walks_distance(tr, sw, distance)
         return bool(np.all(ok | tr.fell[:, -1]))
 
-    tr = simulate(model, net, lanes, float(sw.max()) + max_walk_time, seed, stop=done)
+    tr = simulate(model, net, lanes, float(sw.max()) + max_walk_time, seed, stop=done, physics=policy.physics)
     ok, tt = walks_distance(tr, sw, distance)
     ft = fall_time(tr)
     rows = []
@@ -607,7 +626,7 @@ def evaluate_transfer(model_nominal_mj, experiments: dict[str, list[Policy]], p:
         ok, _ = walks_distance(tr, sw, distance, along)
         return bool(np.all(ok | tr.fell[:, -1]))
 
-    tr = simulate(setup.model, net, lanes, float(sw.max()) + max_walk_time, seed, stop=done)
+    tr = simulate(setup.model, net, lanes, float(sw.max()) + max_walk_time, seed, stop=done, physics=physics_of(pols))
     ok, tt = walks_distance(tr, sw, distance, along)
     ft = fall_time(tr)
     out = {}
@@ -629,7 +648,7 @@ def evaluate_turning(model, policies: list[Policy], *, seed: int = 0, duration_a
     centre on the right of the heading)."""
     net, lanes = make_lanes(policies)
     sw = _switch_times(lanes)
-    tr = simulate(model, net, lanes, float(sw.max()) + duration_after_switch, seed)
+    tr = simulate(model, net, lanes, float(sw.max()) + duration_after_switch, seed, physics=physics_of(policies))
     ft = fall_time(tr)
     rows = []
     for i, pol in enumerate(policies):
@@ -724,14 +743,15 @@ def run(args) -> int:
     from analysis import evaluations as figs
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    mj, model = robot.load_model()
     t0 = time.time()
     what = args.what
+    exps = _policies(args, transfer=what == "transfer")
+    mj, model = robot.load_model(physics=physics_of([p for ps in exps.values() for p in ps]))
     if what == "transfer":
-        res = evaluate_transfer(mj, _policies(args, transfer=True), _proxy_from_args(args.proxy), seed=args.seed,
+        res = evaluate_transfer(mj, exps, _proxy_from_args(args.proxy), seed=args.seed,
                                 max_walk_time=args.max_walk_time)
     else:
-        pols = [p for ps in _policies(args).values() for p in ps]
+        pols = [p for ps in exps.values() for p in ps]
         if what == "velocity":
             key = "reference_k" if all("reference_k" in p.meta for p in pols) else "k_S"
             res = evaluate_velocity(model, pols, seed=args.seed, x_key=key)

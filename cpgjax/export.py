@@ -47,7 +47,9 @@ key            shape    meaning
   string, ``{"__float__": "inf"}`` or ``"-inf"`` (e.g. a straight walk's R_desired), a nested
   NamedTuple, or an array ``{"__array__": nested lists, "dtype": "float32", "shape": [...]}``;
 - ``controller``: module constants the controller needs that are not parameters: ``learn_dt``,
-  ``physics_dt``, ``n_substeps``, ``cpg_dt``, ``cpg_substeps`` (s, counts; cpgjax/robot.py),
+  ``physics_dt``, ``n_substeps``, ``cpg_dt``, ``cpg_substeps`` (s, counts; the robot.Physics the
+  policy learned with, its run's ``[sweep] physics_dt``; the embedded XML's own timestep is the
+  nominal 4 ms, and the recorded ``model.opt.timestep`` is ``physics_dt``),
   ``pelvis_body``, ``foot_bodies`` (model body indices), ``kinematics`` (the leg
   geometry of cpgjax/kinematics.py: HIP_Y, HIP_DROP, L_THIGH, L_SHANK, ANKLE_H in m, KNEE_MIN,
   KNEE_MAX in rad);
@@ -429,12 +431,14 @@ def numpy_params(policy_file: PolicyFile) -> Params:
 # JAX side: export from a learner state, load back as NamedTuples
 # ----------------------------------------------------------------------------------------------
 
-def controller_constants() -> dict:
-    """metadata["controller"]: the time steps, model indices and leg geometry of cpgjax.robot and
-    cpgjax.kinematics that the NumPy controller needs (they are module constants, not parameters)."""
+def controller_constants(physics=None) -> dict:
+    """metadata["controller"]: the time steps (of `physics`, a robot.Physics; None = robot.NOMINAL),
+    model indices and leg geometry of cpgjax.robot and cpgjax.kinematics that the NumPy controller
+    needs (they are not lane parameters)."""
     from cpgjax import kinematics, robot
-    return {"learn_dt": robot.LEARN_DT, "physics_dt": robot.PHYSICS_DT, "n_substeps": robot.N_SUBSTEPS,
-            "cpg_dt": robot.CPG_DT, "cpg_substeps": robot.CPG_SUBSTEPS, "pelvis_body": robot.PELVIS_BODY,
+    ph = robot.NOMINAL if physics is None else physics
+    return {"learn_dt": robot.LEARN_DT, "physics_dt": ph.physics_dt, "n_substeps": ph.n_substeps,
+            "cpg_dt": ph.cpg_dt, "cpg_substeps": ph.cpg_substeps, "pelvis_body": robot.PELVIS_BODY,
             "foot_bodies": list(robot.FOOT_BODIES),
             "kinematics": {k: float(getattr(kinematics, k)) for k in KINEMATICS_KEYS}}
 
@@ -453,7 +457,8 @@ def lane_slice(tree, lane: int):
     return np.asarray(tree)[lane]
 
 
-def export_policy(path, learner_state, lane_params, meta: dict | None = None, *, model_path=None) -> Path:
+def export_policy(path, learner_state, lane_params, meta: dict | None = None, *, model_path=None,
+                  physics=None) -> Path:
     """Write one lane's policy as a `cpgjax-policy` file (atomically) and return its path.
 
     learner_state: anything with w_mu (K,), w_sigma (), w_c (K,) (a cpgjax.learner.LearnerState of
@@ -462,6 +467,8 @@ def export_policy(path, learner_state, lane_params, meta: dict | None = None, *,
     meta:          where it came from, stored as metadata["source"]: run_dir, sweep, lane, trial, ...
     model_path:    the MJCF file the policy learned on (default cpgjax.robot.DEFAULT_XML); its text
                    is embedded and hashed.
+    physics:       the robot.Physics it learned with (default robot.NOMINAL): the controller's time
+                   steps and the recorded model timestep.
     ValueError if a value cannot be written (NaN weights, wrong shapes, non-JSON meta).
     """
     import mujoco
@@ -475,6 +482,8 @@ def export_policy(path, learner_state, lane_params, meta: dict | None = None, *,
     model_path = Path(model_path) if model_path is not None else robot.DEFAULT_XML
     model_xml = model_path.read_text()
     model = mujoco.MjModel.from_xml_string(model_xml)
+    physics = robot.NOMINAL if physics is None else physics
+    model.opt.timestep = physics.physics_dt  # as robot.load_model builds it
     params = {g: tree_to_json(getattr(lane_params, g), f"params.{g}") for g in PARAM_GROUPS}
     metadata = {
         "format": FORMAT_NAME, "version": FORMAT_VERSION, "cpgjax_version": __version__,
@@ -483,7 +492,7 @@ def export_policy(path, learner_state, lane_params, meta: dict | None = None, *,
         "policy": {"n_basis": int(arrays["centres"].shape[0]), "inputs": ["roll_rate", "pitch_rate"],
                    "input_units": "rad/s", "output": "a5",
                    "sigma": float(1.0 / (1.0 + np.exp(-float(arrays["w_sigma"]))))},
-        "params": params, "controller": controller_constants(),
+        "params": params, "controller": controller_constants(physics),
         "model": model_record(model, model_xml, model_path.name),
         "source": _jsonable_source(dict(meta or {})),
     }
@@ -610,7 +619,7 @@ def _from_checkpoint(run_dir: Path, res: dict, lanes: list, lane: int, step_arg:
     have = sorted(int(p.name) for p in ckdir.glob("*") if p.name.isdigit()) if ckdir.is_dir() else []
     if not have or (step is not None and step not in have):
         raise ValueError(f"{ckdir}: no checkpoint {'found' if step is None else step}; saved steps: {have or 'none'}")
-    model = robot.load_model()[1]
+    model = robot.load_model(physics=sweep_mod.physics_from_resolved(res))[1]
     keys = jax.numpy.stack([jax.random.PRNGKey(ln["seed"]) for ln in res["lanes"]])
     P = sweep_mod.stacked(lanes)
     template = jax.eval_shape(partial(batch.init_batch, n_delay=batch.delay_slots(P)), model, P, keys)
@@ -668,7 +677,7 @@ def run(args) -> int:
     meta = {"run_dir": str(run_dir.resolve()), "sweep": res.get("name"), "sweep_id": res.get("sweep_id"),
             **{k: ln.get(k) for k in ("lane", "experiment", "group", "index", "replicate", "seed", "values")},
             "trial": n_trial, "from": origin}
-    path = export_policy(args.out, weights, lp, meta)
+    path = export_policy(args.out, weights, lp, meta, physics=sweep_mod.physics_from_resolved(res))
     sigma = 1.0 / (1.0 + np.exp(-float(weights.w_sigma)))
     print(f"wrote {path}: lane {args.lane} ({ln.get('experiment')}, seed {ln.get('seed')}), after {n_trial} trials"
           f" ({origin}), sigma {sigma:.4f}, a5_max {float(lp.env.feedback.a5_max)}")

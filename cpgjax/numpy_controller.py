@@ -272,7 +272,9 @@ class EnvState(NamedTuple):
 class NativeEnv:
     """cpgjax.robot's environment on a native mujoco.MjModel/MjData built from the policy's XML.
 
-    model: built from `policy.model_xml`; its options are checked against the file's record and
+    model: built from `policy.model_xml` with opt.timestep = the file's controller physics_dt (the
+    XML's own is the nominal 4 ms; a policy learned at `[sweep] physics_dt` = 8 ms replays at 8
+    ms); its options are checked against the file's record and
     the lane's slope (gravity), kp, kv and torque limit are written into it, as robot._lane_model
     does in MJX.
     """
@@ -285,6 +287,7 @@ class NativeEnv:
         self.n_substeps, self.cpg_dt, self.cpg_substeps = int(c["n_substeps"]), float(c["cpg_dt"]), int(c["cpg_substeps"])
         self.pelvis, self.feet = int(c["pelvis_body"]), tuple(c["foot_bodies"])
         m = mujoco.MjModel.from_xml_string(policy.model_xml)
+        m.opt.timestep = self.physics_dt  # the policy's physics step (the XML's is the nominal 4 ms)
         rec = policy.metadata["model"]
         for key in ("nq", "nv", "nu"):
             if int(getattr(m, key)) != int(rec[key]):
@@ -298,8 +301,6 @@ class NativeEnv:
         if names != ("pelvis", "foot_l", "foot_r"):  # as robot.load_model checks
             raise ValueError(f"{policy.path}: bodies {(self.pelvis, *self.feet)} of the embedded model are {names},"
                              " expected ('pelvis', 'foot_l', 'foot_r')")
-        if abs(m.opt.timestep - self.physics_dt) > 1e-12:
-            raise ValueError(f"{policy.path}: model timestep {m.opt.timestep} != physics_dt {self.physics_dt}")
         rp = self.p.robot
         self.mg = float(np.sum(m.body_mass) * np.linalg.norm(m.opt.gravity))  # eq 14's mg
         g = np.linalg.norm(m.opt.gravity)

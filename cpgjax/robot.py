@@ -1,7 +1,8 @@
 """The QRIO-like humanoid in MJX as a pure environment: `reset` and `step` over an `EnvState`.
 
-One `step` is one 16 ms learning interval (`LEARN_DT`) made of `N_SUBSTEPS` physics steps of
-`PHYSICS_DT` = 4 ms. In every physics step (paper Fig. 2, sec. 2, 4.1):
+One `step` is one 16 ms learning interval (`LEARN_DT`) made of `Physics.n_substeps` physics steps
+of `Physics.physics_dt` (nominal `PHYSICS_DT` = 4 ms, 4 per learning step). In every physics step
+(paper Fig. 2, sec. 2, 4.1):
 
   sensors -> a1 = eq 14 reflexes -> CPG (eqs 1-3, 13; Euler at CPG_DT = 1 ms) -> mapper (eqs 4-12)
   -> analytic IK (foot parallel to the pelvis, yawed by p_yaw) -> PD position targets -> mjx.step
@@ -9,6 +10,15 @@ One `step` is one 16 ms learning interval (`LEARN_DT`) made of `N_SUBSTEPS` phys
 with the learner's a5 held over the 16 ms. After the substeps the learner's observation (the
 low-pass filtered pelvis gyro), the reward inputs (pelvis height, forward velocity) and the fall and
 NaN flags are computed.
+
+Timestep (`Physics`, a static argument of `load_model` and `step`; a sweep's `[sweep]
+physics_dt`): the paper does not give its simulator's step. The nominal 4 ms is ours, chosen by
+measurement (reports/robot.md); 8 ms (2 physics steps per learning step) is the measured faster
+option (reports/performance.md: 1.77x on an H100, gait within ~1 %). The CPG keeps its own Euler
+step (`cpg_dt`, 1 ms) whatever the physics step. The model's `opt.timestep` must be the
+`Physics`'s (`load_model` builds it so); `step` takes its step count and intervals from the
+`Physics`; `reset` needs none. The module constants PHYSICS_DT, N_SUBSTEPS, CPG_DT, CPG_SUBSTEPS
+are the nominal values (`NOMINAL`).
 
 Everything is a pure function of (model, params, state[, a5]); `model` (an mjx.Model) is always an
 argument, so one compiled program serves lanes that differ in any `EnvParams` value (vmap over
@@ -56,6 +66,47 @@ PHYSICS_DT = 0.004  # s, physics step; must equal the XML's timestep (chosen by 
 N_SUBSTEPS = 4  # physics steps per learning step, LEARN_DT / PHYSICS_DT
 CPG_DT = 0.001  # s, Euler step of the CPG (RESEARCH sec. 1: 1 ms is within 0.1 % of 0.1 ms)
 CPG_SUBSTEPS = 4  # CPG steps per physics step, PHYSICS_DT / CPG_DT
+
+
+class Physics(NamedTuple):
+    """The integration steps of one learning step (module docstring, "Timestep"). Python floats:
+    a static, hashable argument (jit static_argnames). Build it with `physics` (validated)."""
+
+    physics_dt: float = PHYSICS_DT  # s, MuJoCo timestep; LEARN_DT / physics_dt must be an integer
+    cpg_dt: float = CPG_DT  # s, CPG Euler step; physics_dt / cpg_dt must be an integer
+
+    @property
+    def n_substeps(self) -> int:
+        """Physics steps per learning step, LEARN_DT / physics_dt."""
+        return int(round(LEARN_DT / self.physics_dt))
+
+    @property
+    def cpg_substeps(self) -> int:
+        """CPG Euler steps per physics step, physics_dt / cpg_dt."""
+        return int(round(self.physics_dt / self.cpg_dt))
+
+
+def _whole_ratio(num: float, den: float) -> bool:
+    r = num / den
+    return round(r) >= 1 and abs(r - round(r)) < 1e-9 * max(1.0, r)
+
+
+def physics(physics_dt: float = PHYSICS_DT, cpg_dt: float = CPG_DT) -> Physics:
+    """A validated `Physics`: 0 < cpg_dt <= physics_dt <= LEARN_DT, each dividing the next into a
+    whole number of steps (e.g. 0.004, 0.008, 0.016; not 0.005). ValueError otherwise."""
+    for name, v in (("physics_dt", physics_dt), ("cpg_dt", cpg_dt)):
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or v <= 0:
+            raise ValueError(f"{name} must be a positive number of seconds, got {v!r}")
+    if physics_dt > LEARN_DT + 1e-12 or not _whole_ratio(LEARN_DT, physics_dt):
+        raise ValueError(f"physics_dt = {physics_dt} s must divide the {LEARN_DT} s learning step into "
+                         f"a whole number >= 1 of physics steps (e.g. 0.004, 0.008, 0.016)")
+    if cpg_dt > physics_dt + 1e-12 or not _whole_ratio(physics_dt, cpg_dt):
+        raise ValueError(f"cpg_dt = {cpg_dt} s must divide physics_dt = {physics_dt} s into a whole "
+                         f"number >= 1 of CPG steps")
+    return Physics(float(physics_dt), float(cpg_dt))
+
+
+NOMINAL = Physics()  # 4 ms physics, 1 ms CPG: the XML's timestep
 
 DEFAULT_XML = data_path("mjcf", "qrio_like.xml")
 
@@ -172,17 +223,20 @@ class EnvState(NamedTuple):
     nan: jax.Array  # bool, the physics produced non-finite values (data replaced by a safe one)
 
 
-def load_model(path: str | Path | None = None) -> tuple[mujoco.MjModel, mjx.Model]:
-    """(MjModel, mjx.Model) of `path` (default: the repo's mjcf/qrio_like.xml).
+def load_model(path: str | Path | None = None, physics: Physics = NOMINAL) -> tuple[mujoco.MjModel, mjx.Model]:
+    """(MjModel, mjx.Model) of `path` (default: the repo's mjcf/qrio_like.xml) with
+    opt.timestep = physics.physics_dt.
 
-    Checks the invariants robot.py relies on (timestep = PHYSICS_DT, body/site indices, 8 sole
-    contacts); raises ValueError otherwise.
+    The XML's own timestep must be the nominal PHYSICS_DT (4 ms; the file is written for it); a
+    non-nominal `physics` replaces it in the MjModel. Checks the invariants robot.py relies on
+    (that timestep, body/site indices, 8 sole contacts); raises ValueError otherwise.
     """
     path = Path(path) if path is not None else DEFAULT_XML
     if not path.exists():
         raise FileNotFoundError(f"model file not found: {path}")
     m = mujoco.MjModel.from_xml_path(str(path))
     checks.require(abs(m.opt.timestep - PHYSICS_DT) < 1e-9, f"{path}: timestep must be {PHYSICS_DT}, got {m.opt.timestep}")
+    m.opt.timestep = physics.physics_dt
     names = (m.body(PELVIS_BODY).name, m.body(FOOT_BODIES[0]).name, m.body(FOOT_BODIES[1]).name)
     checks.require(names == ("pelvis", "foot_l", "foot_r"), f"{path}: unexpected body order {names}")
     sites = (m.site(SOLE_SITES[0]).name, m.site(SOLE_SITES[1]).name)
@@ -300,11 +354,13 @@ def cpg_ramp(rp: RobotParams, t) -> jax.Array:
     return jnp.clip((t - rp.settle_time) / jnp.maximum(rp.ramp_time, 1e-6), 0.0, 1.0)
 
 
-def step(model: mjx.Model, params: EnvParams, state: EnvState, a5) -> EnvState:
+def step(model: mjx.Model, params: EnvParams, state: EnvState, a5, physics: Physics = NOMINAL) -> EnvState:
     """One 16 ms learning step with the learner's feedback a5 (scalar, eq 15 already applied).
 
-    N_SUBSTEPS physics steps, each: eq 14 a1 from this lane's sensors (roll now, foot forces of the
-    previous physics step), CPG_SUBSTEPS Euler steps of the CPG with feedback_vector(a1, a5),
+    physics (static): the integration steps; `model` must have been built with it (`load_model`:
+    opt.timestep = physics.physics_dt). physics.n_substeps physics steps, each: eq 14 a1 from this
+    lane's sensors (roll now, foot forces of the previous physics step), physics.cpg_substeps Euler
+    steps of the CPG with feedback_vector(a1, a5),
     mapper (outputs times `cpg_ramp`), IK, servo targets, mjx.step. External forces in
     `state.data.xfrc_applied` (pushes) act for the whole step and stay until the caller clears them.
 
@@ -317,7 +373,8 @@ def step(model: mjx.Model, params: EnvParams, state: EnvState, a5) -> EnvState:
     rp = params.robot
     m = _lane_model(model, rp)
     mg = total_weight(model)
-    alpha = 1.0 - jnp.exp(-2.0 * jnp.pi * rp.gyro_cutoff * PHYSICS_DT)  # first-order IIR gain
+    dt = physics.physics_dt
+    alpha = 1.0 - jnp.exp(-2.0 * jnp.pi * rp.gyro_cutoff * dt)  # first-order IIR gain
     a5 = jnp.asarray(a5, jnp.float32)
 
     def substep(carry, _):
@@ -325,19 +382,19 @@ def step(model: mjx.Model, params: EnvParams, state: EnvState, a5) -> EnvState:
         roll, _ = _roll_pitch(_pelvis_rot_world(data, rp.slope))
         a1 = fb.a1_reflex(params.feedback, f_z[1], f_z[0], mg, roll)  # eq 14
         a = osc.feedback_vector(a1, a5)  # eq 13, a3 = a1
-        cpg = jax.lax.fori_loop(0, CPG_SUBSTEPS, lambda _, c: osc.step(params.cpg, c, a, CPG_DT), cpg)
-        ramp = cpg_ramp(rp, t + PHYSICS_DT)
+        cpg = jax.lax.fori_loop(0, physics.cpg_substeps, lambda _, c: osc.step(params.cpg, c, a, physics.cpg_dt), cpg)
+        ramp = cpg_ramp(rp, t + dt)
         dq_z = ramp * osc.pair_output(cpg)
         dq_x = ramp * osc.quad_outputs(cpg)[1]
         q_des = kinematics.ik(mp.foot_targets(params.mapper, dq_z, dq_x))
         data = mjx.step(m, data.replace(ctrl=q_des))
         filt = filt + alpha * (data.qvel[3:6] - filt)
-        return (data, cpg, filt, _foot_forces(m, data), t + PHYSICS_DT), None
+        return (data, cpg, filt, _foot_forces(m, data), t + dt), None
 
     soles0 = _soles_in_pelvis(state.data)
     x0 = state.data.qpos[0]
     carry = (state.data, state.cpg, state.gyro_filt, state.f_z, state.t)
-    (data, cpg, filt, f_z, t), _ = jax.lax.scan(substep, carry, None, length=N_SUBSTEPS)
+    (data, cpg, filt, f_z, t), _ = jax.lax.scan(substep, carry, None, length=physics.n_substeps)
 
     v_x = (data.qpos[0] - x0) / LEARN_DT
     soles1 = _soles_in_pelvis(data)

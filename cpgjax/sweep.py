@@ -13,6 +13,11 @@ File format (see sweeps/table1_straight.toml for a commented example)::
     workers = 1                  # lanes per experiment sharing one learner (default 1 = the
                                  # paper; beyond it: cpgjax/trial.py share_weights, issue 6)
     worker_update = "sum"        # how a team's increments combine: "sum" (default) or "mean"
+    physics_dt = 0.004           # s, MuJoCo timestep (default 0.004, chosen by measurement,
+                                 # reports/robot.md; 0.008 = 2 physics steps per 16 ms learning
+                                 # step, the measured faster option, reports/performance.md; the
+                                 # paper does not give its simulator's step). Must divide 0.016
+                                 # (cpgjax/robot.py Physics); the CPG keeps its 1 ms Euler step.
 
     [proxy]                      # optional: learn on the hardware proxy (below); alone = defaults
     torque_limit = 4.8           # any cpgjax.proxy.ProxyParams field
@@ -74,10 +79,11 @@ for names) and values outside a constructor's range raise one ValueError naming 
 experiment, the key and the allowed range.
 
 Identity (`resolved`'s sweep_id): a hash of every lane's parameters and seed, the NGnet, the
-initial policies' weights and the proxy. Parameters and sections added after run directories
-existed (sensor.obs_delay and sensor.obs_noise at their default 0, no init_policy, no [proxy])
-are left out of the hash, so a sweep that does not use them keeps the id it had before and its
-run directory still resumes.
+initial policies' weights, the proxy, the workers and the physics timestep. Parameters and
+sections added after run directories existed (sensor.obs_delay and sensor.obs_noise at their
+default 0, no init_policy, no [proxy], workers = 1, physics_dt at the nominal 0.004) are left
+out of the hash, so a sweep that does not use them keeps the id it had before and its run
+directory still resumes. sweep.json records physics_dt always (absent in older ones: nominal).
 """
 from __future__ import annotations
 
@@ -92,7 +98,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 SWEEP_KEYS = {"name", "description", "seed", "seeds", "eval_trials", "init_policy", "workers",
-              "worker_update"}
+              "worker_update", "physics_dt"}
 EXPERIMENT_KEYS = {"name", "count", "grid", "init_policy"}
 SECTIONS = ("sweep", "proxy", "defaults", "experiment")
 _NAME = re.compile(r"^[A-Za-z0-9_.\-]+$")
@@ -149,7 +155,9 @@ class Sweep(NamedTuple):
     """A validated sweep. params: LaneParams of every lane (unstacked); see `stacked`.
     proxy: cpgjax.proxy.ProxyParams of the [proxy] section, or None (the nominal model).
     workers, worker_update: lanes per experiment sharing one learner and how their increments
-    combine (`[sweep] workers`, cpgjax/trial.py share_weights); 1 = the paper's protocol."""
+    combine (`[sweep] workers`, cpgjax/trial.py share_weights); 1 = the paper's protocol.
+    physics: the robot.Physics of `[sweep] physics_dt` (`parse` always sets it; robot.NOMINAL
+    when the key is absent)."""
 
     name: str
     description: str
@@ -161,6 +169,7 @@ class Sweep(NamedTuple):
     proxy: Any = None
     workers: int = 1
     worker_update: str = "sum"
+    physics: Any = None
 
     @property
     def n_lanes(self) -> int:
@@ -433,6 +442,11 @@ def parse(text: str, path: str = "<string>", overrides: dict[str, Any] | None = 
     worker_update = head.get("worker_update", "sum")
     if worker_update not in ("sum", "mean"):
         raise ValueError(f"{path}: [sweep] worker_update must be \"sum\" or \"mean\", got {worker_update!r}")
+    from cpgjax import robot
+    try:
+        phys = robot.physics(head.get("physics_dt", robot.PHYSICS_DT))
+    except ValueError as exc:
+        raise ValueError(f"{path}: [sweep] {exc}") from None
 
     def policy_path(where: str, v) -> Path | None:
         if v is None:
@@ -531,7 +545,7 @@ def parse(text: str, path: str = "<string>", overrides: dict[str, Any] | None = 
                     raise ValueError(f"{where_of[i]}: init_policy: {exc}") from None
             lanes[i] = ln._replace(init=read[ln.init])
     return Sweep(name, description, str(path), text, ints["eval_trials"], lanes, params, proxy_p,
-                 ints["workers"], worker_update)
+                 ints["workers"], worker_update, phys)
 
 
 def load(path, overrides: dict[str, Any] | None = None) -> Sweep:
@@ -595,7 +609,9 @@ def resolved(sw: Sweep) -> dict:
         body["proxy"] = sw.proxy._asdict()
     if sw.workers > 1:  # absent at 1, so the ids of sweeps written before workers existed stay
         body["workers"], body["worker_update"] = sw.workers, sw.worker_update
-    ident = {**body, "lanes": [
+    body["physics_dt"] = sw.physics.physics_dt
+    nominal_dt = sw.physics.physics_dt == _nominal_physics_dt()
+    ident = {**{k: v for k, v in body.items() if not (k == "physics_dt" and nominal_dt)}, "lanes": [
         {**{k: v for k, v in e.items() if k != "init_policy"},
          "params": {k: v for k, v in e["params"].items()
                     if not (k in _ID_OPTIONAL and v == _ID_OPTIONAL[k])},
@@ -603,6 +619,18 @@ def resolved(sw: Sweep) -> dict:
         for e in lanes]}
     body["sweep_id"] = hashlib.sha256(json.dumps(ident, sort_keys=True).encode()).hexdigest()[:16]
     return body
+
+
+def _nominal_physics_dt() -> float:
+    from cpgjax import robot
+    return robot.NOMINAL.physics_dt
+
+
+def physics_from_resolved(res: dict):
+    """The robot.Physics of `resolved()` data (a run directory's sweep.json); robot.NOMINAL when
+    it records no physics_dt (written before the key existed)."""
+    from cpgjax import robot
+    return robot.physics(res.get("physics_dt", robot.PHYSICS_DT))
 
 
 def params_from_resolved(res: dict, lane: int):

@@ -69,6 +69,7 @@ ring cleared, next switch time drawn).
 """
 from __future__ import annotations
 
+from functools import partial
 from typing import NamedTuple
 
 import jax
@@ -284,6 +285,11 @@ def _robot():
     return robot
 
 
+def _physics(physics):
+    """The robot.Physics to use: `physics`, or robot.NOMINAL for None (the XML's 4 ms)."""
+    return _robot().NOMINAL if physics is None else physics
+
+
 def _startup():
     from cpgjax import startup
     return startup
@@ -339,7 +345,8 @@ def init_lane(model, p: LaneParams, key: jax.Array, init: PolicyWeights | None =
     key: (2,) uint32 root key (jax.random.PRNGKey(seed)). Initial draws use fold_in(key, 0).
     init: the learner's initial weights; None = `learner.init` (w_mu = w_c = 0) with
     w_sigma = trial.w_sigma0. Traces start at zero either way. n_delay: length D of the input
-    ring (static; >= every lane's sensor.obs_delay, see `LaneState.obs_buf`).
+    ring (static; >= every lane's sensor.obs_delay, see `LaneState.obs_buf`). The reset depends
+    on no timestep (the model carries its own), so it takes no robot.Physics.
     """
     k_env, k_switch = jax.random.split(jax.random.fold_in(key, 0))
     K = p.net.centres.shape[0]
@@ -364,7 +371,7 @@ def _finite_or(x, fallback):
     return jnp.where(jnp.isfinite(x), x, fallback)
 
 
-def advance(model, p: LaneParams, s: LaneState):
+def advance(model, p: LaneParams, s: LaneState, physics=None):
     """One 16 ms learning step of one lane, up to (not including) the environment reset.
 
     Returns (state, record, reset_key). Where `record.ended`, the returned state already holds the
@@ -372,7 +379,8 @@ def advance(model, p: LaneParams, s: LaneState):
     state of the ended trial: the batch resets it (`reset_where`) so that the costly reset runs
     only on steps where some lane ended. Stopped lanes are not frozen here (see `step_batch`).
     The success streak and stop rule here are the lane's own; in a team of workers `step_batch`
-    replaces them by the team's (`team_protocol`).
+    replaces them by the team's (`team_protocol`). physics (static): robot.Physics the model was
+    built with (None = robot.NOMINAL).
     """
     robot, startup = _robot(), _startup()
     k_noise, k_reset, k_switch = _step_keys(s.key, s.step)
@@ -390,7 +398,7 @@ def advance(model, p: LaneParams, s: LaneState):
     a5 = jnp.where(learning, saturate(v, p.env.feedback.a5_max),               # eq 15
                    startup.startup_a5(p.startup, p.env.feedback, x))
 
-    env2 = robot.step(model, p.env, env, a5)
+    env2 = robot.step(model, p.env, env, a5, _physics(physics))
     nan = (env2.nan | ~jnp.all(jnp.isfinite(env2.obs)) | ~jnp.isfinite(env2.h1)
            | ~jnp.isfinite(env2.v_x))
     fell = env2.fell | nan
@@ -461,7 +469,8 @@ def reset_where(model, p: LaneParams, s: LaneState, ended: jax.Array, key: jax.A
     return s._replace(env=jax.tree.map(lambda a, c: jnp.where(ended, a, c), fresh, s.env))
 
 
-def step_batch(model, P: LaneParams, S: LaneState, workers: int = 1, worker_update: str = "sum"):
+def step_batch(model, P: LaneParams, S: LaneState, workers: int = 1, worker_update: str = "sum",
+               physics=None):
     """One learning step of every lane (leading lane axis on P and S); model is shared.
 
     The environment reset runs under a batch-level `lax.cond`, only on steps where some lane's
@@ -471,8 +480,9 @@ def step_batch(model, P: LaneParams, S: LaneState, workers: int = 1, worker_upda
     workers, worker_update (static): with workers = M > 1 the lanes form teams of M consecutive
     lanes that share one learner (`share_weights`) and count success and stop as one experiment
     (`team_protocol`); M = 1 is the paper's one learner per lane (neither function runs).
+    physics (static): robot.Physics the model was built with (None = robot.NOMINAL).
     """
-    new, rec, k_reset = jax.vmap(advance, in_axes=(None, 0, 0))(model, P, S)
+    new, rec, k_reset = jax.vmap(partial(advance, physics=physics), in_axes=(None, 0, 0))(model, P, S)
     need = rec.ended & ~S.stopped
     new = jax.lax.cond(
         jnp.any(need),
