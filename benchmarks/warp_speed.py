@@ -57,6 +57,7 @@ import argparse
 import importlib.metadata as metadata
 import json
 import platform
+import sys
 import time
 from pathlib import Path
 
@@ -68,6 +69,9 @@ from mujoco import mjx
 import mujoco.mjx.warp as mjxw
 
 from cpgjax import batch, robot
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import pipeline_speed  # noqa: E402  (benchmarks/ is not a package)
 
 IMPLS = ("jax", "warp")
 GRAPH_MODES = ("NONE", "JAX", "WARP", "WARP_STAGED", "WARP_STAGED_EX")
@@ -183,14 +187,6 @@ def rollout_fn(physics_steps: int, unroll: int = 1):
     return rollout
 
 
-def _memory(exe) -> int | None:
-    try:
-        m = exe.memory_analysis()
-        return int(m.argument_size_in_bytes + m.output_size_in_bytes + m.temp_size_in_bytes)
-    except Exception:  # not every backend reports it
-        return None
-
-
 def overflow_names(data: mjx.Data) -> list[str] | None:
     """Names of the Warp overflow bits set in any lane (None for the JAX implementation)."""
     if data.impl != mjx.Impl.WARP:
@@ -223,7 +219,7 @@ def bench(mj_model: mujoco.MjModel, model: mjx.Model, n: int, steps: int, repeat
             "physics_steps": physics * repeats, "wall_s": wall, "lane_steps_per_s": lane_steps,
             "physics_steps_per_s": robot.N_SUBSTEPS * lane_steps,
             "ms_per_physics_step": 1e3 * wall / (physics * repeats), "compile_s": compile_s,
-            "first_call_s": first_s, "xla_bytes": _memory(exe),
+            "first_call_s": first_s, "xla_bytes": pipeline_speed._memory(exe),
             "finite": bool(np.all(np.isfinite(np.asarray(d.qpos)))), "overflow": overflow_names(d),
             **({"naconmax": int(d._impl.naconmax), "njmax": int(d._impl.njmax)} if impl == "warp" else {})}
 
