@@ -8,3 +8,29 @@ _CACHE = Path(os.environ.get("CPGJAX_TEST_CACHE", Path(__file__).resolve().paren
 jax.config.update("jax_compilation_cache_dir", str(_CACHE))
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+
+# The tiny 3-lane protocol of tests/test_batch.py and tests/test_physics.py (~2 s trials: short
+# settle, ramp and switch times, success after 2 fall-free trials, stop 1 trial after it or after 4).
+MINI_SWEEP = """
+[sweep]
+name = "mini"
+eval_trials = 1
+[defaults]
+learner.rate_scale = 0.1
+env.robot.settle_time = 0.1
+env.robot.ramp_time = 0.3
+trial.switch_min = 0.2
+trial.switch_max = 0.5
+trial.walk_time = 1.2
+trial.success_trials = 2
+trial.trials_after_success = 1
+trial.max_trials_without_success = 4
+trial.snapshot_every = 2
+[[experiment]]
+name = "kS0"
+reward.k_S = 0.0
+[[experiment]]
+name = "kS1"
+count = 2
+reward.k_S = 1.0
+"""

@@ -11,32 +11,11 @@ import numpy as np
 import pytest
 
 from analysis import table1
+from conftest import MINI_SWEEP
 from cpgjax import batch, checkpoint, cli, robot, sweep, trial
 
 CHUNK = 40
-SWEEP = """
-[sweep]
-name = "mini"
-eval_trials = 1
-[defaults]
-learner.rate_scale = 0.1
-env.robot.settle_time = 0.1
-env.robot.ramp_time = 0.3
-trial.switch_min = 0.2
-trial.switch_max = 0.5
-trial.walk_time = 1.2
-trial.success_trials = 2
-trial.trials_after_success = 1
-trial.max_trials_without_success = 4
-trial.snapshot_every = 2
-[[experiment]]
-name = "kS0"
-reward.k_S = 0.0
-[[experiment]]
-name = "kS1"
-count = 2
-reward.k_S = 1.0
-"""
+SWEEP = MINI_SWEEP
 
 
 @pytest.fixture(scope="module")

@@ -11,35 +11,13 @@ import numpy as np
 import pytest
 
 from analysis import table1
+from conftest import MINI_SWEEP
 from cpgjax import batch, checkpoint, cli, evaluate, numpy_controller, robot, sweep
 from cpgjax.export import read_policy_file
 
 REPO = Path(__file__).resolve().parent.parent
 CHUNK = 40
-SWEEP = """
-[sweep]
-name = "mini8"
-eval_trials = 1
-physics_dt = 0.008
-[defaults]
-learner.rate_scale = 0.1
-env.robot.settle_time = 0.1
-env.robot.ramp_time = 0.3
-trial.switch_min = 0.2
-trial.switch_max = 0.5
-trial.walk_time = 1.2
-trial.success_trials = 2
-trial.trials_after_success = 1
-trial.max_trials_without_success = 4
-trial.snapshot_every = 2
-[[experiment]]
-name = "kS0"
-reward.k_S = 0.0
-[[experiment]]
-name = "kS1"
-count = 2
-reward.k_S = 1.0
-"""
+SWEEP = MINI_SWEEP.replace('name = "mini"\n', 'name = "mini8"\nphysics_dt = 0.008\n')
 PHYS8 = robot.physics(0.008)
 
 
