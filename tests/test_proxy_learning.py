@@ -204,11 +204,12 @@ def test_shipped_reference_policy_is_mu_2_roll_rate():
 
 
 def test_sweep_ids_without_the_new_keys_are_the_old_formula():
-    """Old run directories resume: without init_policy, [proxy] or sensor keys at non-defaults,
-    sweep_id hashes exactly what it hashed before those existed."""
+    """Old run directories resume: without init_policy, [proxy], sensor keys or physics_dt at
+    non-defaults, sweep_id hashes exactly what it hashed before those existed."""
     for f in ("table1_straight", "table2_turning", "tables_gpu"):
         res = sweep.resolved(sweep.load(ROOT / "sweeps" / f"{f}.toml"))
-        old = {k: v for k, v in res.items() if k != "sweep_id"}
+        assert res["physics_dt"] == 0.004  # recorded always, hashed only when not the nominal step
+        old = {k: v for k, v in res.items() if k not in ("sweep_id", "physics_dt")}
         old["lanes"] = [{**e, "params": {k: v for k, v in e["params"].items()
                                          if not k.startswith("sensor.")}} for e in res["lanes"]]
         assert hashlib.sha256(json.dumps(old, sort_keys=True).encode()).hexdigest()[:16] == res["sweep_id"]
