@@ -1,13 +1,20 @@
-"""Shared pytest set-up: float32 CPU jax with a persistent compilation cache."""
+"""Shared pytest set-up: float32 CPU jax; a persistent compilation cache only on request.
+
+CPGJAX_TEST_CACHE=DIR turns on jax's persistent compilation cache in DIR (repeated local runs
+skip most compiles). It is off by default: on 2026-12-12 two full runs on clean clones (jax
+0.10.2, CPU) aborted the interpreter inside jax's cache write (`put_executable_and_time`, while
+tests/test_workers.py compiled its chunk), while the same file alone passed; the cause was not
+found.
+"""
 import os
-from pathlib import Path
 
 import jax
 
-_CACHE = Path(os.environ.get("CPGJAX_TEST_CACHE", Path(__file__).resolve().parent.parent / ".jax_cache"))
-jax.config.update("jax_compilation_cache_dir", str(_CACHE))
-jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
-jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+_CACHE = os.environ.get("CPGJAX_TEST_CACHE", "")
+if _CACHE and _CACHE != "0":
+    jax.config.update("jax_compilation_cache_dir", _CACHE)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
 # The tiny 3-lane protocol of tests/test_batch.py and tests/test_physics.py (~2 s trials: short
 # settle, ramp and switch times, success after 2 fall-free trials, stop 1 trial after it or after 4).
