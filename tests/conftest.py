@@ -15,6 +15,8 @@ if _CACHE and _CACHE != "0":
     jax.config.update("jax_compilation_cache_dir", _CACHE)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+# the CLI's own cache (cpgjax/cli.py) follows: tests never write the user's ~/.cache/cpgjax
+os.environ["CPGJAX_COMPILATION_CACHE"] = _CACHE if _CACHE and _CACHE != "0" else "0"
 
 # The tiny 3-lane protocol of tests/test_batch.py and tests/test_physics.py (~2 s trials: short
 # settle, ramp and switch times, success after 2 fall-free trials, stop 1 trial after it or after 4).
