@@ -72,7 +72,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cpgjax import ngnet, proxy, robot, startup as startup_mod
+from cpgjax import ngnet, oscillator as osc, proxy, robot, startup as startup_mod
 from cpgjax.feedback import saturate
 
 CHUNK = 64  # learning steps per jitted call (1.024 s); any duration reuses the same program
@@ -241,6 +241,10 @@ class Trace(NamedTuple):
     h1: np.ndarray
     a5: np.ndarray
     perturbing: np.ndarray  # bool, the target (q5 - q6) was scaled during this step
+    qpos: np.ndarray  # (nq,) MuJoCo qpos (free joint, then the joints; for video replay)
+    roll: np.ndarray  # pelvis roll wrt gravity (robot.EnvState.theta_roll), rad
+    dqz: np.ndarray  # CPG output q1 - q2 (leg length, eqs 4-5)
+    dqx: np.ndarray  # CPG output q5 - q6 (fore-aft, eqs 6-10)
 
 
 def _lane_step(model, net, lane: Lane, c: Carry, physics: robot.Physics):
@@ -267,7 +271,8 @@ def _lane_step(model, net, lane: Lane, c: Carry, physics: robot.Physics):
     log = dict(t=env2.t, com=d.subtree_com[0], pelvis=d.xpos[robot.PELVIS_BODY],
                yaw=jnp.arctan2(r[1, 0], r[0, 0]), soles=d.site_xpos[jnp.array(robot.SOLE_SITES)],
                f_z=env2.f_z, fell=env2.fell, v_x=env2.v_x, v_x_stance=env2.v_x_stance, h1=env2.h1, a5=a5,
-               perturbing=win)
+               perturbing=win, qpos=d.qpos, roll=env2.theta_roll, dqz=osc.pair_output(env2.cpg),
+               dqx=osc.quad_outputs(env2.cpg)[1])
     return Carry(env2, buf, key, swing, c.pert_done | ends), log
 
 

@@ -64,7 +64,7 @@ def test_walked_distance_along_a_turning_path():
     z = np.zeros((2, T))
     tr = ev.Trace(t=np.stack([t, t]), com=pel, pelvis=pel, yaw=z, soles=np.zeros((2, T, 2, 3)),
                   f_z=np.zeros((2, T, 2)), fell=np.zeros((2, T), bool), v_x=z, v_x_stance=z, h1=z, a5=z,
-                  perturbing=np.zeros((2, T), bool))
+                  perturbing=np.zeros((2, T), bool), qpos=np.zeros((2, T, 1)), roll=z, dqz=z, dqx=z)
     ok, tt = ev.walks_distance(tr, 0.0, 3.0, along_path=True)
     assert ok.tolist() == [True, False]
     assert 29.0 < tt[0] < 31.5  # the chords of 0.8 s samples are a little shorter than the arc
@@ -102,7 +102,8 @@ def _trace(f_l, soles, yaw):
     f_z = np.stack([f_l, np.full(T, 30.0)], -1)[None]
     return ev.Trace(t=np.arange(1, T + 1)[None] * robot.LEARN_DT, com=np.zeros((1, T, 3)), pelvis=np.zeros((1, T, 3)),
                     yaw=np.full((1, T), yaw), soles=soles[None], f_z=f_z, fell=np.zeros((1, T), bool), v_x=z,
-                    v_x_stance=z, h1=z, a5=z, perturbing=np.zeros((1, T), bool))
+                    v_x_stance=z, h1=z, a5=z, perturbing=np.zeros((1, T), bool), qpos=np.zeros((1, T, 1)), roll=z,
+                    dqz=z, dqx=z)
 
 
 def test_touchdown_and_step_length_definition():
