@@ -12,9 +12,16 @@ the pipeline's calls start where the previous one ended, so the lanes are in the
 resets, learning) as in a sweep.
 
 Memory per lane: XLA's own account of the compiled chunk (`memory_analysis()`: arguments + outputs
-+ temporaries, bytes) divided by the batch, which does not depend on what else is on the device.
++ temporaries, bytes) divided by the batch, which does not depend on what else is on the device
+(for Warp, its own allocations outside XLA are not in it).
+
+`--impl warp` runs both on MJX's Warp implementation (robot.Physics.impl, a sweep's
+`[sweep] physics_impl`; needs warp-lang; MJX's default CUDA graph mode, recorded in the header):
+the pipeline's lanes start from `robot.lane_data` (one contact pool for the batch), the ceiling
+steps the pipeline's final Warp data. Run it once per impl on the same machine to compare.
 
     python benchmarks/pipeline_speed.py --batches 1,16,64 --steps 100 --json reports/pipeline_speed_cpu.json
+    python benchmarks/pipeline_speed.py --impl warp --batches 1,27,1024,16384 --json $OUT/pipeline_warp.json
 """
 from __future__ import annotations
 
@@ -53,14 +60,16 @@ def _memory(exe) -> int | None:
         return None
 
 
-def bench_pipeline(model, n: int, steps: int, repeats: int) -> dict:
+def bench_pipeline(model, n: int, steps: int, repeats: int, physics=None, like=None) -> dict:
+    """One row of the full pipeline at n lanes; physics: the robot.Physics `model` was built with
+    (None = nominal); like: robot.lane_data for the n lanes (Warp; None for JAX)."""
     P, keys = lanes(n)
-    S = batch.init_batch(model, P, keys)
+    S = batch.init_batch(model, P, keys, like=like)
     lay = batch.lane_layout(n, jax.devices()[:1])
     model_d, P_d = batch.place_model(lay, model), batch.place_lanes(lay, P)
     S = batch.place_lanes(lay, S, stopped_phantoms=True)
     t0 = time.perf_counter()
-    exe, compile_s = batch.compiled_chunk(model_d, P_d, S, steps, lay.mesh)
+    exe, compile_s = batch.compiled_chunk(model_d, P_d, S, steps, lay.mesh, physics=physics)
     S, rec = exe(model_d, P_d, S)
     jax.block_until_ready(S)
     first_s = time.perf_counter() - t0
@@ -106,20 +115,30 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, default=100, help="learning steps (16 ms) per timed call")
     ap.add_argument("--repeats", type=int, default=2, help="timed calls per batch size")
     ap.add_argument("--no-bare", action="store_true", help="skip the bare MJX ceiling")
+    ap.add_argument("--impl", choices=robot.IMPLS, default="jax",
+                    help="MJX implementation of both (robot.Physics.impl; warp needs warp-lang)")
     ap.add_argument("--json", type=Path, default=None, help="write the rows here")
     args = ap.parse_args(argv)
-    _, model = robot.load_model()
+    try:
+        physics = robot.physics(impl=args.impl)
+    except ValueError as e:
+        ap.error(str(e))
+    mj, model = robot.load_model(physics=physics)
     d = jax.devices()[0]
     header = {"device": getattr(d, "device_kind", str(d)), "backend": jax.default_backend(),
               "jax": jax.__version__, "host": platform.node(), "commit": batch.source_commit(),
-              "steps_per_call": args.steps, "repeats": args.repeats}
+              "steps_per_call": args.steps, "repeats": args.repeats, "physics_impl": args.impl}
+    if args.impl == "warp":
+        import mujoco.mjx.warp as mjxw
+        header["warp"] = mjxw.warp.__version__
+        header["warp_graph_mode"] = mjxw.types.GraphMode(int(model.opt._impl.graph_mode)).name
     print(f"# {header}")
     print("| lanes | pipeline lane-steps/s | bare lane-steps/s | pipeline / bare | trials/s | "
           "x real time per lane | compile s (pipeline, bare) | MiB per lane (pipeline) |")
     print("| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |", flush=True)
     rows = []
     for n in (int(x) for x in args.batches.split(",")):
-        r = bench_pipeline(model, n, args.steps, args.repeats)
+        r = bench_pipeline(model, n, args.steps, args.repeats, physics, robot.lane_data(mj, physics, n))
         data = r.pop("_data")
         if not args.no_bare:
             r.update(bench_bare(model, data, n, args.steps, args.repeats))

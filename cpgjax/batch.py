@@ -91,6 +91,12 @@ one device: a device's program works on L/N lanes, which XLA compiles differentl
 amplifies the rounding difference (tests/test_sharding.py gives the numbers). A resume on the
 same device count stays bit for bit. run.json records n_devices and lanes_padded.
 
+MJX's Warp implementation (`[sweep] physics_impl = "warp"`, cpgjax/robot.py "Implementation")
+runs the same programs on one device: the lanes start from `robot.lane_data(mj, physics, L)`
+(`init_batch`'s `like`: one contact pool for all L lanes, which vmap steps as one Warp batch), the
+pool has no lane axis, so lane states merge through `robot.select`, and run.json records
+physics_impl.
+
 Measured throughput (2-core CPU shared with other jobs, jax 0.10.2, 100-step chunks): 1 lane 732
 lane-steps/s (11.7 x real time), 4 lanes 2122, 16 lanes 3115, 27 lanes 3705 (137 batch steps/s,
 2.2 x real time per lane). Compile of the chunk program 55-76 s cold (persistent cache: a few s),
@@ -149,15 +155,18 @@ of arrays (n_steps, L)). Jitted; n_steps, workers, worker_update and physics (tr
 robot.Physics the model was built with, None = nominal) are static."""
 
 
-def _init_batch(model, P, keys, init=None, n_delay: int = 0):
-    return jax.vmap(partial(trial.init_lane, n_delay=n_delay), in_axes=(None, 0, 0, 0))(
+def _init_batch(model, P, keys, init=None, n_delay: int = 0, like=None):
+    from cpgjax import robot
+    robot.check_lanes(like, int(np.shape(keys)[0]))
+    return jax.vmap(partial(trial.init_lane, n_delay=n_delay, like=like), in_axes=(None, 0, 0, 0))(
         model, P, keys, init)
 
 
 init_batch = jax.jit(_init_batch, static_argnames=("n_delay",))
 init_batch.__doc__ = """Fresh LaneState of every lane (trial.init_lane under vmap). init: stacked
 trial.PolicyWeights (None: learner.init's); n_delay (static): length of the input ring, at least
-`delay_slots(P)`. Jitted."""
+`delay_slots(P)`; like: what a Warp model's lanes start from, `robot.lane_data(m, physics, L)`
+for at least the L lanes (None for JAX; ValueError if too small). Jitted."""
 
 
 def delay_slots(P) -> int:
@@ -167,21 +176,27 @@ def delay_slots(P) -> int:
     return int(d.max()) if d.size else 0
 
 
+def sweep_mj_model(sw: sweep_mod.Sweep):
+    """(mujoco.MjModel, model record) of `sweep_model`."""
+    from cpgjax import proxy, robot
+    mj, _ = robot.load_model(physics=sw.physics)
+    if sw.proxy is not None:
+        mj = proxy.proxy_mj_model(mj, sw.proxy)
+    sha = hashlib.sha256(robot.DEFAULT_XML.read_text().encode()).hexdigest()
+    return mj, {"model_sha256": sha, "proxy": sw.proxy._asdict() if sw.proxy is not None else None,
+                "physics_dt": sw.physics.physics_dt, "physics_impl": sw.physics.impl}
+
+
 def sweep_model(sw: sweep_mod.Sweep):
     """(mjx.Model, model record) the lanes of `sw` learn on: mjcf/qrio_like.xml, or with a
     [proxy] section its hardware proxy (cpgjax.proxy.proxy_mj_model: same shapes, so the same
-    compiled program), with the sweep's timestep (`sw.physics`, robot.load_model). The record is
-    JSON data for run.json: model_sha256 (of the XML the model is built from), proxy (the
-    ProxyParams, or None) and physics_dt (s)."""
-    from mujoco import mjx
-
-    from cpgjax import proxy, robot
-    mj, model = robot.load_model(physics=sw.physics)
-    if sw.proxy is not None:
-        model = mjx.put_model(proxy.proxy_mj_model(mj, sw.proxy))
-    sha = hashlib.sha256(robot.DEFAULT_XML.read_text().encode()).hexdigest()
-    return model, {"model_sha256": sha, "proxy": sw.proxy._asdict() if sw.proxy is not None else None,
-                   "physics_dt": sw.physics.physics_dt}
+    compiled program), with the sweep's timestep and MJX implementation (`sw.physics`,
+    robot.load_model / robot.put_model). The record is JSON data for run.json: model_sha256 (of
+    the XML the model is built from), proxy (the ProxyParams, or None), physics_dt (s) and
+    physics_impl."""
+    from cpgjax import robot
+    mj, info = sweep_mj_model(sw)
+    return robot.put_model(mj, sw.physics), info
 
 
 LANE_AXIS = "lanes"  # the one mesh axis: lanes are split over devices, nothing else is
@@ -283,7 +298,10 @@ def place_lanes(lay: LaneLayout, tree, stopped_phantoms: bool = False):
 
 
 def real_lanes(lay: LaneLayout, tree):
-    """The first n_lanes lanes of every leaf of `tree` (phantoms dropped), as NumPy arrays."""
+    """The first n_lanes lanes of every leaf of `tree` (phantoms dropped), as NumPy arrays; an
+    unpadded tree whole (a Warp Data's shared contact pool has no lane axis)."""
+    if lay.n_padded == lay.n_lanes:
+        return jax.tree.map(np.asarray, tree)
     return jax.tree.map(lambda x: np.asarray(x)[: lay.n_lanes], tree)
 
 
@@ -454,20 +472,20 @@ def _eval_params(P, eval_trials: int, use_policy: float):
 
 
 def _evaluate(lay: LaneLayout, model, model_d, compiled, P, keys, lm, eval_trials,
-              n_delay: int) -> list[tuple]:
+              n_delay: int, like=None) -> list[tuple]:
     """Rows (phase, *TRIAL_COLUMNS) of the reference and final-policy evaluation phases.
 
     lm: the real lanes' final learner state. Both phases use the same keys (fold_in(lane key,
     2)): the same switch times and resets, so the final policy and the start-up controller are
     compared on paired trials. They run on the model and with the input delay and noise the lanes
     learned with (only the exploration noise is off). Initialised on the default device like the
-    main run, then split."""
+    main run (from `like`, robot.lane_data), then split."""
     rows = []
     ekeys = jax.vmap(lambda k: jax.random.fold_in(k, 2))(keys)
     final = trial.PolicyWeights(w_mu=lm.w_mu, w_c=lm.w_c, w_sigma=lm.w_sigma)
     for phase, use_policy in (("reference", 0.0), ("final", 1.0)):
         Pe = _eval_params(P, eval_trials, use_policy)
-        S = init_batch(model, Pe, ekeys, final, n_delay=n_delay)
+        S = init_batch(model, Pe, ekeys, final, n_delay=n_delay, like=like)
         S, Pe = place_lanes(lay, S, stopped_phantoms=True), place_lanes(lay, Pe)
         while not bool(np.all(np.asarray(S.stopped))):
             S, rec = compiled(model_d, Pe, S)
@@ -486,11 +504,13 @@ def run_sweep(sw: sweep_mod.Sweep, out, chunk_steps: int = 500, max_steps: int |
     checkpoints (one is always written when the loop ends). keep: checkpoints kept. model: an
     mjx.Model (default: `sweep_model(sw)`, the nominal model or, for a sweep with a [proxy]
     section, the proxy's; such a sweep refuses a caller's model; a caller's model must have the
-    sweep's timestep, `[sweep] physics_dt`). devices: the devices the lanes
-    are split over (default: every visible one; see "Several devices" in the module docstring).
+    sweep's timestep, `[sweep] physics_dt`, and the JAX implementation). devices: the devices the lanes
+    are split over (default: every visible one; see "Several devices" in the module docstring;
+    `[sweep] physics_impl = "warp"` runs on one device: its lanes share one contact pool).
     finish: run the evaluation phases at the cap even if some lanes are still running (module
     docstring). Raises ValueError if `out` holds another sweep.
     """
+    from cpgjax import robot
     t_start = time.time()
     commit = source_commit()  # of the code this process runs (taken now: the tree may change meanwhile)
     for name, v, lo in (("chunk_steps", chunk_steps, 1), ("checkpoint_every", checkpoint_every, 1),
@@ -500,10 +520,16 @@ def run_sweep(sw: sweep_mod.Sweep, out, chunk_steps: int = 500, max_steps: int |
     if model is not None and sw.proxy is not None:
         raise ValueError(f"{sw.path}: a sweep with a [proxy] section learns on the proxy model "
                          "(batch.sweep_model); run_sweep does not take another model for it")
+    if model is not None and sw.physics.impl != "jax":
+        raise ValueError(f"{sw.path}: a sweep with physics_impl {sw.physics.impl!r} builds its own model "
+                         "(its lanes' Data comes from the MjModel); run_sweep does not take one")
+    mj = None
     if model is None:
-        model, model_info = sweep_model(sw)
+        mj, model_info = sweep_mj_model(sw)
+        model = robot.put_model(mj, sw.physics)
     else:  # a caller's own model is not a file we can name
-        model_info = {"model_sha256": None, "proxy": None, "physics_dt": sw.physics.physics_dt}
+        model_info = {"model_sha256": None, "proxy": None, "physics_dt": sw.physics.physics_dt,
+                      "physics_impl": sw.physics.impl}
     if abs(float(model.opt.timestep) - sw.physics.physics_dt) > 1e-7:  # float32 in MJX
         raise ValueError(f"{sw.path}: the model's timestep {float(model.opt.timestep):.6g} s is not the "
                          f"sweep's physics_dt {sw.physics.physics_dt} s (robot.load_model(physics=...))")
@@ -532,8 +558,13 @@ def run_sweep(sw: sweep_mod.Sweep, out, chunk_steps: int = 500, max_steps: int |
 
     lay = lane_layout(L, devices, sw.workers)
     n_dev = int(lay.mesh.devices.size)
+    if n_dev > 1 and sw.physics.impl == "warp":
+        raise ValueError(f"{sw.path}: physics_impl 'warp' runs on one device (all lanes share one "
+                         f"contact pool), got {n_dev}: pass devices=[one] or make one visible "
+                         "(e.g. CUDA_VISIBLE_DEVICES=0)")
+    like = robot.lane_data(mj, sw.physics, lay.n_padded) if mj is not None else None
     model_d, P_d = place_model(lay, model), place_lanes(lay, P)
-    template = jax.eval_shape(partial(init_batch, n_delay=n_delay), model, P, keys)
+    template = jax.eval_shape(partial(init_batch, n_delay=n_delay), model, P, keys, like=like)
     resumed_from = checkpoint.latest_step(ckdir)
     if resumed_from is not None:
         S, meta, _ = checkpoint.restore(ckdir, template)
@@ -546,7 +577,7 @@ def run_sweep(sw: sweep_mod.Sweep, out, chunk_steps: int = 500, max_steps: int |
         if progress:
             print(f"[{sw.name}] resuming from checkpoint at step {resumed_from}", file=sys.stderr)
     else:
-        S = init_batch(model, P, keys, sweep_mod.init_weights(sw), n_delay=n_delay)
+        S = init_batch(model, P, keys, sweep_mod.init_weights(sw), n_delay=n_delay, like=like)
         _atomic_write(log, (",".join(TRIAL_COLUMNS) + "\n").encode())
         chunks = 0
     S = place_lanes(lay, S, stopped_phantoms=True)
@@ -613,7 +644,7 @@ def run_sweep(sw: sweep_mod.Sweep, out, chunk_steps: int = 500, max_steps: int |
     complete = bool(np.all(H.stopped))
     if (complete or finish) and not (out / "eval.csv").exists() and sw.eval_trials > 0:
         rows = _evaluate(lay, model, model_d, call, P, keys, real_lanes(lay, S.learner),
-                         sw.eval_trials, n_delay)
+                         sw.eval_trials, n_delay, like)
         _atomic_write(out / "eval.csv", (",".join(("phase",) + TRIAL_COLUMNS) + "\n"
                                          + "".join(",".join([r[0]] + [_fmt(v) for v in r[1:]]) + "\n"
                                                    for r in rows)).encode())

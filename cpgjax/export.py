@@ -55,8 +55,11 @@ key            shape    meaning
   KNEE_MAX in rad);
 - ``model``: ``{"file": name of the MJCF file, "sha256": hex digest of model_xml's UTF-8 bytes,
   "nq", "nv", "nu": sizes of the compiled model, "opt": the simulation options actually used
-  (timestep, iterations, ls_iterations, solver, integrator, ...)}``. The lane's slope, kp, kv and
-  torque limit are applied on top of it from ``params.env.robot``, as cpgjax/robot.py does;
+  (timestep, iterations, ls_iterations, solver, integrator, ...), "proxy": the hardware-proxy
+  parameters (cpgjax/proxy.py ProxyParams fields) of a policy learned on the proxy, whose model is
+  then the embedded XML with ``proxy.proxy_mj_model`` applied (masses, joint friction, contacts),
+  else null (absent in files written before 2026-12-12: read as null)}``. The lane's slope, kp,
+  kv and torque limit are applied on top of it from ``params.env.robot``, as cpgjax/robot.py does;
 - ``source``: where the policy came from (JSON data; `cpgjax export` writes ``run_dir``,
   ``sweep``, ``sweep_id``, ``lane``, ``experiment``, ``group``, ``index``, ``replicate``,
   ``seed``, ``values`` (the lane's swept values), ``trial`` (trials completed when the policy was
@@ -386,6 +389,14 @@ def read_policy_file(path) -> PolicyFile:
         missing = [k for k in keys if k not in metadata[key]]
         if missing:
             raise PolicyFileError(f"{fname}: metadata {key!r} lacks keys {missing}")
+    prox = metadata["model"].setdefault("proxy", None)  # files before 2026-12-12 lack it: nominal model
+    if prox is not None:
+        from cpgjax.proxy import ProxyParams
+        if (not isinstance(prox, dict) or sorted(prox) != sorted(ProxyParams._fields)
+                or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+                           for v in prox.values())):
+            raise PolicyFileError(f"{fname}: metadata model.proxy must be null or hold the numbers "
+                                  f"{list(ProxyParams._fields)} (cpgjax/proxy.py)")
     kin = metadata["controller"]["kinematics"]
     if not isinstance(kin, dict) or [k for k in KINEMATICS_KEYS if k not in kin]:
         raise PolicyFileError(f"{fname}: metadata controller.kinematics must hold {list(KINEMATICS_KEYS)}")
@@ -458,7 +469,7 @@ def lane_slice(tree, lane: int):
 
 
 def export_policy(path, learner_state, lane_params, meta: dict | None = None, *, model_path=None,
-                  physics=None) -> Path:
+                  physics=None, proxy=None) -> Path:
     """Write one lane's policy as a `cpgjax-policy` file (atomically) and return its path.
 
     learner_state: anything with w_mu (K,), w_sigma (), w_c (K,) (a cpgjax.learner.LearnerState of
@@ -469,6 +480,9 @@ def export_policy(path, learner_state, lane_params, meta: dict | None = None, *,
                    is embedded and hashed.
     physics:       the robot.Physics it learned with (default robot.NOMINAL): the controller's time
                    steps and the recorded model timestep.
+    proxy:         the cpgjax.proxy.ProxyParams of a run that learned on the hardware proxy (its
+                   `[proxy]` section), else None: recorded as metadata["model"]["proxy"], so that
+                   the policy's model is the embedded XML with proxy.proxy_mj_model applied.
     ValueError if a value cannot be written (NaN weights, wrong shapes, non-JSON meta).
     """
     import mujoco
@@ -493,7 +507,8 @@ def export_policy(path, learner_state, lane_params, meta: dict | None = None, *,
                    "input_units": "rad/s", "output": "a5",
                    "sigma": float(1.0 / (1.0 + np.exp(-float(arrays["w_sigma"]))))},
         "params": params, "controller": controller_constants(physics),
-        "model": model_record(model, model_xml, model_path.name),
+        "model": {**model_record(model, model_xml, model_path.name),
+                  "proxy": None if proxy is None else {k: np.asarray(v).item() for k, v in proxy._asdict().items()}},
         "source": _jsonable_source(dict(meta or {})),
     }
     return write_policy_file(path, arrays, metadata, model_xml)
@@ -619,10 +634,12 @@ def _from_checkpoint(run_dir: Path, res: dict, lanes: list, lane: int, step_arg:
     have = sorted(int(p.name) for p in ckdir.glob("*") if p.name.isdigit()) if ckdir.is_dir() else []
     if not have or (step is not None and step not in have):
         raise ValueError(f"{ckdir}: no checkpoint {'found' if step is None else step}; saved steps: {have or 'none'}")
-    model = robot.load_model(physics=sweep_mod.physics_from_resolved(res))[1]
+    physics = sweep_mod.physics_from_resolved(res, with_impl=True)  # the checkpoint's layout
+    mj, model = robot.load_model(physics=physics)
     keys = jax.numpy.stack([jax.random.PRNGKey(ln["seed"]) for ln in res["lanes"]])
     P = sweep_mod.stacked(lanes)
-    template = jax.eval_shape(partial(batch.init_batch, n_delay=batch.delay_slots(P)), model, P, keys)
+    template = jax.eval_shape(partial(batch.init_batch, n_delay=batch.delay_slots(P)), model, P, keys,
+                              like=robot.lane_data(mj, physics, len(lanes)))
     S, _, step = checkpoint.restore(ckdir, template, step)
     lrn = S.learner
     w = _Weights(np.asarray(lrn.w_mu)[lane], np.asarray(lrn.w_sigma)[lane], np.asarray(lrn.w_c)[lane])
@@ -677,7 +694,9 @@ def run(args) -> int:
     meta = {"run_dir": str(run_dir.resolve()), "sweep": res.get("name"), "sweep_id": res.get("sweep_id"),
             **{k: ln.get(k) for k in ("lane", "experiment", "group", "index", "replicate", "seed", "values")},
             "trial": n_trial, "from": origin}
-    path = export_policy(args.out, weights, lp, meta, physics=sweep_mod.physics_from_resolved(res))
+    from cpgjax import proxy
+    prox = None if res.get("proxy") is None else proxy.proxy_params(**res["proxy"])
+    path = export_policy(args.out, weights, lp, meta, physics=sweep_mod.physics_from_resolved(res), proxy=prox)
     sigma = 1.0 / (1.0 + np.exp(-float(weights.w_sigma)))
     print(f"wrote {path}: lane {args.lane} ({ln.get('experiment')}, seed {ln.get('seed')}), after {n_trial} trials"
           f" ({origin}), sigma {sigma:.4f}, a5_max {float(lp.env.feedback.a5_max)}")

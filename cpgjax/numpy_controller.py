@@ -33,6 +33,7 @@ from typing import NamedTuple
 import mujoco
 import numpy as np
 
+from cpgjax import proxy
 from cpgjax.export import Params, PolicyFile, numpy_params, read_policy_file
 
 
@@ -272,7 +273,8 @@ class EnvState(NamedTuple):
 class NativeEnv:
     """cpgjax.robot's environment on a native mujoco.MjModel/MjData built from the policy's XML.
 
-    model: built from `policy.model_xml` with opt.timestep = the file's controller physics_dt (the
+    model: built from `policy.model_xml` (with cpgjax.proxy.proxy_mj_model applied when the file
+    records the hardware proxy it learned on) with opt.timestep = the file's controller physics_dt (the
     XML's own is the nominal 4 ms; a policy learned at `[sweep] physics_dt` = 8 ms replays at 8
     ms); its options are checked against the file's record and
     the lane's slope (gravity), kp, kv and torque limit are written into it, as robot._lane_model
@@ -289,6 +291,8 @@ class NativeEnv:
         m = mujoco.MjModel.from_xml_string(policy.model_xml)
         m.opt.timestep = self.physics_dt  # the policy's physics step (the XML's is the nominal 4 ms)
         rec = policy.metadata["model"]
+        if rec.get("proxy") is not None:  # learned on the hardware proxy: its masses, friction, contacts
+            m = proxy.proxy_mj_model(m, proxy.ProxyParams(**rec["proxy"]))
         for key in ("nq", "nv", "nu"):
             if int(getattr(m, key)) != int(rec[key]):
                 raise ValueError(f"{policy.path}: the embedded model has {key} = {getattr(m, key)}, the file"

@@ -31,8 +31,6 @@ from typing import NamedTuple
 import mujoco
 import numpy as np
 
-from cpgjax import checks
-
 # Body names of mjcf/qrio_like.xml the proxy changes (checked in proxy_mj_model).
 TRUNK_BODY = "trunk"
 PELVIS_BODY = "pelvis"
@@ -121,6 +119,7 @@ _RANGES = {
 
 def proxy_params(**kw) -> ProxyParams:
     """ProxyParams with defaults replaced by `kw`, each validated in its range (ValueError)."""
+    from cpgjax import checks  # imports jax; the rest of this module must not (numpy_controller uses it)
     f = checks.with_defaults(ProxyParams, kw)
     out = {}
     for k, v in f.items():
@@ -158,7 +157,8 @@ def proxy_mj_model(m: mujoco.MjModel, p: ProxyParams) -> mujoco.MjModel:
     m = copy.copy(m)  # MjModel's copy is a deep copy of its arrays
     tb = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, TRUNK_BODY)
     pb = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, PELVIS_BODY)
-    checks.require(tb >= 0 and pb >= 0, f"model lacks body {TRUNK_BODY!r} or {PELVIS_BODY!r}")
+    if tb < 0 or pb < 0:
+        raise ValueError(f"model lacks body {TRUNK_BODY!r} or {PELVIS_BODY!r}")
     m.body_mass[tb] *= p.trunk_mass_scale
     m.body_inertia[tb] *= p.trunk_mass_scale
     m.body_ipos[pb, 0] += p.pelvis_com_x

@@ -18,6 +18,9 @@ File format (see sweeps/table1_straight.toml for a commented example)::
                                  # step, the measured faster option, reports/performance.md; the
                                  # paper does not give its simulator's step). Must divide 0.016
                                  # (cpgjax/robot.py Physics); the CPG keeps its 1 ms Euler step.
+    physics_impl = "jax"         # MJX's implementation: "jax" (default) or "warp" (MuJoCo Warp,
+                                 # needs warp-lang; one device; faster on a GPU,
+                                 # benchmarks/warp_speed.py; cpgjax/robot.py "Implementation")
 
     [proxy]                      # optional: learn on the hardware proxy (below); alone = defaults
     torque_limit = 4.8           # any cpgjax.proxy.ProxyParams field
@@ -79,11 +82,13 @@ for names) and values outside a constructor's range raise one ValueError naming 
 experiment, the key and the allowed range.
 
 Identity (`resolved`'s sweep_id): a hash of every lane's parameters and seed, the NGnet, the
-initial policies' weights, the proxy, the workers and the physics timestep. Parameters and
-sections added after run directories existed (sensor.obs_delay and sensor.obs_noise at their
-default 0, no init_policy, no [proxy], workers = 1, physics_dt at the nominal 0.004) are left
-out of the hash, so a sweep that does not use them keeps the id it had before and its run
-directory still resumes. sweep.json records physics_dt always (absent in older ones: nominal).
+initial policies' weights, the proxy, the workers, the physics timestep and implementation.
+Parameters and sections added after run directories existed (sensor.obs_delay and
+sensor.obs_noise at their default 0, no init_policy, no [proxy], workers = 1, physics_dt at the
+nominal 0.004, physics_impl "jax") are left out of the hash, so a sweep that does not use them
+keeps the id it had before and its run directory still resumes. sweep.json records physics_dt
+always (absent in older ones: nominal), physics_impl when it is not "jax" (like workers: absent =
+"jax"; a Warp run's batch state, hence its checkpoints, differs from a JAX one's).
 """
 from __future__ import annotations
 
@@ -98,7 +103,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 SWEEP_KEYS = {"name", "description", "seed", "seeds", "eval_trials", "init_policy", "workers",
-              "worker_update", "physics_dt"}
+              "worker_update", "physics_dt", "physics_impl"}
 EXPERIMENT_KEYS = {"name", "count", "grid", "init_policy"}
 SECTIONS = ("sweep", "proxy", "defaults", "experiment")
 _NAME = re.compile(r"^[A-Za-z0-9_.\-]+$")
@@ -156,8 +161,8 @@ class Sweep(NamedTuple):
     proxy: cpgjax.proxy.ProxyParams of the [proxy] section, or None (the nominal model).
     workers, worker_update: lanes per experiment sharing one learner and how their increments
     combine (`[sweep] workers`, cpgjax/trial.py share_weights); 1 = the paper's protocol.
-    physics: the robot.Physics of `[sweep] physics_dt` (`parse` always sets it; robot.NOMINAL
-    when the key is absent)."""
+    physics: the robot.Physics of `[sweep] physics_dt` and `physics_impl` (`parse` always sets
+    it; robot.NOMINAL when both keys are absent)."""
 
     name: str
     description: str
@@ -444,7 +449,7 @@ def parse(text: str, path: str = "<string>", overrides: dict[str, Any] | None = 
         raise ValueError(f"{path}: [sweep] worker_update must be \"sum\" or \"mean\", got {worker_update!r}")
     from cpgjax import robot
     try:
-        phys = robot.physics(head.get("physics_dt", robot.PHYSICS_DT))
+        phys = robot.physics(head.get("physics_dt", robot.PHYSICS_DT), impl=head.get("physics_impl", "jax"))
     except ValueError as exc:
         raise ValueError(f"{path}: [sweep] {exc}") from None
 
@@ -610,6 +615,8 @@ def resolved(sw: Sweep) -> dict:
     if sw.workers > 1:  # absent at 1, so the ids of sweeps written before workers existed stay
         body["workers"], body["worker_update"] = sw.workers, sw.worker_update
     body["physics_dt"] = sw.physics.physics_dt
+    if sw.physics.impl != "jax":  # absent for "jax", so the ids of sweeps written before it stay
+        body["physics_impl"] = sw.physics.impl
     nominal_dt = sw.physics.physics_dt == _nominal_physics_dt()
     ident = {**{k: v for k, v in body.items() if not (k == "physics_dt" and nominal_dt)}, "lanes": [
         {**{k: v for k, v in e.items() if k != "init_policy"},
@@ -626,11 +633,15 @@ def _nominal_physics_dt() -> float:
     return robot.NOMINAL.physics_dt
 
 
-def physics_from_resolved(res: dict):
+def physics_from_resolved(res: dict, with_impl: bool = False):
     """The robot.Physics of `resolved()` data (a run directory's sweep.json); robot.NOMINAL when
-    it records no physics_dt (written before the key existed)."""
+    it records no physics_dt (written before the key existed). with_impl: with the run's MJX
+    implementation (`physics_impl`, absent = "jax"), which its batch state and checkpoints depend
+    on (ValueError where Warp is needed and missing); without, the JAX implementation, on which
+    evaluation and export replay a run whatever it learned with (the same physics)."""
     from cpgjax import robot
-    return robot.physics(res.get("physics_dt", robot.PHYSICS_DT))
+    impl = res.get("physics_impl", "jax") if with_impl else "jax"
+    return robot.physics(res.get("physics_dt", robot.PHYSICS_DT), impl=impl)
 
 
 def params_from_resolved(res: dict, lane: int):

@@ -339,14 +339,15 @@ def _walk_steps(p: LaneParams) -> jax.Array:
 
 
 def init_lane(model, p: LaneParams, key: jax.Array, init: PolicyWeights | None = None,
-              n_delay: int = 0) -> LaneState:
+              n_delay: int = 0, like=None) -> LaneState:
     """Fresh lane: reset robot, initial learner, first switch time drawn, empty input ring.
 
     key: (2,) uint32 root key (jax.random.PRNGKey(seed)). Initial draws use fold_in(key, 0).
     init: the learner's initial weights; None = `learner.init` (w_mu = w_c = 0) with
     w_sigma = trial.w_sigma0. Traces start at zero either way. n_delay: length D of the input
     ring (static; >= every lane's sensor.obs_delay, see `LaneState.obs_buf`). The reset depends
-    on no timestep (the model carries its own), so it takes no robot.Physics.
+    on no timestep (the model carries its own), so it takes no robot.Physics. like: the Data a
+    Warp model's lanes start from (robot.lane_data, sized for the batch); None for JAX.
     """
     k_env, k_switch = jax.random.split(jax.random.fold_in(key, 0))
     K = p.net.centres.shape[0]
@@ -358,7 +359,7 @@ def init_lane(model, p: LaneParams, key: jax.Array, init: PolicyWeights | None =
     f32 = lambda v: jnp.asarray(v, jnp.float32)  # noqa: E731
     S = SNAPSHOT_SLOTS
     return LaneState(
-        env=_robot().reset(model, p.env, k_env), learner=lrn, key=key, step=i32(0), trial=i32(0),
+        env=_robot().reset(model, p.env, k_env, like), learner=lrn, key=key, step=i32(0), trial=i32(0),
         trial_step=i32(0), switch_step=_draw_switch_step(p, k_switch), ret=f32(0.0),
         speed_sum=f32(0.0), streak=i32(0), success_trial=i32(-1), stopped=jnp.asarray(False),
         n_falls=i32(0), n_nan=i32(0), diverged=jnp.asarray(False), snap_w_mu=jnp.zeros((S, K), jnp.float32),
@@ -464,9 +465,11 @@ def _put_slot(buf: jax.Array, val: jax.Array, slot: jax.Array, take: jax.Array) 
 
 
 def reset_where(model, p: LaneParams, s: LaneState, ended: jax.Array, key: jax.Array) -> LaneState:
-    """Replace the lane's environment by `robot.reset(model, p.env, key)` where `ended`."""
-    fresh = _robot().reset(model, p.env, key)
-    return s._replace(env=jax.tree.map(lambda a, c: jnp.where(ended, a, c), fresh, s.env))
+    """Replace the lane's environment by `robot.reset(model, p.env, key)` where `ended` (a Warp
+    lane resets in its own buffers, `like=` its data)."""
+    robot = _robot()
+    fresh = robot.reset(model, p.env, key, s.env.data)
+    return s._replace(env=robot.select(ended, fresh, s.env))
 
 
 def step_batch(model, P: LaneParams, S: LaneState, workers: int = 1, worker_update: str = "sum",
@@ -488,8 +491,7 @@ def step_batch(model, P: LaneParams, S: LaneState, workers: int = 1, worker_upda
         jnp.any(need),
         lambda n: jax.vmap(reset_where, in_axes=(None, 0, 0, 0, 0))(model, P, n, need, k_reset),
         lambda n: n, new)
-    new = jax.tree.map(lambda old, nw: jnp.where(
-        S.stopped.reshape(S.stopped.shape + (1,) * (nw.ndim - 1)), old, nw), S, new)
+    new = _robot().select(S.stopped, S, new)
     if workers > 1:
         new = team_protocol(P.trial, S, new, need, rec.fell, workers)
         new = share_weights(S, new, workers, worker_update)

@@ -342,6 +342,8 @@ def _edit(md, dotted, value):
     ("params.env.fields.mapper.fields.R_desired", {"__float__": "nan"}, r"only 'inf' and '-inf'"),
     ("params.env.fields.robot.fields.kp", [1.0, 2.0], r"params.env.robot.kp is not a number"),
     ("params.env.fields.cpg", {"fields": {}}, r"params.env.cpg is not a number"),
+    ("model.proxy", {"friction": 0.6}, r"model.proxy must be null or hold the numbers"),
+    ("model.proxy", "carpet", r"model.proxy must be null or hold the numbers"),
 ])
 def test_malformed_metadata_refused(tmp_path, policy_path, dotted, value, message):
     c = _contents(policy_path)
@@ -375,6 +377,29 @@ def test_malformed_arrays_refused(tmp_path, policy_path, key, value, message):
     with pytest.raises(PolicyFileError, match=message) as err:
         read_policy_file(bad)
     assert str(bad) in str(err.value)
+
+
+def test_a_proxy_learned_policy_replays_on_the_proxy_model(tmp_path, lane_params, policy_path):
+    """A policy learned on the hardware proxy records its ProxyParams, and the NumPy side builds
+    the proxy's model (masses, joint friction, contacts) from the embedded nominal XML; a policy
+    without it (or a file written before the key existed) replays on the nominal model."""
+    import mujoco
+
+    from cpgjax import proxy
+    p = proxy.proxy_params()
+    path = export_policy(tmp_path / "proxy.npz", make_learner_state(lane_params.net), lane_params, proxy=p)
+    pol = nc.Policy.from_file(path)
+    assert pol.metadata["model"]["proxy"] == p._asdict()
+    want = proxy.proxy_mj_model(mujoco.MjModel.from_xml_path(str(robot.DEFAULT_XML)), p)
+    got, nominal = nc.NativeEnv(pol).model, nc.NativeEnv(nc.Policy.from_file(policy_path)).model
+    for field in ("body_mass", "body_ipos", "dof_frictionloss", "dof_damping", "geom_friction", "geom_solref"):
+        np.testing.assert_array_equal(getattr(got, field), getattr(want, field), err_msg=field)
+        assert not np.array_equal(getattr(nominal, field), getattr(want, field)), field
+    assert read_policy_file(policy_path).metadata["model"]["proxy"] is None
+    c = _contents(policy_path)
+    meta = _meta(c)
+    del meta["model"]["proxy"]
+    assert read_policy_file(_write(tmp_path / "old.npz", c, meta)).metadata["model"]["proxy"] is None
 
 
 def test_missing_and_foreign_files_refused(tmp_path):

@@ -1,7 +1,8 @@
 """The physics timestep as a sweep option (robot.Physics, `[sweep] physics_dt`): validation, the
 nominal 4 ms unchanged (values, sweep ids), an 8 ms step is 2 physics steps of 8 ms, and an 8 ms
 sweep end to end (run directory records, trial lengths, evaluation and export use its physics).
-One compiled 8 ms chunk program (3 lanes, 40 steps) for the module."""
+One compiled 8 ms chunk program (3 lanes, 40 steps) for the module. Also the MJX implementation
+option (`impl`, `[sweep] physics_impl`): its validation and unchanged ids, without warp."""
 import json
 from functools import partial
 from pathlib import Path
@@ -65,6 +66,45 @@ def test_sweep_physics_dt_key_and_unchanged_ids(tmp_path):
         sweep.load(f)
     with pytest.raises(ValueError, match=r"\[sweep\] physics_dt must be a positive number of seconds, got 'x'"):
         sweep.load(demo, {"sweep.physics_dt": "x"})
+
+
+def test_physics_impl_validation_and_unchanged_ids(monkeypatch):
+    # MJX's implementation (robot.Physics.impl, [sweep] physics_impl): "jax" is the default and
+    # leaves every id as it was; checks that need no warp (tests/test_warp_pipeline.py runs it)
+    assert robot.NOMINAL.impl == robot.Physics().impl == robot.physics().impl == "jax"
+    assert robot.physics(impl="jax") == robot.NOMINAL and robot.physics(0.008, impl="jax") == PHYS8
+    for bad in ("bogus", "JAX", None, 1):
+        with pytest.raises(ValueError, match=r"physics_impl must be one of \['jax', 'warp'\]"):
+            robot.physics(impl=bad)
+    import mujoco.mjx.warp as mjxw
+    with monkeypatch.context() as mp:  # what a machine without warp-lang (CI) answers
+        mp.setattr(mjxw, "WARP_INSTALLED", False)
+        with pytest.raises(ValueError, match=r"physics_impl 'warp' cannot run here: .*pip install 'mujoco-mjx\[warp\]'"):
+            robot.physics(impl="warp")
+    with monkeypatch.context() as mp:
+        mp.setattr(mjxw, "WARP_INSTALLED", True)
+        mp.setattr(mjxw, "mujoco_warp", None)
+        with pytest.raises(ValueError, match="mujoco.mjx's Warp glue .* does not"):
+            robot.physics(impl="warp")
+    demo = REPO / "sweeps" / "demo.toml"
+    res = sweep.resolved(sweep.load(demo, {"sweep.physics_impl": "jax"}))
+    assert res["sweep_id"] == "069ebb003eed3ce7" and "physics_impl" not in res
+    assert sweep.physics_from_resolved(res, with_impl=True) == robot.NOMINAL
+    # a Warp sweep (built here without warp's import check) records and hashes its impl; its
+    # evaluation and export replay on JAX, only its checkpoints need Warp
+    sw = sweep.load(demo)
+    resw = sweep.resolved(sw._replace(physics=robot.Physics(impl="warp")))
+    assert resw["physics_impl"] == "warp" and resw["sweep_id"] != "069ebb003eed3ce7"
+    assert sweep.physics_from_resolved(resw) == robot.NOMINAL
+    with monkeypatch.context() as mp:
+        mp.setattr(mjxw, "WARP_INSTALLED", False)
+        with pytest.raises(ValueError, match="warp-lang package is not importable"):
+            sweep.physics_from_resolved(resw, with_impl=True)
+        with pytest.raises(ValueError, match=r"demo\.toml: \[sweep\] physics_impl 'warp' cannot run here"):
+            sweep.load(demo, {"sweep.physics_impl": "warp"})
+    with pytest.raises(ValueError, match=r"demo\.toml: \[sweep\] physics_impl must be one of"):
+        sweep.load(demo, {"sweep.physics_impl": "cuda"})
+    assert robot.lane_data(robot.load_model()[0], robot.NOMINAL, 3) is None  # JAX allocates its own
 
 
 @pytest.fixture(scope="module")

@@ -395,6 +395,18 @@ def test_online_sweep_end_to_end_on_the_proxy(online, online_full):
         assert np.median(d) < 1e-3 and d.max() > 0.01 and np.all(np.isfinite(d))
 
 
+def test_export_of_a_proxy_lane_records_the_proxy(online_full, tmp_path):
+    """`cpgjax export` of a lane learned on the proxy writes the run's ProxyParams into the file,
+    so the NumPy side replays it on the proxy's model, not on the embedded nominal XML alone."""
+    from cpgjax import cli, numpy_controller
+    out, _ = online_full
+    assert cli.main(["export", str(out), "--lane", "0", "--latest", "--out", str(tmp_path / "p.npz")]) == 0
+    pol = numpy_controller.Policy.from_file(tmp_path / "p.npz")
+    assert pol.metadata["model"]["proxy"] == proxy.proxy_params()._asdict()
+    m = numpy_controller.NativeEnv(pol).model
+    assert float(m.geom_friction[:, 0].min()) == pytest.approx(proxy.proxy_params().friction)
+
+
 def test_the_proxy_lanes_learn_on_the_proxy_model(files, online, online_full, tmp_path):
     """The same lane values on the nominal model (no [proxy], its four lane values set by hand)
     give other trials: the proxy's model, not only its lane values, is what the lanes walk on."""
