@@ -31,7 +31,6 @@ import copy
 import json
 import os
 import sys
-import time
 from pathlib import Path
 
 import jax
@@ -70,27 +69,6 @@ def variant_model(mj: mujoco.MjModel, change: dict) -> mujoco.MjModel:
     return m
 
 
-def _time(exe, args, repeats: int, carry_index: int, chunk: bool = False):
-    """(seconds of `repeats` calls, last output); each call's output (its first element where
-    `chunk`: a pipeline chunk returns (state, records)) feeds the next call's argument at
-    `carry_index`."""
-    args = list(args)
-    out = jax.block_until_ready(exe(*args))
-    args[carry_index] = out[0] if chunk else out
-    t0 = time.perf_counter()
-    for _ in range(repeats):
-        out = exe(*args)
-        args[carry_index] = out[0] if chunk else out
-    jax.block_until_ready(out)
-    return time.perf_counter() - t0, out
-
-
-def _compile(fn, *args, **jit_kw):
-    t0 = time.perf_counter()
-    exe = jax.jit(fn, **jit_kw).lower(*args).compile()
-    return exe, time.perf_counter() - t0
-
-
 def bare(model, qpos: jax.Array, steps: int, repeats: int) -> dict:
     """The bare physics ceiling: jit(scan(vmap(mjx.step))) over steps x N_SUBSTEPS physics steps,
     constant controls (the standing pose), from `qpos` (L, nq)."""
@@ -101,12 +79,8 @@ def bare(model, qpos: jax.Array, steps: int, repeats: int) -> dict:
         return mjx.forward(model, d)
     data = jax.jit(jax.vmap(make))(qpos)
 
-    def rollout(model, data):
-        def body(d, _):
-            return jax.vmap(mjx.step, in_axes=(None, 0))(model, d), None
-        return jax.lax.scan(body, data, None, length=steps * robot.N_SUBSTEPS)[0]
-    exe, compile_s = _compile(rollout, model, data)
-    wall, d = _time(exe, (model, data), repeats, 1)
+    exe, compile_s = pipeline_speed.compile_timed(pipeline_speed.bare_rollout(steps * robot.N_SUBSTEPS), model, data)
+    _, wall, d = pipeline_speed.time_calls(exe, (model, data), repeats, 1)
     finite = bool(np.all(np.isfinite(np.asarray(d.qpos))))
     return {"lane_steps_per_s": n * steps * repeats / wall, "compile_s": compile_s,
             "ms_per_physics_step": 1e3 * wall / (steps * repeats * robot.N_SUBSTEPS),
@@ -122,8 +96,8 @@ def controller_only(model, P, S, steps: int, repeats: int) -> dict:
         def body(e, _):
             return jax.vmap(robot.step, in_axes=(None, 0, 0, None))(model, env_p, e, 0.0), None
         return jax.lax.scan(body, env, None, length=steps)[0]
-    exe, compile_s = _compile(rollout, model, P.env, S.env)
-    wall, _ = _time(exe, (model, P.env, S.env), repeats, 2)
+    exe, compile_s = pipeline_speed.compile_timed(rollout, model, P.env, S.env)
+    _, wall, _ = pipeline_speed.time_calls(exe, (model, P.env, S.env), repeats, 2)
     return {"lane_steps_per_s": n * steps * repeats / wall, "compile_s": compile_s}
 
 
@@ -143,9 +117,9 @@ def pipeline_variant(model, P, S, steps: int, repeats: int, variant: str, physic
             return jax.lax.scan(lambda s, _: trial.step_batch(model, P, s, physics=physics), S, None,
                                 length=steps, unroll=unroll)
         donate = (2,) if variant == "donate" else ()
-        exe, compile_s = _compile(chunk, model, P, S, donate_argnums=donate)
+        exe, compile_s = pipeline_speed.compile_timed(chunk, model, P, S, donate_argnums=donate)
     S = jax.tree.map(jnp.copy, S)  # a donated call consumes its input
-    wall, (S2, rec) = _time(exe, (model, P, S), repeats, 2, chunk=True)
+    _, wall, (S2, rec) = pipeline_speed.time_calls(exe, (model, P, S), repeats, 2, chunk=True)
     return {"lane_steps_per_s": n * steps * repeats / wall, "compile_s": compile_s,
             "trials_ended": int(np.asarray(rec.ended).sum())}
 

@@ -60,6 +60,50 @@ def _memory(exe) -> int | None:
         return None
 
 
+def compile_timed(fn, *args, **jit_kw):
+    """(compiled jit(fn, **jit_kw) for `args`, seconds of lower + compile)."""
+    t0 = time.perf_counter()
+    exe = jax.jit(fn, **jit_kw).lower(*args).compile()
+    return exe, time.perf_counter() - t0
+
+
+def time_calls(exe, args, repeats: int, carry_index: int, chunk: bool = False, each=None):
+    """(first call s, seconds of `repeats` further calls, last output) of compiled `exe`. Every
+    call's output (its first element where `chunk`: a pipeline chunk returns (state, records))
+    becomes the next call's argument at `carry_index`, so the calls continue one rollout;
+    each(output), if given, sees every timed call's output inside the timed loop."""
+    args = list(args)
+    t0 = time.perf_counter()
+    out = jax.block_until_ready(exe(*args))
+    first_s = time.perf_counter() - t0
+    args[carry_index] = out[0] if chunk else out
+    t0 = time.perf_counter()
+    for _ in range(repeats):
+        out = exe(*args)
+        args[carry_index] = out[0] if chunk else out
+        if each is not None:
+            each(out)
+    jax.block_until_ready(out)
+    return first_s, time.perf_counter() - t0, out
+
+
+def bare_rollout(physics_steps: int, unroll: int = 1):
+    """(model, data) -> data after `physics_steps` of vmap(mjx.step) as one lax.scan (the bare
+    physics ceiling: the controls stay what `data` holds)."""
+    if physics_steps < 1 or unroll < 1:
+        raise ValueError(f"physics_steps and unroll must be >= 1, got {physics_steps}, {unroll}")
+
+    def rollout(model, data):
+        return jax.lax.scan(lambda d, _: (jax.vmap(mjx.step, in_axes=(None, 0))(model, d), None), data, None,
+                            length=physics_steps, unroll=unroll)[0]
+    return rollout
+
+
+def substeps(model) -> int:
+    """Physics steps per 16 ms learning step of `model` (its opt.timestep)."""
+    return int(round(robot.LEARN_DT / float(model.opt.timestep)))
+
+
 def bench_pipeline(model, n: int, steps: int, repeats: int, physics=None, like=None) -> dict:
     """One row of the full pipeline at n lanes; physics: the robot.Physics `model` was built with
     (None = nominal); like: robot.lane_data for the n lanes (Warp; None for JAX)."""
@@ -68,43 +112,22 @@ def bench_pipeline(model, n: int, steps: int, repeats: int, physics=None, like=N
     lay = batch.lane_layout(n, jax.devices()[:1])
     model_d, P_d = batch.place_model(lay, model), batch.place_lanes(lay, P)
     S = batch.place_lanes(lay, S, stopped_phantoms=True)
-    t0 = time.perf_counter()
     exe, compile_s = batch.compiled_chunk(model_d, P_d, S, steps, lay.mesh, physics=physics)
-    S, rec = exe(model_d, P_d, S)
-    jax.block_until_ready(S)
-    first_s = time.perf_counter() - t0
-    trials = 0
-    t0 = time.perf_counter()
-    for _ in range(repeats):
-        S, rec = exe(model_d, P_d, S)
-        trials += int(np.asarray(rec.ended).sum())
-    jax.block_until_ready(S)
-    wall = time.perf_counter() - t0
+    ended = []
+    first_s, wall, (S, _) = time_calls(exe, (model_d, P_d, S), repeats, 2, chunk=True,
+                                       each=lambda out: ended.append(int(np.asarray(out[1].ended).sum())))
     return {"batch": n, "learning_steps": steps * repeats, "pipeline_wall_s": wall,
             "pipeline_lane_steps_per_s": n * steps * repeats / wall,
-            "pipeline_trials_per_s": trials / wall,
-            "pipeline_compile_s": compile_s, "pipeline_first_call_s": first_s,
+            "pipeline_trials_per_s": sum(ended) / wall,
+            "pipeline_compile_s": compile_s, "pipeline_first_call_s": compile_s + first_s,  # as before: both
             "pipeline_bytes": _memory(exe), "realtime_x_per_lane": steps * repeats * robot.LEARN_DT / wall,
             "_data": S.env.data}
 
 
 def bench_bare(model, data, n: int, steps: int, repeats: int) -> dict:
-    substeps = int(round(robot.LEARN_DT / float(model.opt.timestep)))
-
-    def rollout(model, data):
-        def body(d, _):
-            return jax.vmap(mjx.step, in_axes=(None, 0))(model, d), None
-        return jax.lax.scan(body, data, None, length=steps * substeps)[0]
-
-    t0 = time.perf_counter()
-    exe = jax.jit(rollout).lower(model, data).compile()
-    compile_s = time.perf_counter() - t0
-    d = jax.block_until_ready(exe(model, data))
-    t0 = time.perf_counter()
-    for _ in range(repeats):
-        d = exe(model, d)
-    jax.block_until_ready(d)
-    wall = time.perf_counter() - t0
+    """The bare physics ceiling at n lanes from `data` (the pipeline's final data), same steps."""
+    exe, compile_s = compile_timed(bare_rollout(steps * substeps(model)), model, data)
+    _, wall, _ = time_calls(exe, (model, data), repeats, 1)
     return {"bare_lane_steps_per_s": n * steps * repeats / wall, "bare_compile_s": compile_s,
             "bare_bytes": _memory(exe)}
 

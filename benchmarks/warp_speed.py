@@ -58,7 +58,6 @@ import importlib.metadata as metadata
 import json
 import platform
 import sys
-import time
 from pathlib import Path
 
 import jax
@@ -176,17 +175,6 @@ def _step_batch(model: mjx.Model, data: mjx.Data) -> mjx.Data:
     return jax.vmap(mjx.step, in_axes=(None, 0))(model, data)
 
 
-def rollout_fn(physics_steps: int, unroll: int = 1):
-    """(model, data) -> data after `physics_steps` of vmap(mjx.step), as one lax.scan."""
-    if physics_steps < 1 or unroll < 1:
-        raise ValueError(f"physics_steps and unroll must be >= 1, got {physics_steps}, {unroll}")
-
-    def rollout(model, data):
-        return jax.lax.scan(lambda d, _: (_step_batch(model, d), None), data, None,
-                            length=physics_steps, unroll=unroll)[0]
-    return rollout
-
-
 def overflow_names(data: mjx.Data) -> list[str] | None:
     """Names of the Warp overflow bits set in any lane (None for the JAX implementation)."""
     if data.impl != mjx.Impl.WARP:
@@ -203,17 +191,9 @@ def bench(mj_model: mujoco.MjModel, model: mjx.Model, n: int, steps: int, repeat
     impl = "warp" if model.impl == mjx.Impl.WARP else "jax"
     physics = steps * robot.N_SUBSTEPS
     data = initial_data(mj_model, model, n, qpos_noise)
-    t0 = time.perf_counter()
-    exe = jax.jit(rollout_fn(physics, unroll), compiler_options=compiler_options).lower(model, data).compile()
-    compile_s = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    d = jax.block_until_ready(exe(model, data))
-    first_s = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    for _ in range(repeats):
-        d = exe(model, d)
-    jax.block_until_ready(d)
-    wall = time.perf_counter() - t0
+    exe, compile_s = pipeline_speed.compile_timed(pipeline_speed.bare_rollout(physics, unroll), model, data,
+                                                  compiler_options=compiler_options)
+    first_s, wall, d = pipeline_speed.time_calls(exe, (model, data), repeats, 1)
     lane_steps = n * steps * repeats / wall
     return {"impl": impl, "batch": n, "graph_mode": graph_mode_name(model), "learning_steps": steps * repeats,
             "physics_steps": physics * repeats, "wall_s": wall, "lane_steps_per_s": lane_steps,

@@ -77,7 +77,7 @@ def test_bad_values():
     with pytest.raises(ValueError):
         ws.initial_data(m, mx, 2, -1.0)
     with pytest.raises(ValueError):
-        ws.rollout_fn(0)
+        ws.pipeline_speed.bare_rollout(0)
 
 
 @pytest.fixture
