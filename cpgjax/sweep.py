@@ -62,7 +62,8 @@ is a ValueError naming it. The weights (a hash of their bytes) are part of the s
 so a run directory cannot be resumed with a changed file; sweep.json records the file's path,
 hash and source. An experiment's own init_policy wins over [sweep]'s; ``--set
 sweep.init_policy`` wins over both. Resume a run with the original sweep file: a relative path
-does not resolve from the run directory's copy.
+does not resolve from the run directory's copy (the error says so when the file sits beside a
+sweep.json).
 
 Hardware proxy (``[proxy]``, cpgjax/proxy.py): the lanes learn on the proxy model (its masses,
 joint friction and carpet-like contacts; `batch.sweep_model`) instead of mjcf/qrio_like.xml, and
@@ -547,7 +548,12 @@ def parse(text: str, path: str = "<string>", overrides: dict[str, Any] | None = 
                 try:
                     read[ln.init] = read_init_policy(ln.init, params[0].net)
                 except ValueError as exc:
-                    raise ValueError(f"{where_of[i]}: init_policy: {exc}") from None
+                    hint = ""
+                    if not Path(ln.init).is_file() and (base / "sweep.json").is_file():
+                        hint = (" (this file is a run directory's copy, and relative init_policy paths are"
+                                " relative to the file: resume with the original sweep file, or give the"
+                                " policy's absolute path)")
+                    raise ValueError(f"{where_of[i]}: init_policy: {exc}{hint}") from None
             lanes[i] = ln._replace(init=read[ln.init])
     return Sweep(name, description, str(path), text, ints["eval_trials"], lanes, params, proxy_p,
                  ints["workers"], worker_update, phys)

@@ -230,6 +230,11 @@ def test_init_policy_errors_name_the_file(files, tmp_path):
     # missing
     msg = _err(one, toml)
     assert str(tmp_path / "policy.npz") in msg and "no such policy file" in msg and "x.toml" in msg
+    assert "run directory's copy" not in msg
+    (tmp_path / "sweep.json").write_text("{}")  # the same file as a run directory's copy: say why
+    msg = _err(one, toml)
+    assert "no such policy file" in msg and "run directory's copy" in msg and "original sweep file" in msg
+    (tmp_path / "sweep.json").unlink()
     # not an npz
     (tmp_path / "policy.npz").write_text("not a zip")
     msg = _err(one, toml)
