@@ -38,15 +38,12 @@ copy `mujoco.mjx.third_party.mujoco_warp`, not the separately installed `mujoco_
 Agreement (`--agree-lanes`, `--agree-steps`): both implementations from the same perturbed standing
 states for that many physics steps; per step and lane: qpos, the normal force of each sole (sum of
 its four spheres' pyramidal constraint forces, N) and the number of penetrating contacts (dist < 0).
-The JAX side reads the forces as cpgjax.robot does; the Warp side from its contact pool and
-per-lane constraint rows (`warp_foot_forces`).
+Both sides read the forces with cpgjax.robot's `_foot_forces` (for Warp from the shared contact
+pool and the lane's constraint rows, `robot._foot_forces_warp`).
 
-cpgjax.robot with a Warp model (checked on the CPU, not changed): per-lane model fields
-(`_lane_model`: gravity, gains, force range) vmap fine, but `reset` and the NaN fallback of `step`
-call `mjx.make_data(mjx.Model)` (Warp needs the MjModel and a naconmax for all lanes), `_foot_forces`
-reads `_impl.contact` / `_impl.efc_force` (Warp: the shared `contact__*` pool and `efc__force`,
-as in `warp_foot_forces`; CONTACT_FOOT's static order does not hold), `load_model` checks
-`_impl.contact.geom`, and the NaN merge `jax.tree.map(jnp.where)` must be `Data.where`.
+The training pipeline itself runs on Warp through `robot.Physics.impl` (cpgjax/robot.py
+"Implementation"); this script times the bare step only (benchmarks/pipeline_speed.py --impl
+times the pipeline).
 
     python benchmarks/warp_speed.py --batches 1,4 --steps 5 --json /tmp/warp_speed_cpu.json
     PYTHONPATH=/tmp/site:$PWD python benchmarks/warp_speed.py --json $OUT/warp_speed_gpu.json
@@ -204,32 +201,6 @@ def bench(mj_model: mujoco.MjModel, model: mjx.Model, n: int, steps: int, repeat
             **({"naconmax": int(d._impl.naconmax), "njmax": int(d._impl.njmax)} if impl == "warp" else {})}
 
 
-def _geom_foot(mj_model: mujoco.MjModel) -> np.ndarray:
-    """(ngeom,) foot (0 left, 1 right) of each geom, -1 for geoms of other bodies."""
-    foot = np.full(mj_model.ngeom, -1, np.int32)
-    for k, b in enumerate(robot.FOOT_BODIES):
-        foot[mj_model.geom_bodyid == b] = k
-    return foot
-
-
-def warp_foot_forces(mj_model: mujoco.MjModel, data: mjx.Data) -> jax.Array:
-    """(B, 2) [left, right] normal force of each sole, N, from batched Warp data.
-
-    Sum over each lane's active pyramidal contact rows (`efc__type`, `efc__nefc`) of `efc__force`;
-    the row's contact (`efc__id`, an index into the shared pool) gives the geoms, hence the foot.
-    For a pyramidal cone the normal force is the sum of the contact's pyramid-edge forces.
-    """
-    if mj_model.opt.cone != mujoco.mjtCone.mjCONE_PYRAMIDAL:
-        raise ValueError("warp_foot_forces decodes pyramidal cones only")
-    impl = data._impl
-    rows = jnp.arange(impl.efc__force.shape[-1])
-    active = (rows < impl.nefc[:, None]) & (impl.efc__type == int(mujoco.mjtConstraint.mjCNSTR_CONTACT_PYRAMIDAL))
-    con = jnp.where(active, impl.efc__id, 0)
-    foot = jnp.max(jnp.asarray(_geom_foot(mj_model))[impl.contact__geom[con]], -1)  # (B, njmax)
-    f = jnp.where(active, impl.efc__force, 0.0)
-    return jnp.stack([jnp.sum(jnp.where(foot == k, f, 0.0), -1) for k in range(2)], -1)
-
-
 def warp_contact_counts(data: mjx.Data) -> jax.Array:
     """(B,) penetrating contacts (dist < 0) per lane of batched Warp data."""
     impl = data._impl
@@ -238,10 +209,8 @@ def warp_contact_counts(data: mjx.Data) -> jax.Array:
     return jnp.sum((impl.contact__worldid[None] == jnp.arange(n)[:, None]) & live[None], -1)
 
 
-def foot_forces(mj_model: mujoco.MjModel, model: mjx.Model, data: mjx.Data) -> jax.Array:
+def foot_forces(model: mjx.Model, data: mjx.Data) -> jax.Array:
     """(B, 2) sole normal forces, N, of batched data of either implementation."""
-    if model.impl == mjx.Impl.WARP:
-        return warp_foot_forces(mj_model, data)
     return jax.vmap(robot._foot_forces, in_axes=(None, 0))(model, data)
 
 
@@ -257,7 +226,7 @@ def trajectory(mj_model: mujoco.MjModel, model: mjx.Model, n: int, physics_steps
     """(qpos (T, n, nq), f_z (T, n, 2) N, penetrating contacts (T, n)) after each of T physics steps."""
     def body(d, _):
         d = _step_batch(model, d)
-        return d, (d.qpos, foot_forces(mj_model, model, d), contact_counts(model, d))
+        return d, (d.qpos, foot_forces(model, d), contact_counts(model, d))
 
     run = jax.jit(lambda m, d: jax.lax.scan(body, d, None, length=physics_steps)[1])
     return tuple(np.asarray(x) for x in run(model, initial_data(mj_model, model, n, qpos_noise)))

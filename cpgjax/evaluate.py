@@ -166,6 +166,8 @@ def policies_from_run(run_dir, lane: int, which: str = "latest") -> list[Policy]
     trial order: the series the transfer evaluation walks through)."""
     from cpgjax import sweep as sweep_mod
     d = Path(run_dir)
+    if not (d / "sweep.json").is_file():
+        raise ValueError(f"{d}: not a run directory of `cpgjax sweep` (no sweep.json)")
     res = json.loads((d / "sweep.json").read_text())
     if not 0 <= lane < len(res["lanes"]):
         raise ValueError(f"{d}: lane must be in [0, {len(res['lanes']) - 1}], got {lane}")

@@ -177,11 +177,7 @@ def _policy(args):
         raise ValueError("--stepping, --h-er and --k5 set the start-up controller; a policy runs with its own "
                          "parameters (its start-up gain until the switch)")
     if args.policy is not None:
-        if not args.policy.is_file():
-            raise ValueError(f"--policy {args.policy}: no such file")
         return evaluate.policy_from_file(args.policy)
-    if not (args.run / "sweep.json").is_file():
-        raise ValueError(f"--run {args.run}: not a run directory (no sweep.json)")
     return evaluate.policies_from_run(args.run, args.lane, "latest")[0]
 
 

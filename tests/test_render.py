@@ -62,7 +62,7 @@ def test_figure_is_written(zero_policy_rollout, tmp_path):
     (["--policy", "p.npz", "--run", "r", "--lane", "0"], "not both"),
     (["--run", "r"], "go together"),
     (["--lane", "0"], "go together"),
-    (["--policy", "missing.npz"], "no such file"),
+    (["--policy", "missing.npz"], "missing.npz: no such policy file"),
     (["--run", ".", "--lane", "0"], "not a run directory"),
     (["--policy", "p.npz", "--stepping"], "start-up controller"),
 ])
