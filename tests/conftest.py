@@ -18,23 +18,28 @@ if _CACHE and _CACHE != "0":
 # the CLI's own cache (cpgjax/cli.py) follows: tests never write the user's ~/.cache/cpgjax
 os.environ["CPGJAX_COMPILATION_CACHE"] = _CACHE if _CACHE and _CACHE != "0" else "0"
 
-# The tiny 3-lane protocol of tests/test_batch.py and tests/test_physics.py (~2 s trials: short
-# settle, ramp and switch times, success after 2 fall-free trials, stop 1 trial after it or after 4).
-MINI_SWEEP = """
-[sweep]
-name = "mini"
-eval_trials = 1
-[defaults]
+# [defaults] lines of ~2 s trials (short settle, ramp and switch times), shared by the tiny sweeps.
+SHORT_TRIALS = """
 learner.rate_scale = 0.1
 env.robot.settle_time = 0.1
 env.robot.ramp_time = 0.3
 trial.switch_min = 0.2
 trial.switch_max = 0.5
 trial.walk_time = 1.2
+trial.snapshot_every = 2
+"""
+
+# The tiny 3-lane protocol of tests/test_batch.py and tests/test_physics.py (SHORT_TRIALS, success
+# after 2 fall-free trials, stop 1 trial after it or after 4).
+MINI_SWEEP = """
+[sweep]
+name = "mini"
+eval_trials = 1
+[defaults]
 trial.success_trials = 2
 trial.trials_after_success = 1
 trial.max_trials_without_success = 4
-trial.snapshot_every = 2
+""" + SHORT_TRIALS + """
 [[experiment]]
 name = "kS0"
 reward.k_S = 0.0

@@ -16,19 +16,11 @@ import pytest
 from cpgjax import batch, checkpoint, export, learner, ngnet, proxy, reward, robot, startup
 from cpgjax import sweep, trial
 from cpgjax.evaluate import fit_roll_gain_weights
+from conftest import SHORT_TRIALS
 
 ROOT = Path(__file__).resolve().parent.parent
 CHUNK = 1  # one learning step per chunk: the per-step test and the sweeps share one program
 
-SHORT = """
-learner.rate_scale = 0.1
-env.robot.settle_time = 0.1
-env.robot.ramp_time = 0.3
-trial.switch_min = 0.2
-trial.switch_max = 0.5
-trial.walk_time = 1.2
-trial.snapshot_every = 2
-"""
 
 # sec. 4.6 shrunk: both experiments from an initial policy, on the default proxy, k_S = k_H = 10,
 # h' = 0.275, a few trials each
@@ -43,7 +35,7 @@ reward.k_S = 10.0
 reward.k_H = 10.0
 reward.h_prime = 0.275
 trial.max_trials = 3
-""" + SHORT + """
+""" + SHORT_TRIALS + """
 [[experiment]]
 name = "straight"
 [[experiment]]
@@ -63,7 +55,7 @@ eval_trials = 1
 trial.success_trials = 2
 trial.trials_after_success = 1
 trial.max_trials_without_success = 3
-""" + SHORT + """
+""" + SHORT_TRIALS + """
 [[experiment]]
 name = "kS1"
 reward.k_S = 1.0
