@@ -5,9 +5,8 @@
              usable setting), contacts or all constraints switched off
     shape    the full pipeline chunk (the engine's `batch.compiled_chunk`) against program-shape
              variants of the same chunk: a plain jit(scan) without shard_map, scan unroll, the
-             lane state donated to the call, the physics timestep 8 ms (2 physics steps per
-             16 ms learning step instead of 4), and robot.step's sub-step loops unrolled
-             (robot.Physics.unroll: "unroll cpg" = 1, "unroll substeps" = 2)
+             lane state donated to the call, and the physics timestep 8 ms (2 physics steps per
+             16 ms learning step instead of 4)
     learn    a sweep run at another physics timestep (`--set sweep.physics_dt`, default 8 ms),
              for the learning outcome beside the nominal 4 ms run of the same sweep
     attrib   where a step goes: the bare physics (4 mjx.step), + the controller (robot.step: CPG,
@@ -56,10 +55,6 @@ OPTION_VARIANTS = {
     "contacts off (attribution)": {"disable": ("mjDSBL_CONTACT",)},
     "constraints off (attribution)": {"disable": ("mjDSBL_CONSTRAINT",)},
 }
-
-
-# name -> robot.Physics.unroll of the engine's chunk (the sub-step loops of robot.step as straight code)
-UNROLL_VARIANTS = {"unroll cpg": 1, "unroll substeps": 2}
 
 
 def variant_model(mj: mujoco.MjModel, change: dict) -> mujoco.MjModel:
@@ -174,9 +169,6 @@ def run(args) -> list[dict]:
             for name in names:
                 if name == "timestep 8 ms":
                     r = timestep_variant(P, keys, 0.008, args.steps, args.repeats)
-                elif name in UNROLL_VARIANTS:
-                    r = pipeline_variant(model, P, S, args.steps, args.repeats, "engine",
-                                         robot.NOMINAL._replace(unroll=UNROLL_VARIANTS[name]))
                 else:
                     r = pipeline_variant(model, P, S, args.steps, args.repeats, name)
                 rows.append({"batch": n, "variant": name, **r})

@@ -18,11 +18,7 @@ option (reports/performance.md: 1.77x on an H100, gait within ~1 %). The CPG kee
 step (`cpg_dt`, 1 ms) whatever the physics step. The model's `opt.timestep` must be the
 `Physics`'s (`load_model` builds it so); `step` takes its step count and intervals from the
 `Physics`; `reset` needs none. The module constants PHYSICS_DT, N_SUBSTEPS, CPG_DT, CPG_SUBSTEPS
-are the nominal values (`NOMINAL`). `Physics.unroll` changes the program, not the
-equations: the CPG's Euler sub-steps (1) and also the physics sub-steps (2) become straight code
-instead of XLA while loops, each iteration of which costs a GPU launch and a device-to-host read of
-its predicate. XLA may fuse straight code differently, so floats can differ in their last bits
-(on the CPU: 1 is bit-identical, 2 is not) (benchmarks/levers.py `shape`, variants "unroll cpg" and "unroll substeps").
+are the nominal values (`NOMINAL`).
 
 Implementation (`Physics.impl`; a sweep's `[sweep] physics_impl`): MJX's JAX implementation
 ("jax", the default) or MuJoCo Warp through MJX ("warp", needs the warp-lang package; faster on a
@@ -98,7 +94,6 @@ class Physics(NamedTuple):
     physics_dt: float = PHYSICS_DT  # s, MuJoCo timestep; LEARN_DT / physics_dt must be an integer
     cpg_dt: float = CPG_DT  # s, CPG Euler step; physics_dt / cpg_dt must be an integer
     impl: str = "jax"  # MJX implementation, one of IMPLS
-    unroll: int = 0  # sub-step loops of `step` as straight code: 0 none, 1 the CPG's, 2 the physics' too
 
     @property
     def n_substeps(self) -> int:
@@ -533,8 +528,7 @@ def step(model: mjx.Model, params: EnvParams, state: EnvState, a5, physics: Phys
         roll, _ = _roll_pitch(_pelvis_rot_world(data, rp.slope))
         a1 = fb.a1_reflex(params.feedback, f_z[1], f_z[0], mg, roll)  # eq 14
         a = osc.feedback_vector(a1, a5)  # eq 13, a3 = a1
-        cpg = jax.lax.fori_loop(0, physics.cpg_substeps, lambda _, c: osc.step(params.cpg, c, a, physics.cpg_dt), cpg,
-                                unroll=physics.unroll >= 1)
+        cpg = jax.lax.fori_loop(0, physics.cpg_substeps, lambda _, c: osc.step(params.cpg, c, a, physics.cpg_dt), cpg)
         ramp = cpg_ramp(rp, t + dt)
         dq_z = ramp * osc.pair_output(cpg)
         dq_x = ramp * osc.quad_outputs(cpg)[1]
@@ -546,8 +540,7 @@ def step(model: mjx.Model, params: EnvParams, state: EnvState, a5, physics: Phys
     soles0 = _soles_in_pelvis(state.data)
     x0 = state.data.qpos[0]
     carry = (state.data, state.cpg, state.gyro_filt, state.f_z, state.t)
-    (data, cpg, filt, f_z, t), _ = jax.lax.scan(substep, carry, None, length=physics.n_substeps,
-                                                unroll=physics.unroll >= 2)
+    (data, cpg, filt, f_z, t), _ = jax.lax.scan(substep, carry, None, length=physics.n_substeps)
 
     v_x = (data.qpos[0] - x0) / LEARN_DT
     soles1 = _soles_in_pelvis(data)
