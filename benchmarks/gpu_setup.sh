@@ -15,7 +15,7 @@ elif [ ! -d /tmp/site/mujoco ]; then
 fi
 # A carried path not named again in the next call's carry is gone there (seen on 2026-12-12: .warp/a
 # of one call was absent in the next), so each arriving part is copied into runs/ (command output,
-# which a warm machine is meant to keep; not yet confirmed) and the payload is assembled from there.
+# which a warm machine keeps: confirmed on 2026-12-12, sessions 4 and 5) and the payload is assembled from there.
 mkdir -p runs/warp_parts /tmp/warp_parts
 if [ -d .warp ]; then cp -f .warp/*/* runs/warp_parts/ 2>/dev/null || true; cp -f .warp/*/* /tmp/warp_parts/ 2>/dev/null || true; fi
 cp -n /tmp/warp_parts/* runs/warp_parts/ 2>/dev/null || true
