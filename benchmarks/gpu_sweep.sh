@@ -9,6 +9,8 @@
 #
 #   device run, carry [".whl", "runs/NAME.in" (to resume)]:
 #   bash benchmarks/gpu_sweep.sh NAME MAX_S SWEEPFILE [cpgjax sweep options, e.g. --finish, --set K=V]
+# A run on MJX-Warp (--set 'sweep.physics_impl="warp"') needs the Warp payload in first: carry
+# [".whl", ".warp/a"] in one call, then [".warp/b", "runs/NAME.in" (to resume)] in this one.
 # One checkpoint is kept, so the state stays small (about 15 KB per lane).
 set -euo pipefail
 name=$1; max_s=$2; file=$3; shift 3
