@@ -46,3 +46,46 @@ def test_no_progress_file_gives_no_lines(tmp_path, text):
     if text is not None:
         (tmp_path / "progress.csv").write_text(HEAD)
     assert progress.markdown(tmp_path, 3) == []
+
+
+def _trials(falls):
+    """Logged trials of one lane: trial k ends at step 100 k; falls[k] is 1 where it fell."""
+    return [{"trial": k + 1, "step": 100 * (k + 1), "fell": f} for k, f in enumerate(falls)]
+
+
+def test_stop_bounds_follow_the_rules_and_bound_an_open_lane():
+    # success (3 fall-free in a row) at the 4th trial, then 2 more trials: stops at the 6th
+    assert progress.stop_bounds(_trials([1, 0, 0, 0, 1, 0, 1]), 3, 2, 10, 50) == ("success", 600, 600)
+    # no success within 4 trials: gives up at the 4th
+    assert progress.stop_bounds(_trials([1, 0, 1, 0, 1]), 3, 2, 4, 50) == ("give up", 400, 400)
+    # succeeded at the 3rd, 1 of 2 confirming trials logged: at most 1 more trial of 50 steps
+    assert progress.stop_bounds(_trials([0, 0, 0, 1]), 3, 2, 10, 50) == ("open", 400, 450)
+    # no success in 2 logged trials, give up at 10: the worst end is a success at the 10th + 2
+    assert progress.stop_bounds(_trials([1, 1]), 3, 2, 10, 50) == ("open", 200, 200 + 10 * 50)
+    assert progress.stop_bounds(_trials([1, 1]), 3, 2, 10, 50, diverged=True) == ("diverged", 200, 200)
+
+
+def test_trial_steps_max_is_reset_to_switch_plus_walk():
+    p = {"env.robot.settle_time": 0.3, "env.robot.ramp_time": 1.0, "trial.switch_max": 4.0,
+         "trial.walk_time": 20.0, "learner.dt": 0.016}
+    assert progress.trial_steps_max(p) == 1582  # 25.3 s / 16 ms = 1581.25
+
+
+def test_bounds_markdown_of_a_run_directory_and_the_cli(tmp_path, capsys):
+    import json
+    p = {"env.robot.settle_time": 0.3, "env.robot.ramp_time": 1.0, "trial.switch_max": 4.0,
+         "trial.walk_time": 20.0, "learner.dt": 0.016, "trial.success_trials": 3}
+    lanes = [{"lane": i, "params": {**p, "learner.rate_scale": r}} for i, r in enumerate((0.1, 0.1, 1.0))]
+    (tmp_path / "sweep.json").write_text(json.dumps({"lanes": lanes}))
+    rows = [(0, _trials([0, 0, 0, 0, 0])), (1, _trials([1, 1])), (2, _trials([1] * 9))]
+    (tmp_path / "trials.csv").write_text("lane,trial,step,fell\n" + "".join(
+        f"{lane},{r['trial']},{r['step']},{r['fell']}\n" for lane, rs in rows for r in rs))
+    text = progress.bounds_markdown(tmp_path, 2, 4, {"learner.rate_scale": 0.1}, (200.0,))
+    # lane 0: success at trial 3, stops at 5 (step 500); lane 1: open, at most (4 + 2 - 2) more trials
+    assert "open 1, success 1" in text and "at least 500, at most 6,528" in text
+    assert "At 200 lane-steps/s (100 steps/s per lane): 5-65 s." in text
+    assert progress.main([str(tmp_path), "--after", "2", "--give-up", "4", "--where", "learner.rate_scale=0.1"]) == 0
+    assert "2 lanes of" in capsys.readouterr().out
+    assert progress.main([str(tmp_path), "--where", "learner.rate_scale=0.5"]) == 2
+    assert "no lane has the params" in capsys.readouterr().err
+    assert progress.main([str(tmp_path / "missing")]) == 2
