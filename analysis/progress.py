@@ -96,15 +96,11 @@ def stop_bounds(trials: list[dict], success_trials: int, trials_after_success: i
     last = trials[-1]["step"] if trials else 0
     if diverged:
         return "diverged", last, last
-    run, succ = 0, None
-    for i, r in enumerate(trials):
-        run = 0 if r["fell"] else run + 1
-        if run >= success_trials and succ is None:
-            succ = i
-        if succ is None and i + 1 >= give_up:
-            return "give up", r["step"], r["step"]
-        if succ is not None and i >= succ + trials_after_success:
-            return "success", r["step"], r["step"]
+    succ = table1.success_index([r["fell"] for r in trials], success_trials)
+    if (succ is None or succ >= give_up) and len(trials) >= give_up:
+        return "give up", trials[give_up - 1]["step"], trials[give_up - 1]["step"]
+    if succ is not None and len(trials) > succ + trials_after_success:
+        return "success", trials[succ + trials_after_success]["step"], trials[succ + trials_after_success]["step"]
     end = (succ + 1 if succ is not None else give_up) + trials_after_success  # worst case: success at give_up
     return "open", last, last + (end - len(trials)) * trial_steps
 
@@ -115,15 +111,16 @@ def bounds_markdown(run_dir, trials_after_success: int, give_up: int, where: dic
     rules: how many meet which, the largest lo and hi steps, and for each batch rate (lane-steps/s
     at this many lanes) the wall time those steps take (stopped lanes cost what running ones do)."""
     run = table1.load_run(run_dir)
-    lanes = [ln for ln in run["sweep"]["lanes"]
-             if all(ln["params"].get(k) == v for k, v in (where or {}).items())]
+    params = {ln["lane"]: ln["params"] for ln in run["sweep"]["lanes"]}
+    lanes = [r for r in table1.lane_results(run)  # one row per experiment (a team's first lane)
+             if all(params[r["lane"]].get(k) == v for k, v in (where or {}).items())]
     if not lanes:
         raise ValueError(f"{run_dir}: no lane has the params {where}")
     counts, lo, hi = {}, 0, 0
-    for ln in lanes:
-        p = ln["params"]
-        rule, a, b = stop_bounds(run["trials"][ln["lane"]], int(p["trial.success_trials"]), trials_after_success,
-                                 give_up, trial_steps_max(p), bool(run["lanes_json"].get(ln["lane"], {}).get("diverged")))
+    for r in lanes:
+        p = params[r["lane"]]
+        rule, a, b = stop_bounds(run["trials"][r["lane"]], r["success_trials"], trials_after_success,
+                                 give_up, trial_steps_max(p), r["diverged"])
         counts[rule] = counts.get(rule, 0) + 1
         lo, hi = max(lo, a), max(hi, b)
     n = len(lanes)

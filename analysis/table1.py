@@ -149,6 +149,17 @@ def _team_rows(sweep: dict, by_lane: dict) -> dict:
     return out
 
 
+def success_index(fell, need: int) -> int | None:
+    """Index (0-based) of the trial that completes the first `need` successive trials without a
+    fall, in a lane's trials in order (`fell`: one flag per trial); None if none does."""
+    streak = 0
+    for i, f in enumerate(fell):
+        streak = 0 if f else streak + 1
+        if streak >= need:
+            return i
+    return None
+
+
 def lane_results(run: dict) -> list[dict]:
     """Per-experiment results: success, trials to success, speeds, milestone, evaluation. One row
     per lane, or per team of workers (its first lane) when the sweep has `workers` > 1."""
@@ -162,13 +173,8 @@ def lane_results(run: dict) -> list[dict]:
         fell = np.array([r["fell"] for r in rows], bool)
         speed = np.array([r["speed"] for r in rows])
         need = int(p["trial.success_trials"])
-        streak, success = 0, None
-        success_step = None
-        for i, f in enumerate(fell):
-            streak = 0 if f else streak + 1
-            if streak >= need:
-                success, success_step = i + 1, int(rows[i]["step"])
-                break
+        i = success_index(fell, need)
+        success, success_step = (None, None) if i is None else (i + 1, int(rows[i]["step"]))
         ref = [r for r in run["eval"] if r["lane"] == lane and r["phase"] == "reference"]
         fin = [r for r in run["eval"] if r["lane"] == lane and r["phase"] == "final"]
         ref_speed = float(np.mean([r["speed"] for r in ref])) if ref else float("nan")

@@ -75,11 +75,12 @@ def test_bounds_markdown_of_a_run_directory_and_the_cli(tmp_path, capsys):
     import json
     p = {"env.robot.settle_time": 0.3, "env.robot.ramp_time": 1.0, "trial.switch_max": 4.0,
          "trial.walk_time": 20.0, "learner.dt": 0.016, "trial.success_trials": 3}
-    lanes = [{"lane": i, "params": {**p, "learner.rate_scale": r}} for i, r in enumerate((0.1, 0.1, 1.0))]
+    lanes = [{"lane": i, "experiment": "kS1", "group": "kS1", "seed": i,
+              "params": {**p, "reward.k_S": 1.0, "learner.rate_scale": r}} for i, r in enumerate((0.1, 0.1, 1.0))]
     (tmp_path / "sweep.json").write_text(json.dumps({"lanes": lanes}))
     rows = [(0, _trials([0, 0, 0, 0, 0])), (1, _trials([1, 1])), (2, _trials([1] * 9))]
-    (tmp_path / "trials.csv").write_text("lane,trial,step,fell\n" + "".join(
-        f"{lane},{r['trial']},{r['step']},{r['fell']}\n" for lane, rs in rows for r in rs))
+    (tmp_path / "trials.csv").write_text("lane,trial,step,return,length,switch_time,fell,nan,speed,sigma\n" + "".join(
+        f"{lane},{r['trial']},{r['step']},0,1,3,{r['fell']},0,0,0.3\n" for lane, rs in rows for r in rs))
     text = progress.bounds_markdown(tmp_path, 2, 4, {"learner.rate_scale": 0.1}, (200.0,))
     # lane 0: success at trial 3, stops at 5 (step 500); lane 1: open, at most (4 + 2 - 2) more trials
     assert "open 1, success 1" in text and "at least 500, at most 6,528" in text
