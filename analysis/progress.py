@@ -81,7 +81,7 @@ def trial_steps_max(params: dict) -> int:
     (settle_time + ramp_time + switch_max) plus the walk after it (walk_time), over learner.dt."""
     t = (params["env.robot.settle_time"] + params["env.robot.ramp_time"] + params["trial.switch_max"]
          + params["trial.walk_time"])
-    return math.ceil(t / params["learner.dt"] - 1e-9)
+    return math.ceil(t / params["learner.dt"] - 1e-9)  # 1e-9: a whole number of steps stays whole in floats
 
 
 def stop_bounds(trials: list[dict], success_trials: int, trials_after_success: int, give_up: int,
@@ -98,9 +98,11 @@ def stop_bounds(trials: list[dict], success_trials: int, trials_after_success: i
         return "diverged", last, last
     succ = table1.success_index([r["fell"] for r in trials], success_trials)
     if (succ is None or succ >= give_up) and len(trials) >= give_up:
-        return "give up", trials[give_up - 1]["step"], trials[give_up - 1]["step"]
+        s = trials[give_up - 1]["step"]
+        return "give up", s, s
     if succ is not None and len(trials) > succ + trials_after_success:
-        return "success", trials[succ + trials_after_success]["step"], trials[succ + trials_after_success]["step"]
+        s = trials[succ + trials_after_success]["step"]
+        return "success", s, s
     end = (succ + 1 if succ is not None else give_up) + trials_after_success  # worst case: success at give_up
     return "open", last, last + (end - len(trials)) * trial_steps
 
@@ -145,10 +147,11 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     where = {}
     for w in a.where:
-        k, sep, v = w.partition("=")
-        if not sep:
+        k, _, v = w.partition("=")
+        try:
+            where[k] = float(v)  # no "=" leaves v empty: a ValueError too
+        except ValueError:
             ap.error(f"--where {w!r}: expected KEY=NUMBER")
-        where[k] = float(v)
     try:
         sys.stdout.write(bounds_markdown(a.run_dir, a.after, a.give_up, where, tuple(a.rate)))
     except (FileNotFoundError, ValueError) as e:

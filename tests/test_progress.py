@@ -90,3 +90,7 @@ def test_bounds_markdown_of_a_run_directory_and_the_cli(tmp_path, capsys):
     assert progress.main([str(tmp_path), "--where", "learner.rate_scale=0.5"]) == 2
     assert "no lane has the params" in capsys.readouterr().err
     assert progress.main([str(tmp_path / "missing")]) == 2
+    for bad in ("learner.rate_scale", "learner.rate_scale=abc"):
+        with pytest.raises(SystemExit):
+            progress.main([str(tmp_path), "--where", bad])
+        assert "expected KEY=NUMBER" in capsys.readouterr().err
