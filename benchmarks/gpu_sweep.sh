@@ -10,7 +10,10 @@
 #   device run, carry [".whl", "runs/NAME.in" (to resume)]:
 #   bash benchmarks/gpu_sweep.sh NAME MAX_S SWEEPFILE [cpgjax sweep options, e.g. --finish, --set K=V]
 # A run on MJX-Warp (--set 'sweep.physics_impl="warp"') needs the Warp payload in first: carry
-# [".whl", ".warp/a"] in one call, then [".warp/b", "runs/NAME.in" (to resume)] in this one.
+# [".whl", ".warp/a"] in one call, then [".warp/b"] alone in this one (on 2026-12-12 the tracked tree,
+# 15 MB, plus .warp/b, 51.6 MB, left no room for a run's .in folder under the 64 MiB carry limit);
+# a resume's .in folder goes with a later call. On a warm machine runs/NAME stays between calls
+# (sessions 5 and 6), so a later call resumes it without carrying anything.
 # One checkpoint is kept, so the state stays small (about 15 KB per lane).
 set -euo pipefail
 name=$1; max_s=$2; file=$3; shift 3
