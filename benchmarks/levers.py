@@ -11,7 +11,15 @@
              for the learning outcome beside the nominal 4 ms run of the same sweep
     attrib   where a step goes: the bare physics (4 mjx.step), + the controller (robot.step: CPG,
              mapper, IK, reflexes, per-lane model), + the learner and trial protocol (the full
-             pipeline), same lanes, same batch
+             pipeline), same lanes, same batch; each row also gives its part's increment over the
+             previous row in us per lane-step (`us_over_previous`; the bare physics row: its own
+             time), so that the increments add up to the pipeline's time per lane-step
+
+`--impl warp` runs attrib and shape on MJX's Warp implementation (robot.Physics.impl; needs
+warp-lang), as benchmarks/pipeline_speed.py does: the lanes start from `robot.lane_data` (one
+contact pool for the batch), the bare physics steps the batch's initial data (robot.reset's, on
+either implementation), and every row of a part runs on Warp. options (model variants built with mjx.make_data inside jit, which Warp
+cannot allocate) and learn (its sweep file's `[sweep] physics_impl` decides) refuse it.
 
 XLA flags are per process: run a subcommand under another XLA_FLAGS and compare with a run under
 the default flags (`benchmarks/gpu_levers.sh` does). What a timestep does to the robot's gait is
@@ -20,9 +28,11 @@ measured by `benchmarks/robot_behaviour.py options` (reports/robot.md).
 Every variant is timed over `--repeats` calls of `--steps` learning steps (16 ms = 4 physics steps)
 after a warm-up call that includes the compile (reported separately), on the lanes of
 sweeps/table1_straight.toml repeated to the batch size (benchmarks/pipeline_speed.py `lanes`).
-Rates are lane-steps/s (learning steps x lanes per second of wall time).
+Rates are lane-steps/s (learning steps x lanes per second of wall time); `us_per_lane_step` is
+its inverse in microseconds (one learning step of one lane, 4 physics steps).
 
     python benchmarks/levers.py options --batches 1,4 --steps 5 --json /tmp/opt.json
+    python benchmarks/levers.py attrib --impl warp --batches 27,720,16384 --json $OUT/attrib_warp.json
 """
 from __future__ import annotations
 
@@ -69,32 +79,38 @@ def variant_model(mj: mujoco.MjModel, change: dict) -> mujoco.MjModel:
     return m
 
 
-def bare(model, qpos: jax.Array, steps: int, repeats: int) -> dict:
-    """The bare physics ceiling: jit(scan(vmap(mjx.step))) over steps x N_SUBSTEPS physics steps,
-    constant controls (the standing pose), from `qpos` (L, nq)."""
-    n = qpos.shape[0]
-
+def standing_data(model, qpos: jax.Array):
+    """Data of the JAX `model` for each lane's standing pose `qpos` (L, nq), controls = the legs'
+    pose, after mjx.forward (allocated inside jit: JAX only)."""
     def make(q):
         d = mjx.make_data(model).replace(qpos=q, ctrl=q[7:])
         return mjx.forward(model, d)
-    data = jax.jit(jax.vmap(make))(qpos)
+    return jax.jit(jax.vmap(make))(qpos)
 
-    exe, compile_s = pipeline_speed.compile_timed(pipeline_speed.bare_rollout(steps * robot.N_SUBSTEPS), model, data)
+
+def bare(model, data, steps: int, repeats: int) -> dict:
+    """The bare physics ceiling: jit(scan(vmap(mjx.step))) over steps learning steps of the model's
+    physics steps (4 at 4 ms), constant controls, from `data` (L lanes; for Warp, Data of a batch
+    of L lanes: robot.lane_data's pool)."""
+    n = data.qpos.shape[0]
+    n_sub = pipeline_speed.substeps(model)
+    exe, compile_s = pipeline_speed.compile_timed(pipeline_speed.bare_rollout(steps * n_sub), model, data)
     _, wall, d = pipeline_speed.time_calls(exe, (model, data), repeats, 1)
     finite = bool(np.all(np.isfinite(np.asarray(d.qpos))))
     return {"lane_steps_per_s": n * steps * repeats / wall, "compile_s": compile_s,
-            "ms_per_physics_step": 1e3 * wall / (steps * repeats * robot.N_SUBSTEPS),
+            "ms_per_physics_step": 1e3 * wall / (steps * repeats * n_sub),
             "finite": finite, "pelvis_z_mean": float(np.mean(np.asarray(d.qpos)[:, 2]))}
 
 
-def controller_only(model, P, S, steps: int, repeats: int) -> dict:
+def controller_only(model, P, S, steps: int, repeats: int, physics=robot.NOMINAL) -> dict:
     """robot.step of every lane with a5 = 0: physics + CPG + mapper + IK + reflexes + the per-lane
-    model, without the learner or the trial protocol (no resets: a fallen lane keeps stepping)."""
+    model, without the learner or the trial protocol (no resets: a fallen lane keeps stepping).
+    physics: the robot.Physics `model` was built with."""
     n = S.stopped.shape[0]
 
     def rollout(model, env_p, env):
         def body(e, _):
-            return jax.vmap(robot.step, in_axes=(None, 0, 0, None))(model, env_p, e, 0.0), None
+            return jax.vmap(lambda p, x: robot.step(model, p, x, 0.0, physics))(env_p, e), None
         return jax.lax.scan(body, env, None, length=steps)[0]
     exe, compile_s = pipeline_speed.compile_timed(rollout, model, P.env, S.env)
     _, wall, _ = pipeline_speed.time_calls(exe, (model, P.env, S.env), repeats, 2)
@@ -124,12 +140,12 @@ def pipeline_variant(model, P, S, steps: int, repeats: int, variant: str, physic
             "trials_ended": int(np.asarray(rec.ended).sum())}
 
 
-def timestep_variant(P, keys, timestep: float, steps: int, repeats: int) -> dict:
+def timestep_variant(P, keys, timestep: float, steps: int, repeats: int, impl: str = "jax") -> dict:
     """The full pipeline (as "jit(scan)") at another physics timestep (robot.Physics, the CPG
-    stays at 1 ms; what `[sweep] physics_dt` selects)."""
-    ph = robot.physics(timestep)
-    _, mv = robot.load_model(physics=ph)
-    S = batch.init_batch(mv, P, keys)
+    stays at 1 ms; what `[sweep] physics_dt` selects), on MJX implementation `impl`."""
+    ph = robot.physics(timestep, impl=impl)
+    mj, mv = robot.load_model(physics=ph)
+    S = batch.init_batch(mv, P, keys, like=robot.lane_data(mj, ph, int(keys.shape[0])))
     return {**pipeline_variant(mv, P, S, steps, repeats, "jit(scan)", ph),
             "physics_steps_per_learning_step": ph.n_substeps}
 
@@ -142,58 +158,90 @@ def learn_at_timestep(sweep_file: Path, out: Path, timestep: float, max_seconds:
                            max_seconds=max_seconds)
 
 
-def _header(args) -> dict:
+SHAPE_VARIANTS = ("engine", "jit(scan)", "unroll 2", "donate", "timestep 8 ms")  # the shape part's default
+# attrib's rows: bare physics, robot.step (controller_only), the engine's chunk (pipeline_variant "engine")
+ATTRIB_PARTS = ("bare physics", "+ controller (robot.step)", "+ learner and protocol (pipeline)")
+
+
+def impl_refusal(args) -> str | None:
+    """Why `args.part` cannot run on `args.impl`; None if it can (attrib and shape run on both)."""
+    if args.impl == "warp" and args.part == "options":
+        return ("options builds its model variants' Data with mjx.make_data inside jit, which MJX's Warp "
+                "implementation cannot allocate: run options with --impl jax")
+    if args.impl == "warp" and args.part == "learn":
+        return "learn runs on its sweep file's own [sweep] physics_impl: set physics_impl = \"warp\" there"
+    return None
+
+
+def _header(args, model) -> dict:
     d = jax.devices()[0]
-    return {"device": getattr(d, "device_kind", str(d)), "backend": jax.default_backend(),
-            "jax": jax.__version__, "mujoco": mujoco.__version__, "commit": batch.source_commit(),
-            "xla_flags": os.environ.get("XLA_FLAGS", ""), "part": args.part,
-            "steps_per_call": args.steps, "repeats": args.repeats}
+    h = {"device": getattr(d, "device_kind", str(d)), "backend": jax.default_backend(),
+         "jax": jax.__version__, "mujoco": mujoco.__version__, "commit": batch.source_commit(),
+         "xla_flags": os.environ.get("XLA_FLAGS", ""), "part": args.part,
+         "steps_per_call": args.steps, "repeats": args.repeats, "physics_impl": args.impl}
+    if args.impl == "warp":
+        import mujoco.mjx.warp as mjxw
+        h["warp"] = mjxw.warp.__version__
+        h["warp_graph_mode"] = mjxw.types.GraphMode(int(model.opt._impl.graph_mode)).name
+    return h
 
 
 def run(args) -> list[dict]:
-    mj, model = robot.load_model()
+    """The rows of `args.part` for each of `args.batches` on `args.impl`, printed as a table as
+    they come (`args.json` rewritten after each batch). ValueError where the part cannot run on
+    the implementation (impl_refusal)."""
+    if (why := impl_refusal(args)):
+        raise ValueError(why)
+    physics = robot.physics(impl=args.impl)
+    mj, model = robot.load_model(physics=physics)
+    header = _header(args, model)
+    print(f"# {header}")
+    print("| lanes | variant | lane-steps/s | us per lane-step (over previous) | compile s | other |\n"
+          "| ---: | --- | ---: | ---: | ---: | --- |", flush=True)
+    if args.part == "options":
+        names = args.variants.split(";") if args.variants else list(OPTION_VARIANTS)
+    elif args.part == "shape":
+        names = args.variants.split(";") if args.variants else list(SHAPE_VARIANTS)
+    else:
+        names = list(ATTRIB_PARTS)
     rows = []
     for n in (int(x) for x in args.batches.split(",")):
         P, keys = pipeline_speed.lanes(n)
-        S = batch.init_batch(model, P, keys)
-        qpos = S.env.data.qpos
-        if args.part == "options":
-            names = args.variants.split(";") if args.variants else list(OPTION_VARIANTS)
-            for name in names:
+        S = batch.init_batch(model, P, keys, like=robot.lane_data(mj, physics, n))
+        prev_us = 0.0
+        for name in names:
+            if args.part == "options":
                 mv = mjx.put_model(variant_model(mj, OPTION_VARIANTS[name]))
-                rows.append({"batch": n, "variant": name, **bare(mv, qpos, args.steps, args.repeats)})
-                _print(rows[-1])
-        elif args.part == "shape":
-            names = args.variants.split(";") if args.variants else ["engine", "jit(scan)", "unroll 2", "donate",
-                                                                     "timestep 8 ms"]
-            for name in names:
-                if name == "timestep 8 ms":
-                    r = timestep_variant(P, keys, 0.008, args.steps, args.repeats)
-                else:
-                    r = pipeline_variant(model, P, S, args.steps, args.repeats, name)
-                rows.append({"batch": n, "variant": name, **r})
-                _print(rows[-1])
-        else:  # attrib
-            for name, f in (("bare physics", lambda: bare(model, qpos, args.steps, args.repeats)),
-                            ("+ controller (robot.step)",
-                             lambda: controller_only(model, P, S, args.steps, args.repeats)),
-                            ("+ learner and protocol (pipeline)",
-                             lambda: pipeline_variant(model, P, S, args.steps, args.repeats, "engine"))):
-                rows.append({"batch": n, "variant": name, **f()})
-                _print(rows[-1])
+                r = bare(mv, standing_data(mv, S.env.data.qpos), args.steps, args.repeats)
+            elif name == "timestep 8 ms":
+                r = timestep_variant(P, keys, 0.008, args.steps, args.repeats, args.impl)
+            elif name == ATTRIB_PARTS[0]:
+                r = bare(model, S.env.data, args.steps, args.repeats)
+            elif name == ATTRIB_PARTS[1]:
+                r = controller_only(model, P, S, args.steps, args.repeats, physics)
+            else:  # a shape variant or the pipeline of attrib
+                r = pipeline_variant(model, P, S, args.steps, args.repeats,
+                                     "engine" if name == ATTRIB_PARTS[2] else name, physics)
+            r = {"batch": n, "variant": name, **r, "us_per_lane_step": 1e6 / r["lane_steps_per_s"]}
+            if args.part == "attrib":
+                r["us_over_previous"], prev_us = r["us_per_lane_step"] - prev_us, r["us_per_lane_step"]
+            rows.append(r)
+            _print(r)
         if args.json:
             args.json.parent.mkdir(parents=True, exist_ok=True)
             tmp = args.json.with_suffix(".tmp")
-            tmp.write_text(json.dumps({"header": _header(args), "rows": rows}, indent=1))
+            tmp.write_text(json.dumps({"header": header, "rows": rows}, indent=1))
             tmp.replace(args.json)
     return rows
 
 
 def _print(r: dict):
     extra = {k: (round(v, 4) if isinstance(v, float) else v) for k, v in r.items()
-             if k not in ("batch", "variant", "lane_steps_per_s", "compile_s")}
-    print(f"| {r['batch']} | {r['variant']} | {r['lane_steps_per_s']:,.0f} | {r['compile_s']:.1f} | "
-          f"{extra} |", flush=True)
+             if k not in ("batch", "variant", "lane_steps_per_s", "compile_s", "us_per_lane_step",
+                          "us_over_previous")}
+    over = f" ({r['us_over_previous']:+,.1f})" if "us_over_previous" in r else ""
+    print(f"| {r['batch']} | {r['variant']} | {r['lane_steps_per_s']:,.0f} | {r['us_per_lane_step']:,.1f}{over} | "
+          f"{r['compile_s']:.1f} | {extra} |", flush=True)
 
 
 def main(argv=None) -> int:
@@ -203,20 +251,26 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, default=100, help="learning steps (16 ms) per timed call")
     ap.add_argument("--repeats", type=int, default=2, help="timed calls per variant")
     ap.add_argument("--variants", default="", help="';'-separated variant names (default: all of the part)")
+    ap.add_argument("--impl", choices=robot.IMPLS, default="jax",
+                    help="MJX implementation of attrib and shape (robot.Physics.impl; warp needs warp-lang)")
     ap.add_argument("--json", type=Path, default=None, help="write the rows here (rewritten after each batch)")
     ap.add_argument("--sweep", type=Path, default=None, help="learn: the sweep file")
     ap.add_argument("--out", type=Path, default=None, help="learn: the run directory")
     ap.add_argument("--timestep", type=float, default=0.008, help="learn: physics timestep, s")
     ap.add_argument("--max-seconds", type=float, default=None, help="learn: wall-time cap")
     args = ap.parse_args(argv)
+    if (why := impl_refusal(args)):
+        ap.error(f"{args.part} on --impl {args.impl}: {why}")
+    try:
+        robot.physics(impl=args.impl)
+    except ValueError as e:
+        ap.error(str(e))
     if args.part == "learn":
         if args.sweep is None or args.out is None:
             ap.error("learn needs --sweep and --out")
         r = learn_at_timestep(args.sweep, args.out, args.timestep, args.max_seconds)
         print(f"{r.trials} trials, {r.steps} steps, {r.wall_s:.0f} s, complete {r.complete}")
         return 0
-    print(f"# {_header(args)}")
-    print("| lanes | variant | lane-steps/s | compile s | other |\n| ---: | --- | ---: | ---: | --- |", flush=True)
     run(args)
     return 0
 

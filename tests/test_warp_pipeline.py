@@ -1,7 +1,8 @@
 """MJX's Warp implementation through the pipeline (robot.Physics.impl = "warp", a sweep's
 `[sweep] physics_impl`): robot.step on a Warp model follows the JAX model lane by lane, a Warp
 lane's reset and NaN fallback leak nothing, and a tiny Warp sweep runs end to end through
-batch.run_sweep (resumed once, exported from its checkpoint) with the JAX sweep's trials.
+batch.run_sweep (resumed once, exported from its checkpoint) with the JAX sweep's trials, and
+refuses to split its lanes over several devices.
 
 The Warp tests are skipped (with the reason) where MJX's Warp implementation cannot run on this JAX
 backend: warp not importable (the CI case), or Warp without a device for it (no warp-clang CPU
@@ -12,6 +13,10 @@ within 2e-5 rad/s; the mini sweep's trials end at the same steps as the JAX ones
 0.008.
 """
 import json
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -211,6 +216,37 @@ def test_a_warp_sweep_runs_end_to_end(sweeps, tmp_path):
     assert cli.main(["export", str(out), "--lane", "1", "--checkpoint", "latest", "--out", str(f)]) == 0
     last = np.load(out / "snapshots" / "lane_001" / "last.npz")
     np.testing.assert_array_equal(read_policy_file(f).arrays["w_mu"], last["w_mu"])
+
+
+# 2 forced CPU host devices: XLA_FLAGS must be set before jax initialises, hence a fresh interpreter.
+TWO_DEVICES = r"""
+import sys
+from pathlib import Path
+import jax
+from cpgjax import batch, sweep
+assert jax.device_count() == 2, jax.devices()
+try:
+    batch.run_sweep(sweep.load(sys.argv[1]), Path(sys.argv[2]), chunk_steps=1, max_steps=1, progress=False)
+    print("RAN")
+except ValueError as e:
+    print("REFUSED " + str(e))
+"""
+
+
+def test_a_warp_sweep_refuses_several_devices(warp_ready, tmp_path):
+    import warp
+    if not warp.is_cpu_available():
+        pytest.skip("the test forces 2 CPU devices: it needs Warp's CPU device (warp-clang.so)")
+    f = tmp_path / "warp.toml"
+    f.write_text(MINI_SWEEP.replace('name = "mini"\n', 'name = "mini"\nphysics_impl = "warp"\n'))
+    env = dict(os.environ, JAX_PLATFORMS="cpu",
+               XLA_FLAGS=(os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2").strip())
+    proc = subprocess.run([sys.executable, "-c", TWO_DEVICES, str(f), str(tmp_path / "out")], env=env,
+                          capture_output=True, text=True, timeout=600, cwd=Path(__file__).resolve().parent.parent)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert f"REFUSED {f}: physics_impl 'warp' runs on one device (all lanes share one contact pool), got 2" \
+        in proc.stdout, proc.stdout[-3000:]
+    assert not (tmp_path / "out" / "trials.csv").exists()  # refused before the first chunk
 
 
 def test_sweep_file_physics_impl_validation(tmp_path):

@@ -1,0 +1,100 @@
+"""benchmarks/levers.py attrib: tiny runs on each MJX implementation (3 rows, rates positive and
+finite, the time per lane-step in us and the parts' increments adding up to the pipeline's), and
+the clear argparse error of a part that cannot run on Warp.
+
+The Warp run is skipped (with the reason) where MJX's Warp implementation cannot run on this JAX
+backend (tests/test_warp_pipeline.py `_warp_unavailable`: the CI case has no warp). The runs
+compile with jax_disable_most_optimizations: they check the rows, not the speed, and XLA's CPU
+optimisation passes are most of the JAX run's compile time.
+"""
+import argparse
+import importlib.util
+import json
+import math
+import sys
+from pathlib import Path
+
+import jax
+import pytest
+
+from cpgjax import robot
+from test_warp_pipeline import _warp_unavailable
+
+_PATH = Path(__file__).resolve().parent.parent / "benchmarks" / "levers.py"
+
+
+def _load():
+    spec = importlib.util.spec_from_file_location("levers", _PATH)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules["levers"] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+lv = _load()
+TINY = ["--batches", "2", "--steps", "2", "--repeats", "1"]
+
+
+@pytest.fixture
+def fast_compile():
+    old = jax.config.read("jax_disable_most_optimizations")
+    jax.config.update("jax_disable_most_optimizations", True)
+    yield
+    jax.config.update("jax_disable_most_optimizations", old)
+
+
+def _attrib(tmp_path, capsys, impl: str) -> dict:
+    """The JSON of a tiny attrib run on `impl`, its rows checked (module docstring)."""
+    path = tmp_path / "attrib.json"
+    assert lv.main(["attrib", *TINY, "--impl", impl, "--json", str(path)]) == 0
+    out = json.loads(path.read_text())
+    rows = out["rows"]
+    assert [r["variant"] for r in rows] == list(lv.ATTRIB_PARTS) and {r["batch"] for r in rows} == {2}
+    for r in rows:
+        for k in ("lane_steps_per_s", "compile_s", "us_per_lane_step"):
+            assert math.isfinite(r[k]) and r[k] > 0, (r["variant"], k, r[k])
+        assert r["us_per_lane_step"] == pytest.approx(1e6 / r["lane_steps_per_s"])
+    assert rows[0]["finite"] and rows[0]["ms_per_physics_step"] == pytest.approx(  # of the 2 lanes' batch
+        2 * rows[0]["us_per_lane_step"] / 1e3 / robot.N_SUBSTEPS)
+    assert rows[0]["us_over_previous"] == rows[0]["us_per_lane_step"]
+    assert sum(r["us_over_previous"] for r in rows) == pytest.approx(rows[-1]["us_per_lane_step"])
+    for a, b in zip(rows, rows[1:]):
+        assert b["us_over_previous"] == pytest.approx(b["us_per_lane_step"] - a["us_per_lane_step"])
+    assert out["header"]["physics_impl"] == impl and out["header"]["part"] == "attrib"
+    printed = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("| 2 |")]
+    assert len(printed) == 3
+    for ln, r in zip(printed, rows):
+        assert f"| {r['us_per_lane_step']:,.1f} ({r['us_over_previous']:+,.1f}) |" in ln, ln
+    return out
+
+
+def test_attrib_on_jax(tmp_path, capsys, fast_compile):
+    assert "warp" not in _attrib(tmp_path, capsys, "jax")["header"]
+
+
+def test_attrib_on_warp(tmp_path, capsys, fast_compile):
+    why = _warp_unavailable()
+    if why:
+        pytest.skip(why)
+    h = _attrib(tmp_path, capsys, "warp")["header"]
+    assert h["warp"] and h["warp_graph_mode"]
+
+
+@pytest.mark.parametrize("part, why", [("options", "mjx.make_data inside jit"),
+                                       ("learn", r"physics_impl = \"warp\" there")])
+def test_a_part_warp_cannot_run_is_refused(part, why, capsys):
+    with pytest.raises(SystemExit) as e:
+        lv.main([part, "--impl", "warp"])
+    assert e.value.code == 2
+    assert f"{part} on --impl warp: " in capsys.readouterr().err
+    args = argparse.Namespace(part=part, impl="warp", batches="1", steps=1, repeats=1, variants="", json=None)
+    with pytest.raises(ValueError, match=why):  # run() itself never falls back to JAX
+        lv.run(args)
+
+
+def test_warp_missing_is_an_argparse_error(capsys):
+    if not robot.warp_missing():
+        pytest.skip("warp is importable here")
+    with pytest.raises(SystemExit):
+        lv.main(["attrib", *TINY, "--impl", "warp"])
+    assert "physics_impl 'warp' cannot run here" in capsys.readouterr().err
