@@ -6,7 +6,10 @@ skip most compiles). It is off by default: on 2026-12-12 two full runs on clean 
 tests/test_workers.py compiled its chunk), while the same file alone passed; the cause was not
 found.
 """
+import importlib.util
 import os
+import sys
+from pathlib import Path
 
 import jax
 
@@ -48,3 +51,13 @@ name = "kS1"
 count = 2
 reward.k_S = 1.0
 """
+
+
+def load_benchmark(name: str):
+    """benchmarks/NAME.py as the module NAME (benchmarks/ holds scripts, not a package). It is
+    registered in sys.modules under NAME: native_speed's spawned workers import it by that name."""
+    spec = importlib.util.spec_from_file_location(name, Path(__file__).resolve().parent.parent / "benchmarks" / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod
+    spec.loader.exec_module(mod)
+    return mod

@@ -8,30 +8,17 @@ compile with jax_disable_most_optimizations: they check the rows, not the speed,
 optimisation passes are most of the JAX run's compile time.
 """
 import argparse
-import importlib.util
 import json
 import math
-import sys
-from pathlib import Path
 
 import jax
 import pytest
 
 from cpgjax import robot
 from test_warp_pipeline import _warp_unavailable
+from conftest import load_benchmark
 
-_PATH = Path(__file__).resolve().parent.parent / "benchmarks" / "levers.py"
-
-
-def _load():
-    spec = importlib.util.spec_from_file_location("levers", _PATH)
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["levers"] = mod
-    spec.loader.exec_module(mod)
-    return mod
-
-
-lv = _load()
+lv = load_benchmark("levers")
 TINY = ["--batches", "2", "--steps", "2", "--repeats", "1"]
 
 

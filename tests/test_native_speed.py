@@ -1,10 +1,7 @@
 """benchmarks/native_speed.py: the NumPy learner against cpgjax.learner, the lane-batched controller
 against numpy_controller (per lane and NativeEnv rollouts), in-place resets, and a tiny timed run
 through the real worker processes."""
-import importlib.util
 import math
-import sys
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -13,19 +10,9 @@ import pytest
 
 from cpgjax import learner
 from cpgjax import numpy_controller as nc
+from conftest import load_benchmark
 
-_PATH = Path(__file__).resolve().parent.parent / "benchmarks" / "native_speed.py"
-
-
-def _load():
-    spec = importlib.util.spec_from_file_location("native_speed", _PATH)
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["native_speed"] = mod  # the spawned workers import it by this name
-    spec.loader.exec_module(mod)
-    return mod
-
-
-ns = _load()
+ns = load_benchmark("native_speed")
 LP = learner.kimura_params(rate_scale=0.1)  # the benchmark's learning parameters (Table 1 sweep)
 
 

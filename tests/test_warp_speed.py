@@ -4,28 +4,15 @@ argument checks, and the agreement of the two implementations' physics and sole 
 The Warp test is skipped (with the reason) where MJX's Warp implementation cannot run on this JAX
 backend: warp not importable (the CI case), or no Warp CPU device (warp-clang.so missing).
 """
-import importlib.util
 import json
 import math
-import sys
-from pathlib import Path
 
 import pytest
 
 from cpgjax import robot
+from conftest import load_benchmark
 
-_PATH = Path(__file__).resolve().parent.parent / "benchmarks" / "warp_speed.py"
-
-
-def _load():
-    spec = importlib.util.spec_from_file_location("warp_speed", _PATH)
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["warp_speed"] = mod
-    spec.loader.exec_module(mod)
-    return mod
-
-
-ws = _load()
+ws = load_benchmark("warp_speed")
 TINY = ["--batches", "2", "--steps", "2", "--repeats", "1"]
 POSITIVE = ("wall_s", "lane_steps_per_s", "physics_steps_per_s", "ms_per_physics_step", "compile_s", "first_call_s")
 
