@@ -18,8 +18,10 @@ demo: $(STAMP)
 	$(BIN)/cpgjax demo --out runs/demo
 
 # tests/test_workers.py runs in its own process: in one process after the rest of the suite, XLA's
-# CPU compiler aborted the interpreter while compiling its chunk (2026-12-12, jax 0.10.2; cause not
-# found), while the file alone passes.
+# CPU compiler aborts the interpreter while compiling its chunk (jax 0.10.2), while the file alone
+# passes. Cause (measured 2026-12-13): the process's memory mappings grow with every compiled
+# executable (about 1,100 at start, 64,822 at the abort, after ~370 tests) until they reach the
+# kernel's vm.max_map_count (65,530 here), and the next mapping XLA needs fails.
 test: $(STAMP)
 	$(BIN)/python -m pytest -q --ignore=tests/test_workers.py
 	$(BIN)/python -m pytest -q tests/test_workers.py

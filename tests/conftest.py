@@ -3,8 +3,9 @@
 CPGJAX_TEST_CACHE=DIR turns on jax's persistent compilation cache in DIR (repeated local runs
 skip most compiles). It is off by default: on 2026-12-12 two full runs on clean clones (jax
 0.10.2, CPU) aborted the interpreter inside jax's cache write (`put_executable_and_time`, while
-tests/test_workers.py compiled its chunk), while the same file alone passed; the cause was not
-found.
+tests/test_workers.py compiled its chunk), while the same file alone passed. With the cache off the
+whole suite in one process still aborts there, in XLA's compile: the process's memory mappings reach
+vm.max_map_count (Makefile, `test`), which is why `make test` runs that file in its own process.
 """
 import importlib.util
 import os
