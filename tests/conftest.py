@@ -7,12 +7,14 @@ tests/test_workers.py compiled its chunk), while the same file alone passed. Wit
 whole suite in one process still aborts there, in XLA's compile: the process's memory mappings reach
 vm.max_map_count (Makefile, `test`), which is why `make test` runs that file in its own process.
 """
+import gc
 import importlib.util
 import os
 import sys
 from pathlib import Path
 
 import jax
+import pytest
 
 _CACHE = os.environ.get("CPGJAX_TEST_CACHE", "")
 if _CACHE and _CACHE != "0":
@@ -62,3 +64,12 @@ def load_benchmark(name: str):
     sys.modules[name] = mod
     spec.loader.exec_module(mod)
     return mod
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _release_compiled():
+    """After each test module, drop jax's compiled executables: each holds memory mappings, and one
+    process running the whole suite otherwise reaches vm.max_map_count (Makefile, `test`)."""
+    yield
+    jax.clear_caches()
+    gc.collect()
