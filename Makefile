@@ -21,7 +21,9 @@ demo: $(STAMP)
 # CPU compiler aborts the interpreter while compiling its chunk (jax 0.10.2), while the file alone
 # passes. Cause (measured 2026-12-13): the process's memory mappings grow with every compiled
 # executable (about 1,100 at start, 64,822 at the abort, after ~370 tests) until they reach the
-# kernel's vm.max_map_count (65,530 here), and the next mapping XLA needs fails.
+# kernel's vm.max_map_count (65,530 here), and the next mapping XLA needs fails. tests/conftest.py now
+# drops jax's caches after each test module: the whole suite then passed in one process (peak 46,287
+# mappings); the split stays as a margin.
 test: $(STAMP)
 	$(BIN)/python -m pytest -q --ignore=tests/test_workers.py
 	$(BIN)/python -m pytest -q tests/test_workers.py
