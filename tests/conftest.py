@@ -5,7 +5,8 @@ skip most compiles). It is off by default: on 2026-12-12 two full runs on clean 
 0.10.2, CPU) aborted the interpreter inside jax's cache write (`put_executable_and_time`, while
 tests/test_workers.py compiled its chunk), while the same file alone passed. With the cache off the
 whole suite in one process still aborts there, in XLA's compile: the process's memory mappings reach
-vm.max_map_count (Makefile, `test`), which is why `make test` runs that file in its own process.
+vm.max_map_count (Makefile, `test`). `_release_compiled` below drops the compiled executables after
+each module, which keeps the count well under it; `make test` still runs that file in its own process.
 """
 import gc
 import importlib.util
