@@ -4,7 +4,8 @@
 # lane-step with each part's increment), at the widths where the 0.7 x target is read
 # (reports/performance.md "Session 6"), plus the JAX pipeline's 16,384-lane row beside it.
 #   device run, carry [".whl", ".warp/a"]:  bash benchmarks/gpu_attrib.sh jax
-#   then, carry [".warp/b"] on the warm machine:  bash benchmarks/gpu_attrib.sh warp
+#   then, on the warm machine, carry [".warp/b"]:  true   (a part of the payload only)
+#   then carry [".warp/c"]:  bash benchmarks/gpu_attrib.sh warp
 # Each step is capped (timeout) so one stuck width cannot take the call's whole budget.
 set -uo pipefail
 impl=${1:?usage: gpu_attrib.sh jax|warp [BATCHES]}

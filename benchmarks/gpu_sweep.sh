@@ -10,9 +10,9 @@
 #   device run, carry [".whl", "runs/NAME.in" (to resume)]:
 #   bash benchmarks/gpu_sweep.sh NAME MAX_S SWEEPFILE [cpgjax sweep options, e.g. --finish, --set K=V]
 # A run on MJX-Warp (--set 'sweep.physics_impl="warp"') needs the Warp payload in first: carry
-# [".whl", ".warp/a"] in one call, then [".warp/b"] alone in this one (on 2026-12-12 the tracked tree,
-# 15 MB, plus .warp/b, 51.6 MB, left no room for a run's .in folder under the 64 MiB carry limit);
-# a resume's .in folder goes with a later call. On a warm machine runs/NAME stays between calls
+# [".whl", ".warp/a"] in one call, [".warp/b"] alone in the next, then [".warp/c"] (and a resume's .in
+# folder, if it fits) in this one (benchmarks/warp_payload.sh: the tracked tree, 17.7 MiB on 2026-12-13,
+# rides with every call under the 64 MiB carry limit). On a warm machine runs/NAME stays between calls
 # (sessions 5 and 6), so a later call resumes it without carrying anything.
 # One checkpoint is kept, so the state stays small (about 15 KB per lane).
 set -euo pipefail

@@ -4,7 +4,7 @@
 # pipeline (benchmarks/pipeline_speed.py --impl jax, then --impl warp, same batches). The payload
 # (benchmarks/warp_payload.sh) is larger than one call carries: carry [".whl", ".warp/a"] in one
 # call (any gpu_*.sh recipe; gpu_setup.sh keeps the part), then, on the still-warm machine,
-# [".warp/b"] in this one. JSON in $OUT (warp_speed_gpu.json, pipeline_{jax,warp}_gpu.json),
+# [".warp/b"] in the next (any command) and [".warp/c"] in this one. JSON in $OUT (warp_speed_gpu.json, pipeline_{jax,warp}_gpu.json),
 # written per batch, so a part cut by its timeout keeps its finished rows.
 #   bash benchmarks/gpu_warp.sh [BARE_S (default 200)] [PIPE_S per impl (default 240; about 60 s of compiles per batch size)] [BATCHES]
 set -uo pipefail

@@ -3,11 +3,12 @@
 # device tool's carry limit next to .whl, for benchmarks/gpu_setup.sh to unpack once all parts have
 # arrived on a warm machine. warp-lang's wheel (about 149 MB) exceeds one call's 64 MiB; without its
 # CPU compiler (warp-clang.so, not needed on the GPU), examples and tests, xz packs it to about 80 MB.
-#   bash benchmarks/warp_payload.sh 28M,52M   -> .warp/a (with SHA256), .warp/b (carry .whl + .warp/a, then .warp/b;
-#   each call also carries the ~14 MB tree: 28 MiB + .whl (21 MB) and 52 MB fit the 64 MiB, 30M did not)
+#   bash benchmarks/warp_payload.sh 22M,44M,12M   -> .warp/a (with SHA256), .warp/b, .warp/c: carry .whl + .warp/a,
+#   then .warp/b alone, then .warp/c (with .whl or a run's .in folder). Each call also carries the tracked tree:
+#   on 2026-12-13 it was 17.7 MiB, so 28M + .whl (20.3 MiB) no longer fitted the 64 MiB (refused), nor would 52M.
 # Wheels: the warp-lang version mujoco-mjx pins for its [warp] extra, and mujoco-warp.
 set -euo pipefail
-sizes=${1:-28M,52M}
+sizes=${1:-22M,44M,12M}
 tmp=$(mktemp -d)
 python3 -m pip download -q --no-deps -d "$tmp/whl" "warp-lang==1.18.0" "mujoco-warp==4.0.0"
 mkdir "$tmp/pay"
