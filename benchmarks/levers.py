@@ -6,7 +6,10 @@
     shape    the full pipeline chunk (the engine's `batch.compiled_chunk`) against program-shape
              variants of the same chunk: a plain jit(scan) without shard_map, scan unroll, the
              lane state donated to the call, and the physics timestep 8 ms (2 physics steps per
-             16 ms learning step instead of 4)
+             16 ms learning step instead of 4); and (session 7's reset lever, not in the default
+             list) "reset under lax.cond", the step up to commit d800692, and "standing every
+             step", the reset's mjx.forward on every step. Time them with --steps 200: the warm-up
+             call then covers the settle and start-up phase, and the timed calls the first trial ends
     learn    a sweep run at another physics timestep (`--set sweep.physics_dt`, default 8 ms),
              for the learning outcome beside the nominal 4 ms run of the same sweep
     attrib   where a step goes: the bare physics (4 mjx.step), + the controller (robot.step: CPG,
@@ -41,6 +44,7 @@ import copy
 import json
 import os
 import sys
+from functools import partial
 from pathlib import Path
 
 import jax
@@ -117,21 +121,43 @@ def controller_only(model, P, S, steps: int, repeats: int, physics=robot.NOMINAL
     return {"lane_steps_per_s": n * steps * repeats / wall, "compile_s": compile_s}
 
 
+def cond_reset_step(model, P, S, physics=robot.NOMINAL):
+    """trial.step_batch as it was up to session 7 (commit d800692), for the "reset under lax.cond"
+    variant: the reset (robot.reset, with its mjx.forward) of every lane under a batch-level
+    `lax.cond` on any trial end, where the engine now selects a standing start computed once per
+    chunk. workers = 1."""
+    new, rec, k_reset = jax.vmap(partial(trial.advance, physics=physics), in_axes=(None, 0, 0))(model, P, S)
+    need = rec.ended & ~S.stopped
+
+    def reset(n):
+        fresh = jax.vmap(lambda p, e, k: robot.reset(model, p.env, k, e.data))(P, n.env, k_reset)
+        return n._replace(env=robot.select(need, fresh, n.env))
+    new = jax.lax.cond(jnp.any(need), reset, lambda n: n, new)
+    return robot.select(S.stopped, S, new), rec._replace(ended=need)
+
+
 def pipeline_variant(model, P, S, steps: int, repeats: int, variant: str, physics=robot.NOMINAL) -> dict:
     """The full pipeline's chunk in one of the program shapes: "engine" (batch.compiled_chunk:
     jit(shard_map(scan))), "jit(scan)", "unroll 2", "unroll 8" (scan unroll), "donate" (the
-    engine's chunk with the lane state's buffers donated). physics: the robot.Physics `model` was
-    built with."""
+    engine's chunk with the lane state's buffers donated), "reset under lax.cond" (the step up to
+    session 7, `cond_reset_step`), "standing every step" (the standing start recomputed on every
+    step: what the lax.cond step costs where some trial ends on every step). physics: the
+    robot.Physics `model` was built with."""
     n = S.stopped.shape[0]
     if variant == "engine":
         lay = batch.lane_layout(n, jax.devices()[:1])
         exe, compile_s = batch.compiled_chunk(model, P, S, steps, lay.mesh, physics=physics)
     else:
-        unroll = {"jit(scan)": 1, "unroll 2": 2, "unroll 8": 8, "donate": 1}[variant]
+        unroll = {"jit(scan)": 1, "unroll 2": 2, "unroll 8": 8, "donate": 1, "reset under lax.cond": 1,
+                  "standing every step": 1}[variant]
 
         def chunk(model, P, S):
-            return jax.lax.scan(lambda s, _: trial.step_batch(model, P, s, physics=physics), S, None,
-                                length=steps, unroll=unroll)
+            if variant == "reset under lax.cond":
+                step = partial(cond_reset_step, model, P, physics=physics)
+            else:
+                standing = None if variant == "standing every step" else trial.standing_batch(model, P, S)
+                step = partial(trial.step_batch, model, P, physics=physics, standing=standing)
+            return jax.lax.scan(lambda s, _: step(s), S, None, length=steps, unroll=unroll)
         donate = (2,) if variant == "donate" else ()
         exe, compile_s = pipeline_speed.compile_timed(chunk, model, P, S, donate_argnums=donate)
     S = jax.tree.map(jnp.copy, S)  # a donated call consumes its input
@@ -159,6 +185,7 @@ def learn_at_timestep(sweep_file: Path, out: Path, timestep: float, max_seconds:
 
 
 SHAPE_VARIANTS = ("engine", "jit(scan)", "unroll 2", "donate", "timestep 8 ms")  # the shape part's default
+RESET_VARIANTS = ("engine", "reset under lax.cond", "standing every step")  # session 7's reset lever
 # attrib's rows: bare physics, robot.step (controller_only), the engine's chunk (pipeline_variant "engine")
 ATTRIB_PARTS = ("bare physics", "+ controller (robot.step)", "+ learner and protocol (pipeline)")
 

@@ -3,9 +3,11 @@
     run_chunk = jit(scan over n_steps of trial.step_batch)     (vmap over lanes inside each step)
 
 One compiled program serves every lane whatever its parameter values (they are traced arrays with
-a leading lane axis); the MJX model is an argument. Scan-of-vmap rather than vmap-of-scan so that
-the environment reset can sit under a batch-level `lax.cond` (it runs only on steps where a trial
-ended somewhere); the per-step work is the same.
+a leading lane axis); the MJX model is an argument. A chunk computes every lane's standing start
+once (trial.standing_batch: the reset's mjx.forward, which depends only on the lane's parameters);
+a lane whose trial ended selects it, with its CPG perturbed, on the step where it ended
+(trial.step_batch). No step branches: session 7's trace (reports/performance.md) showed the GPU idle
+44-47 % of a step, and a batch-level `lax.cond` makes the host read its predicate every step.
 
 What the lanes start from and learn on (`run_sweep`): every lane's learner starts from its
 sweep's initial policy (`init_policy`, cpgjax/sweep.py; `sweep.init_weights`, else learner.init's
@@ -144,8 +146,10 @@ class RunResult(NamedTuple):
 
 def _run_chunk(model, P, S, n_steps: int, workers: int = 1, worker_update: str = "sum",
                physics=None):
+    standing = trial.standing_batch(model, P, S)  # the resets' costly part, once per chunk
+
     def body(s, _):
-        return trial.step_batch(model, P, s, workers, worker_update, physics)
+        return trial.step_batch(model, P, s, workers, worker_update, physics, standing)
     return jax.lax.scan(body, S, None, length=n_steps)
 
 
@@ -213,12 +217,9 @@ def sharded_chunk(mesh: Mesh, n_steps: int, workers: int = 1, worker_update: str
 
     P and S (leading lane axis) are split into contiguous blocks of L / n_devices lanes, the model
     is replicated, the records come back split on their lane axis (axis 1). Each device runs the
-    one-device program on its own lanes and nothing is exchanged between devices: the reset's
-    `lax.cond` on any(trial ended) is decided per device (a lane's result does not depend on it:
-    lanes that did not end keep their state bit for bit in either branch). L must be divisible by
-    the device count (run_sweep pads with stopped phantom lanes). check_vma=False: the body uses
-    no collectives, and the type check would reject the cond's branches (MJX mixes replicated
-    model constants into the per-device state). With workers = M > 1 (teams sharing a learner,
+    one-device program on its own lanes and nothing is exchanged between devices. L must be
+    divisible by the device count (run_sweep pads with stopped phantom lanes). check_vma=False: the
+    body uses no collectives, so the check has nothing to guard. With workers = M > 1 (teams sharing a learner,
     trial.share_weights) a device's block must hold whole teams (`lane_layout` pads so).
     physics: the robot.Physics the model was built with (None = nominal)."""
     lanes, rep = PartitionSpec(LANE_AXIS), PartitionSpec()

@@ -457,8 +457,23 @@ def reset(model: mjx.Model, params: EnvParams, rng: jax.Array, like: mjx.Data | 
     1 s ramp). CPG from `init_state()`, z perturbed by `reset_noise` * N(0, 1) from `rng`.
     like: for a Warp model, a Data of the lane's batch whose buffers the new state reuses
     (`lane_data`, or the lane's current data; its state is discarded); required there, ignored by
-    the JAX implementation.
+    the JAX implementation. The same as `perturb_cpg(standing_start(model, params, like), params,
+    rng)`: a batch computes the costly, rng-free part once per chunk (trial.standing_batch).
     """
+    return perturb_cpg(standing_start(model, params, like), params, rng)
+
+
+def perturb_cpg(standing: EnvState, params: EnvParams, rng: jax.Array) -> EnvState:
+    """`reset`'s random part: the standing start with the CPG's z perturbed by `reset_noise` *
+    N(0, 1) (6 draws from `rng`)."""
+    cpg = standing.cpg
+    noise = params.robot.reset_noise * jax.random.normal(rng, (6,), jnp.float32)
+    return standing._replace(cpg=cpg._replace(z=cpg.z + noise))
+
+
+def standing_start(model: mjx.Model, params: EnvParams, like: mjx.Data | None = None) -> EnvState:
+    """`reset`'s state before its CPG perturbation (CPG at `init_state()`): a function of the lane's
+    parameters alone, and the costly part of a reset (an IK and one mjx.forward). like: as `reset`."""
     rp = params.robot
     q_legs = kinematics.ik(_stance_pose(params))
     z0 = jnp.asarray(params.mapper.Z0, jnp.float32)
@@ -466,13 +481,11 @@ def reset(model: mjx.Model, params: EnvParams, rng: jax.Array, like: mjx.Data | 
     m = _lane_model(model, rp)
     data = _fresh_data(model, like).replace(qpos=qpos, ctrl=q_legs)
     data = mjx.forward(m, data)
-    cpg = osc.init_state()
-    cpg = cpg._replace(z=cpg.z + rp.reset_noise * jax.random.normal(rng, (6,), jnp.float32))
     roll, _ = _roll_pitch(_pelvis_rot_world(data, rp.slope))
     zero = jnp.float32(0.0)
     return EnvState(
         data=data,
-        cpg=cpg,
+        cpg=osc.init_state(),
         gyro_filt=jnp.zeros(3, jnp.float32),
         obs=jnp.zeros(2, jnp.float32),
         theta_roll=roll,

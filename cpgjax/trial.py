@@ -377,8 +377,8 @@ def advance(model, p: LaneParams, s: LaneState, physics=None):
 
     Returns (state, record, reset_key). Where `record.ended`, the returned state already holds the
     next trial's counters, switch time and fresh learner traces, but its `env` is still the final
-    state of the ended trial: the batch resets it (`reset_where`) so that the costly reset runs
-    only on steps where some lane ended. Stopped lanes are not frozen here (see `step_batch`).
+    state of the ended trial: the batch resets it (`reset_where`, from the standing start it
+    computed once per chunk). Stopped lanes are not frozen here (see `step_batch`).
     The success streak and stop rule here are the lane's own; in a team of workers `step_batch`
     replaces them by the team's (`team_protocol`). physics (static): robot.Physics the model was
     built with (None = robot.NOMINAL).
@@ -464,33 +464,43 @@ def _put_slot(buf: jax.Array, val: jax.Array, slot: jax.Array, take: jax.Array) 
     return jnp.where(take, buf.at[slot].set(val), buf)
 
 
-def reset_where(model, p: LaneParams, s: LaneState, ended: jax.Array, key: jax.Array) -> LaneState:
-    """Replace the lane's environment by `robot.reset(model, p.env, key)` where `ended` (a Warp
-    lane resets in its own buffers, `like=` its data)."""
+def standing_batch(model, P: LaneParams, S: LaneState) -> robot.EnvState:
+    """Every lane's standing start (`robot.standing_start`, leading lane axis; a Warp lane's in its
+    own buffers, `like=` its data): the costly, rng-free part of a reset. It depends only on the
+    lanes' parameters, so a chunk computes it once (batch.run_chunk) and each step's resets select
+    it (`reset_where`)."""
+    return jax.vmap(lambda p, d: _robot().standing_start(model, p.env, d))(P, S.env.data)
+
+
+def reset_where(p: LaneParams, s: LaneState, standing: robot.EnvState, ended: jax.Array,
+                key: jax.Array) -> LaneState:
+    """The lane's environment replaced by `robot.reset(model, p.env, key)` where `ended`: its
+    standing start (`standing_batch`'s, for this lane) with the CPG perturbed from `key`
+    (robot.perturb_cpg). Where not `ended`, the lane keeps its state bit for bit."""
     robot = _robot()
-    fresh = robot.reset(model, p.env, key, s.env.data)
-    return s._replace(env=robot.select(ended, fresh, s.env))
+    return s._replace(env=robot.select(ended, robot.perturb_cpg(standing, p.env, key), s.env))
 
 
 def step_batch(model, P: LaneParams, S: LaneState, workers: int = 1, worker_update: str = "sum",
-               physics=None):
+               physics=None, standing: robot.EnvState | None = None):
     """One learning step of every lane (leading lane axis on P and S); model is shared.
 
-    The environment reset runs under a batch-level `lax.cond`, only on steps where some lane's
-    trial ended (under vmap a per-lane cond would compute it every step). Lanes that had already
-    stopped keep their state exactly (`where`) and report no trial ends.
+    Lanes whose trial ended restart from `robot.reset`'s state, selected per lane (no branch: a
+    batch-level `lax.cond` made the host read its predicate every step). standing: the lanes'
+    `standing_batch(model, P, S)` of any earlier step of this batch (it depends only on P); None
+    computes it here, one mjx.forward per lane per step. Lanes that had already stopped keep
+    their state exactly (`where`) and report no trial ends.
 
     workers, worker_update (static): with workers = M > 1 the lanes form teams of M consecutive
     lanes that share one learner (`share_weights`) and count success and stop as one experiment
     (`team_protocol`); M = 1 is the paper's one learner per lane (neither function runs).
     physics (static): robot.Physics the model was built with (None = robot.NOMINAL).
     """
+    if standing is None:
+        standing = standing_batch(model, P, S)
     new, rec, k_reset = jax.vmap(partial(advance, physics=physics), in_axes=(None, 0, 0))(model, P, S)
     need = rec.ended & ~S.stopped
-    new = jax.lax.cond(
-        jnp.any(need),
-        lambda n: jax.vmap(reset_where, in_axes=(None, 0, 0, 0, 0))(model, P, n, need, k_reset),
-        lambda n: n, new)
+    new = jax.vmap(reset_where)(P, new, standing, need, k_reset)
     new = _robot().select(S.stopped, S, new)
     if workers > 1:
         new = team_protocol(P.trial, S, new, need, rec.fell, workers)

@@ -12,7 +12,7 @@ import pytest
 
 from analysis import table1
 from conftest import MINI_SWEEP
-from cpgjax import batch, checkpoint, cli, robot, sweep, trial
+from cpgjax import batch, checkpoint, cli, oscillator, robot, sweep, trial
 
 CHUNK = 40
 SWEEP = MINI_SWEEP
@@ -153,6 +153,32 @@ def test_trial_speed_is_the_rewards_velocity(sw, model):
         v = np.asarray(new.env.v_x_stance if src else new.env.v_x)
         np.testing.assert_allclose(np.asarray(rec.speed), v, rtol=1e-6)
     assert np.abs(np.asarray(new.env.v_x_stance) - np.asarray(new.env.v_x)).max() > 1e-3
+
+
+def test_an_ended_trial_restarts_from_robot_reset(sw, model):
+    """A lane whose trial ends on a step starts the next one from robot.reset with that step's
+    reset key (the chunk's standing start, its CPG perturbed), and only that lane's env changes."""
+    P = sweep.stacked(sw.params)
+    rp = P.env.robot
+    P = P._replace(env=P.env._replace(robot=rp._replace(reset_noise=jnp.full_like(rp.reset_noise, 0.05))))
+    S = batch.init_batch(model, P, sweep.lane_keys(sw))
+    S, _ = batch.run_chunk(model, P, S, n_steps=CHUNK)
+    walk = np.round(np.asarray(P.trial.walk_time) / np.asarray(P.learner.dt)).astype(np.int32)
+    S = S._replace(trial_step=S.trial_step.at[0].set(S.switch_step[0] + walk[0] - 1))  # lane 0 times out now
+    standing = jax.jit(trial.standing_batch)(model, P, S)
+    new, rec = jax.jit(trial.step_batch, static_argnums=(3, 4, 5))(model, P, S, 1, "sum", None, standing)
+    adv, _, _ = jax.jit(jax.vmap(trial.advance, in_axes=(None, 0, 0)))(model, P, S)
+    assert np.asarray(rec.ended).tolist() == [True, False, False]
+    p0 = jax.tree.map(lambda x: x[0], P)
+    k_reset = trial._step_keys(S.key[0], S.step[0])[1]
+    want = jax.jit(robot.reset)(model, p0.env, k_reset)
+    for got, w in zip(jax.tree.leaves(jax.tree.map(lambda x: x[0], new.env)), jax.tree.leaves(want)):
+        w = np.asarray(w)  # float32 rounding of the solver, relative to the leaf's scale (two compiles)
+        scale = float(np.abs(w).max()) if w.size and np.issubdtype(w.dtype, np.floating) else 0.0
+        np.testing.assert_allclose(np.asarray(got), w, rtol=1e-5, atol=1e-6 * max(1.0, scale))
+    assert float(np.abs(np.asarray(new.env.cpg.z[0]) - np.asarray(oscillator.init_state().z)).max()) > 0
+    for got, a in zip(jax.tree.leaves(new.env), jax.tree.leaves(adv.env)):  # lanes 1, 2: advance's env
+        np.testing.assert_array_equal(np.asarray(got)[1:], np.asarray(a)[1:])
 
 
 def test_nan_lane_is_a_counted_fall_and_leaves_other_lanes_alone(sw, model):

@@ -12,9 +12,10 @@ import json
 import math
 
 import jax
+import numpy as np
 import pytest
 
-from cpgjax import robot
+from cpgjax import batch, robot
 from test_warp_pipeline import _warp_unavailable
 from conftest import load_benchmark
 
@@ -85,3 +86,33 @@ def test_warp_missing_is_an_argparse_error(capsys):
     with pytest.raises(SystemExit):
         lv.main(["attrib", *TINY, "--impl", "warp"])
     assert "physics_impl 'warp' cannot run here" in capsys.readouterr().err
+
+
+def test_the_cond_reset_variant_is_the_engines_step(fast_compile):
+    """levers' "reset under lax.cond" (the step up to session 7) and the engine's step give the same
+    lanes: the same trial end, and the same reset to float rounding (module docstring of levers)."""
+    from cpgjax import trial
+    pipeline_speed = load_benchmark("pipeline_speed")
+    mj, model = robot.load_model()
+    P, keys = pipeline_speed.lanes(2)
+    S = batch.init_batch(model, P, keys)
+    walk = (P.trial.walk_time / P.learner.dt).round().astype("int32")
+    S = S._replace(trial_step=S.trial_step.at[0].set(S.switch_step[0] + walk[0] - 1))  # lane 0 ends now
+    new, rec = jax.jit(trial.step_batch)(model, P, S)
+    old, rec_old = jax.jit(lv.cond_reset_step)(model, P, S)
+    assert bool(rec.ended[0]) and not bool(rec.ended[1])
+    assert [bool(x) for x in rec_old.ended] == [bool(x) for x in rec.ended]
+    for a, b in zip(jax.tree.leaves(new), jax.tree.leaves(old)):
+        a, b = np.asarray(a), np.asarray(b)
+        if np.issubdtype(b.dtype, np.floating) and b.size:
+            np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6 * max(1.0, float(np.abs(b).max())))
+        else:
+            np.testing.assert_array_equal(a, b)
+
+
+def test_shape_runs_the_reset_variants(tmp_path, capsys, fast_compile):
+    path = tmp_path / "shape.json"
+    assert lv.main(["shape", *TINY, "--variants", ";".join(lv.RESET_VARIANTS), "--json", str(path)]) == 0
+    rows = json.loads(path.read_text())["rows"]
+    assert [r["variant"] for r in rows] == list(lv.RESET_VARIANTS)
+    assert all(r["lane_steps_per_s"] > 0 and math.isfinite(r["lane_steps_per_s"]) for r in rows)
