@@ -104,15 +104,29 @@ def substeps(model) -> int:
     return int(round(robot.LEARN_DT / float(model.opt.timestep)))
 
 
-def bench_pipeline(model, n: int, steps: int, repeats: int, physics=None, like=None) -> dict:
-    """One row of the full pipeline at n lanes; physics: the robot.Physics `model` was built with
-    (None = nominal); like: robot.lane_data for the n lanes (Warp; None for JAX)."""
+def engine_chunk(model, n: int, steps: int, physics=None, like=None):
+    """(executable, compile s, (model, P, S) placed for it) of the engine's chunk of `steps`
+    learning steps (batch.compiled_chunk) on n fresh `lanes` on one device."""
     P, keys = lanes(n)
     S = batch.init_batch(model, P, keys, like=like)
     lay = batch.lane_layout(n, jax.devices()[:1])
     model_d, P_d = batch.place_model(lay, model), batch.place_lanes(lay, P)
     S = batch.place_lanes(lay, S, stopped_phantoms=True)
     exe, compile_s = batch.compiled_chunk(model_d, P_d, S, steps, lay.mesh, physics=physics)
+    return exe, compile_s, (model_d, P_d, S)
+
+
+def write_rows(path: Path | None, header: dict, rows: list) -> None:
+    """{"header", "rows"} as JSON at `path` (None: nothing), rewritten after each batch."""
+    if path:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps({"header": header, "rows": rows}, indent=1))
+
+
+def bench_pipeline(model, n: int, steps: int, repeats: int, physics=None, like=None) -> dict:
+    """One row of the full pipeline at n lanes; physics: the robot.Physics `model` was built with
+    (None = nominal); like: robot.lane_data for the n lanes (Warp; None for JAX)."""
+    exe, compile_s, (model_d, P_d, S) = engine_chunk(model, n, steps, physics, like)
     ended = []
     first_s, wall, (S, _) = time_calls(exe, (model_d, P_d, S), repeats, 2, chunk=True,
                                        each=lambda out: ended.append(int(np.asarray(out[1].ended).sum())))
@@ -173,9 +187,7 @@ def main(argv=None) -> int:
               f"{r.get('ratio_pipeline_over_bare', float('nan')):.2f} | {r['pipeline_trials_per_s']:.1f} | "
               f"{r['realtime_x_per_lane']:.2f} | {r['pipeline_compile_s']:.0f}, "
               f"{r.get('bare_compile_s', float('nan')):.0f} | {mib} |", flush=True)
-        if args.json:
-            args.json.parent.mkdir(parents=True, exist_ok=True)
-            args.json.write_text(json.dumps({"header": header, "rows": rows}, indent=1))
+        write_rows(args.json, header, rows)
     return 0
 
 

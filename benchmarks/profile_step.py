@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import argparse
 import glob
-import json
 import re
 import sys
 import tempfile
@@ -151,12 +150,7 @@ def split(events, sources: dict[str, str], steps: int) -> dict:
 def profile(model, n: int, steps: int, repeats: int, physics, like) -> dict:
     """One row: the pipeline chunk of `steps` learning steps at n lanes, timed untraced
     (`repeats` calls) and traced once."""
-    P, keys = pipeline_speed.lanes(n)
-    S = batch.init_batch(model, P, keys, like=like)
-    lay = batch.lane_layout(n, jax.devices()[:1])
-    model_d, P_d = batch.place_model(lay, model), batch.place_lanes(lay, P)
-    S = batch.place_lanes(lay, S, stopped_phantoms=True)
-    exe, compile_s = batch.compiled_chunk(model_d, P_d, S, steps, lay.mesh, physics=physics)
+    exe, compile_s, (model_d, P_d, S) = pipeline_speed.engine_chunk(model, n, steps, physics, like)
     _, wall, (S, _) = pipeline_speed.time_calls(exe, (model_d, P_d, S), repeats, 2, chunk=True)
     with tempfile.TemporaryDirectory() as d:
         with jax.profiler.trace(d):
@@ -206,9 +200,7 @@ def main(argv=None) -> int:
     for n in (int(x) for x in args.batches.split(",")):
         rows.append(profile(model, n, args.steps, args.repeats, physics, robot.lane_data(mj, physics, n)))
         _print(rows[-1])
-        if args.json:
-            args.json.parent.mkdir(parents=True, exist_ok=True)
-            args.json.write_text(json.dumps({"header": header, "rows": rows}, indent=1))
+        pipeline_speed.write_rows(args.json, header, rows)
     return 0
 
 

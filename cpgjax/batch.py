@@ -235,6 +235,12 @@ def sharded_chunk(mesh: Mesh, n_steps: int, workers: int = 1, worker_update: str
 _COMPILED: dict = {}
 
 
+def release_compiled() -> None:
+    """Drop the chunk programs `compiled_chunk` holds for this process (jax.clear_caches does not
+    reach them): their memory, and the next call compiles afresh."""
+    _COMPILED.clear()
+
+
 def compiled_chunk(model, P, S, n_steps: int, mesh: Mesh | None = None, workers: int = 1,
                    worker_update: str = "sum", physics=None):
     """(executable, compile seconds) of `sharded_chunk(mesh, n_steps, workers, worker_update,

@@ -69,8 +69,22 @@ def load_benchmark(name: str):
 
 @pytest.fixture(autouse=True, scope="module")
 def _release_compiled():
-    """After each test module, drop jax's compiled executables: each holds memory mappings, and one
-    process running the whole suite otherwise reaches vm.max_map_count (Makefile, `test`)."""
+    """After each test module, drop jax's compiled executables and the engine's chunk programs
+    (batch.release_compiled): each holds memory mappings, and one process running the whole suite
+    otherwise reaches vm.max_map_count (Makefile, `test`). It also keeps a module's compile times
+    its own (a benchmark test that reports compile seconds sees its own compile)."""
     yield
+    from cpgjax import batch
+    batch.release_compiled()
     jax.clear_caches()
     gc.collect()
+
+
+@pytest.fixture
+def fast_compile():
+    """jax_disable_most_optimizations for one test: for runs that check rows or a split, not the
+    speed (XLA's CPU optimisation passes are most of a pipeline's compile time)."""
+    old = jax.config.read("jax_disable_most_optimizations")
+    jax.config.update("jax_disable_most_optimizations", True)
+    yield
+    jax.config.update("jax_disable_most_optimizations", old)

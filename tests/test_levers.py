@@ -23,14 +23,6 @@ lv = load_benchmark("levers")
 TINY = ["--batches", "2", "--steps", "2", "--repeats", "1"]
 
 
-@pytest.fixture
-def fast_compile():
-    old = jax.config.read("jax_disable_most_optimizations")
-    jax.config.update("jax_disable_most_optimizations", True)
-    yield
-    jax.config.update("jax_disable_most_optimizations", old)
-
-
 def _attrib(tmp_path, capsys, impl: str) -> dict:
     """The JSON of a tiny attrib run on `impl`, its rows checked (module docstring)."""
     path = tmp_path / "attrib.json"

@@ -7,7 +7,6 @@ tests/test_levers.py does.
 """
 import json
 
-import jax
 import pytest
 
 from conftest import load_benchmark
@@ -62,14 +61,6 @@ def test_split_sums_per_step():
     assert r["us_per_step"] == {"physics": 0.0, "controller": 5.0, "learner": 1.0, "protocol": 0.0, "other": 0.5}
     assert r["events_per_step"]["controller"] == 1.0 and r["busy_us_per_step"] == 6.5
     assert r["top_unattributed_us_per_step"] == {"copy.3": 0.5}
-
-
-@pytest.fixture
-def fast_compile():
-    old = jax.config.read("jax_disable_most_optimizations")
-    jax.config.update("jax_disable_most_optimizations", True)
-    yield
-    jax.config.update("jax_disable_most_optimizations", old)
 
 
 def test_traced_chunk_on_cpu(tmp_path, capsys, fast_compile):
