@@ -4,7 +4,8 @@
 # reset by a select) against the step up to commit d800692 (robot.reset under a batch-level
 # lax.cond) and against the standing start recomputed on every step, at the widths of the 0.7 x
 # target; then a profiler trace of the engine's chunk past the first trial ends
-# (benchmarks/profile_step.py). Warp needs its payload in first (benchmarks/warp_payload.sh):
+# (benchmarks/profile_step.py); and whether the engine repeats itself on the device, bit for bit
+# (benchmarks/repeat_check.py: session 7 found two Warp runs of the same lanes that differ). Warp needs its payload in first (benchmarks/warp_payload.sh):
 #   device run, carry [".whl", ".warp/a"]:  bash benchmarks/gpu_reset.sh jax
 #   then carry [".warp/b"]:  true;   then carry [".warp/c"]:  bash benchmarks/gpu_reset.sh warp
 # --steps 200: the warm-up call covers the settle and start-up phase, the timed calls the first
@@ -18,4 +19,6 @@ timeout 420 python3 benchmarks/levers.py shape --impl "$impl" --batches "$batche
   --variants "engine;reset under lax.cond;standing every step" --json "$OUT/reset_$impl.json" 2>&1 | f
 timeout 120 python3 benchmarks/profile_step.py --impl "$impl" --batches 720 --steps 100 \
   --json "$OUT/profile_$impl.json" 2>&1 | f
+timeout 150 python3 benchmarks/repeat_check.py --impl "$impl" --batches 27,720 --steps 400 --chunks 2 \
+  --json "$OUT/repeat_$impl.json" 2>&1 | f
 ls -la "$OUT"

@@ -1,0 +1,48 @@
+"""benchmarks/repeat_check.py: its comparison finds a one-element change anywhere in a lane state
+and ignores nothing else; on the CPU (JAX) the engine's chunk run twice from the same lanes is
+bit-identical, past the first trial ends."""
+import json
+
+import jax
+import numpy as np
+import pytest
+
+from conftest import load_benchmark
+from cpgjax import batch, robot
+
+rc = load_benchmark("repeat_check")
+pipeline_speed = load_benchmark("pipeline_speed")
+
+
+@pytest.fixture(scope="module")
+def lanes():
+    model = robot.load_model()[1]
+    P, keys = pipeline_speed.lanes(2)
+    return batch.init_batch(model, P, keys)
+
+
+def test_compare_finds_a_one_element_change(lanes):
+    assert rc.compare(lanes, lanes)["identical"]
+    qvel = lanes.env.data.qvel.at[1, 3].add(1e-6)
+    other = lanes._replace(env=lanes.env._replace(data=lanes.env.data.replace(qvel=qvel)))
+    r = rc.compare(lanes, other)
+    assert not r["identical"] and len(r["differing"]) == 1 and "qvel" in r["differing"][0]
+    assert 0 < r["max_abs_diff"] < 1e-5
+    steps = lanes._replace(step=lanes.step + 1)  # an integer leaf counts too
+    assert rc.compare(lanes, steps)["differing"] == [k for k in rc._lane_leaves(lanes) if k.endswith(".step")]
+
+
+def test_nan_equals_nan(lanes):
+    qvel = lanes.env.data.qvel.at[0, 0].set(np.nan)
+    bad = lanes._replace(env=lanes.env._replace(data=lanes.env.data.replace(qvel=qvel)))
+    assert rc.compare(bad, bad)["identical"]
+
+
+def test_the_chunk_repeats_on_cpu(tmp_path, capsys, fast_compile):
+    path = tmp_path / "repeat.json"
+    # 2 chunks of 800 steps: longer than a whole trial (at most 1,582 steps), so every lane resets
+    assert rc.main(["--batches", "2", "--steps", "800", "--chunks", "2", "--json", str(path)]) == 0
+    (r,) = json.loads(path.read_text())["rows"]
+    assert r["trials_ended"] > 0, "no trial ended: the check did not reach a reset"
+    assert r["identical"] and r["state"]["leaves"] > 50 and r["records"]["leaves"] >= 10
+    assert "| 2 | 1600 |" in capsys.readouterr().out
