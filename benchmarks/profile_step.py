@@ -11,7 +11,10 @@ HLO text (`source_file`), and the files are grouped into parts:
     controller  cpgjax robot, oscillator, mapper, kinematics, feedback, startup, reward
     learner     cpgjax learner, ngnet
     protocol    cpgjax trial (the trial protocol, the reset, the snapshot ring), batch
-    other       jax internals (random bits, scan plumbing), copies without metadata
+    other       jax internals (random bits, scan plumbing), copies without metadata, and the
+                kernels XLA runs inside a command buffer (a CUDA graph): the trace tags those with
+                the command buffer (`command_buffer_N`), not with an instruction of ours. Each
+                row's `top_unattributed_us_per_step` names them
 
 Per part: device microseconds and kernels (events) per learning step. Beside them: the wall time
 per learning step of untraced calls, and the device-busy time (the sum of all events, streams
