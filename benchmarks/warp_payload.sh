@@ -3,12 +3,13 @@
 # device tool's carry limit next to .whl, for benchmarks/gpu_setup.sh to unpack once all parts have
 # arrived on a warm machine. warp-lang's wheel (about 149 MB) exceeds one call's 64 MiB; without its
 # CPU compiler (warp-clang.so, not needed on the GPU), examples and tests, xz packs it to about 80 MB.
-#   bash benchmarks/warp_payload.sh 22M,44M,12M   -> .warp/a (with SHA256), .warp/b, .warp/c: carry .whl + .warp/a,
+#   bash benchmarks/warp_payload.sh 20M,38M,20M   -> .warp/a (with SHA256), .warp/b, .warp/c: carry .whl + .warp/a,
 #   then .warp/b alone, then .warp/c (with .whl or a run's .in folder). Each call also carries the tracked tree:
-#   on 2026-12-13 it was 17.7 MiB, so 28M + .whl (20.3 MiB) no longer fitted the 64 MiB (refused), nor would 52M.
+#   on 2026-12-13 it was 17.7 MiB, so 28M + .whl (20.3 MiB) no longer fitted the 64 MiB (refused). At 18.2 MiB of
+#   tree these parts leave 5.6 MiB of room in the first call and 7.8 MiB in the second: re-split as the tree grows.
 # Wheels: the warp-lang version mujoco-mjx pins for its [warp] extra, and mujoco-warp.
 set -euo pipefail
-sizes=${1:-22M,44M,12M}
+sizes=${1:-20M,38M,20M}
 tmp=$(mktemp -d)
 python3 -m pip download -q --no-deps -d "$tmp/whl" "warp-lang==1.18.0" "mujoco-warp==4.0.0"
 mkdir "$tmp/pay"
