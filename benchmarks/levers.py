@@ -42,7 +42,6 @@ from __future__ import annotations
 import argparse
 import copy
 import json
-import os
 import sys
 from functools import partial
 from pathlib import Path
@@ -201,16 +200,8 @@ def impl_refusal(args) -> str | None:
 
 
 def _header(args, model) -> dict:
-    d = jax.devices()[0]
-    h = {"device": getattr(d, "device_kind", str(d)), "backend": jax.default_backend(),
-         "jax": jax.__version__, "mujoco": mujoco.__version__, "commit": batch.source_commit(),
-         "xla_flags": os.environ.get("XLA_FLAGS", ""), "part": args.part,
-         "steps_per_call": args.steps, "repeats": args.repeats, "physics_impl": args.impl}
-    if args.impl == "warp":
-        import mujoco.mjx.warp as mjxw
-        h["warp"] = mjxw.warp.__version__
-        h["warp_graph_mode"] = mjxw.types.GraphMode(int(model.opt._impl.graph_mode)).name
-    return h
+    return pipeline_speed.device_header(model, args.impl, part=args.part, steps_per_call=args.steps,
+                                        repeats=args.repeats)
 
 
 def run(args) -> list[dict]:

@@ -27,12 +27,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import time
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 from mujoco import mjx
 
@@ -146,6 +148,32 @@ def bench_bare(model, data, n: int, steps: int, repeats: int) -> dict:
             "bare_bytes": _memory(exe)}
 
 
+def device_header(model, impl: str, **extra) -> dict:
+    """A benchmark's JSON header: the device, backend, jax, mujoco, host, commit, XLA_FLAGS, UTC
+    date and MJX implementation, for Warp its version and graph mode (of `model`), then `extra`."""
+    d = jax.devices()[0]
+    h = {"device": getattr(d, "device_kind", str(d)), "backend": jax.default_backend(),
+         "jax": jax.__version__, "mujoco": mujoco.__version__, "host": platform.node(),
+         "commit": batch.source_commit(), "xla_flags": os.environ.get("XLA_FLAGS", ""),
+         "date_utc": time.strftime("%Y-%m-%d %H:%M", time.gmtime()), "physics_impl": impl}
+    if impl == "warp":
+        import mujoco.mjx.warp as mjxw
+        h["warp"] = mjxw.warp.__version__
+        h["warp_graph_mode"] = mjxw.types.GraphMode(int(model.opt._impl.graph_mode)).name
+    return {**h, **extra}
+
+
+def impl_model(ap, impl: str):
+    """(robot.Physics, MjModel, mjx.Model) of MJX implementation `impl`, or ap.error where it
+    cannot run here (e.g. warp-lang missing)."""
+    try:
+        physics = robot.physics(impl=impl)
+    except ValueError as e:
+        ap.error(str(e))
+    mj, model = robot.load_model(physics=physics)
+    return physics, mj, model
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--batches", default="1,16,64", help="comma-separated lane counts")
@@ -156,19 +184,8 @@ def main(argv=None) -> int:
                     help="MJX implementation of both (robot.Physics.impl; warp needs warp-lang)")
     ap.add_argument("--json", type=Path, default=None, help="write the rows here")
     args = ap.parse_args(argv)
-    try:
-        physics = robot.physics(impl=args.impl)
-    except ValueError as e:
-        ap.error(str(e))
-    mj, model = robot.load_model(physics=physics)
-    d = jax.devices()[0]
-    header = {"device": getattr(d, "device_kind", str(d)), "backend": jax.default_backend(),
-              "jax": jax.__version__, "host": platform.node(), "commit": batch.source_commit(),
-              "steps_per_call": args.steps, "repeats": args.repeats, "physics_impl": args.impl}
-    if args.impl == "warp":
-        import mujoco.mjx.warp as mjxw
-        header["warp"] = mjxw.warp.__version__
-        header["warp_graph_mode"] = mjxw.types.GraphMode(int(model.opt._impl.graph_mode)).name
+    physics, mj, model = impl_model(ap, args.impl)
+    header = device_header(model, args.impl, steps_per_call=args.steps, repeats=args.repeats)
     print(f"# {header}")
     print("| lanes | pipeline lane-steps/s | bare lane-steps/s | pipeline / bare | trials/s | "
           "x real time per lane | compile s (pipeline, bare) | MiB per lane (pipeline) |")

@@ -31,7 +31,6 @@ import glob
 import re
 import sys
 import tempfile
-import time
 from collections import defaultdict
 from pathlib import Path
 
@@ -41,7 +40,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import pipeline_speed  # noqa: E402  (benchmarks/ is not a package)
 
-from cpgjax import batch, robot  # noqa: E402
+from cpgjax import robot  # noqa: E402
 
 PARTS = ("physics", "controller", "learner", "protocol", "other")
 _CONTROLLER = ("robot", "oscillator", "mapper", "kinematics", "feedback", "startup", "reward")
@@ -187,15 +186,8 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if args.steps < 1 or args.repeats < 1:
         ap.error("--steps and --repeats must be >= 1")
-    try:
-        physics = robot.physics(impl=args.impl)
-    except ValueError as e:
-        ap.error(str(e))
-    mj, model = robot.load_model(physics=physics)
-    d = jax.devices()[0]
-    header = {"device": getattr(d, "device_kind", str(d)), "backend": jax.default_backend(),
-              "jax": jax.__version__, "commit": batch.source_commit(), "steps_per_call": args.steps,
-              "physics_impl": args.impl, "date_utc": time.strftime("%Y-%m-%d %H:%M", time.gmtime())}
+    physics, mj, model = pipeline_speed.impl_model(ap, args.impl)
+    header = pipeline_speed.device_header(model, args.impl, steps_per_call=args.steps)
     print(f"# {header}")
     print("| lanes | wall us/step | device-busy us/step | " + " | ".join(f"{p} us (kernels)" for p in PARTS) + " |")
     print("| ---: | ---: | ---: | " + " | ".join("---:" for _ in PARTS) + " |", flush=True)

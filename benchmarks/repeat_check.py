@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 from pathlib import Path
 
 import jax
@@ -24,7 +23,7 @@ from mujoco import mjx
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import pipeline_speed  # noqa: E402  (benchmarks/ is not a package)
 
-from cpgjax import batch, robot  # noqa: E402
+from cpgjax import robot  # noqa: E402
 
 
 def _lane_leaves(tree) -> dict[str, np.ndarray]:
@@ -88,15 +87,8 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if args.steps < 1 or args.chunks < 1:
         ap.error("--steps and --chunks must be >= 1")
-    try:
-        physics = robot.physics(impl=args.impl)
-    except ValueError as e:
-        ap.error(str(e))
-    mj, model = robot.load_model(physics=physics)
-    d = jax.devices()[0]
-    header = {"device": getattr(d, "device_kind", str(d)), "backend": jax.default_backend(),
-              "jax": jax.__version__, "commit": batch.source_commit(), "physics_impl": args.impl,
-              "date_utc": time.strftime("%Y-%m-%d %H:%M", time.gmtime())}
+    physics, mj, model = pipeline_speed.impl_model(ap, args.impl)
+    header = pipeline_speed.device_header(model, args.impl)
     print(f"# {header}")
     print("| lanes | learning steps | trials ended | state leaves differing | records differing | max abs diff |")
     print("| ---: | ---: | ---: | ---: | ---: | ---: |", flush=True)
