@@ -6,19 +6,24 @@
 # target; then a profiler trace of the engine's chunk past the first trial ends
 # (benchmarks/profile_step.py); and whether the engine repeats itself on the device, bit for bit
 # (benchmarks/repeat_check.py: session 7 found two Warp runs of the same lanes that differ). Warp needs its payload in first (benchmarks/warp_payload.sh):
-#   device run, carry [".whl", ".warp/a"]:  bash benchmarks/gpu_reset.sh jax
-#   then carry [".warp/b"]:  true;   then carry [".warp/c"]:  bash benchmarks/gpu_reset.sh warp
+#   device run, carry [".whl", ".warp/a"]:  bash benchmarks/gpu_reset.sh jax shape
+#   then carry [".warp/b"]:  bash benchmarks/gpu_reset.sh jax profile,repeat
+#   then carry [".warp/c"]:  bash benchmarks/gpu_reset.sh warp
+# On JAX the three parts do not fit one 600 s call: nine pipeline compiles of about 40 s each
+# (session 7's attrib rows) fill the shape part alone, hence PARTS.
 # --steps 200: the warm-up call covers the settle and start-up phase, the timed calls the first
 # trial ends (levers.py docstring). Each step is capped (timeout).
 set -uo pipefail
-impl=${1:?usage: gpu_reset.sh jax|warp [BATCHES]}
-batches=${2:-27,720,16384}
+impl=${1:?usage: gpu_reset.sh jax|warp [PARTS (shape,profile,repeat)] [BATCHES]}
+parts=${2:-shape,profile,repeat}
+batches=${3:-27,720,16384}
 source benchmarks/gpu_setup.sh
 f() { grep -v "Failed to import\|^Module "; }
-timeout 420 python3 benchmarks/levers.py shape --impl "$impl" --batches "$batches" --steps 200 \
+has() { [[ ",$parts," == *",$1,"* ]]; }
+has shape && timeout 540 python3 benchmarks/levers.py shape --impl "$impl" --batches "$batches" --steps 200 \
   --variants "engine;reset under lax.cond;standing every step" --json "$OUT/reset_$impl.json" 2>&1 | f
-timeout 120 python3 benchmarks/profile_step.py --impl "$impl" --batches 720 --steps 100 \
+has profile && timeout 150 python3 benchmarks/profile_step.py --impl "$impl" --batches 720 --steps 100 \
   --json "$OUT/profile_$impl.json" 2>&1 | f
-timeout 150 python3 benchmarks/repeat_check.py --impl "$impl" --batches 27,720 --steps 400 --chunks 2 \
+has repeat && timeout 240 python3 benchmarks/repeat_check.py --impl "$impl" --batches 27,720 --steps 400 --chunks 2 \
   --json "$OUT/repeat_$impl.json" 2>&1 | f
 ls -la "$OUT"
