@@ -5,7 +5,9 @@ for bit: every lane-state leaf and every trial record.
 Session 7 found two MJX-Warp runs of the same Table 1 lanes that differ from their first trial on
 (reports/performance.md "Session 7"). The engine's resume guarantee (an interrupted sweep gives
 the uninterrupted run's numbers) holds only where a chunk from a given state always gives the
-same state; this checks that on the device at hand. Warp's shared contact pool (scratch that
+same state; this checks that on the device at hand, within one process, and each row's `digest`
+(SHA-256 of the first run's lanes and records) lets two processes be compared (XLA may pick other
+kernels in another process). Warp's shared contact pool (scratch that
 belongs to no lane, robot._shared) is left out of the comparison; every per-lane leaf is in it.
 
     python benchmarks/repeat_check.py --impl warp --batches 27 --steps 400 --json $OUT/repeat_warp.json
@@ -13,6 +15,7 @@ belongs to no lane, robot._shared) is left out of the comparison; every per-lane
 from __future__ import annotations
 
 import argparse
+import hashlib
 import sys
 from pathlib import Path
 
@@ -60,6 +63,16 @@ def compare(a, b) -> dict:
     return {"leaves": len(la), "differing": differ, "max_abs_diff": worst, "identical": not differ}
 
 
+def digest(tree) -> str:
+    """SHA-256 of every leaf of `tree` (Warp's contact pool left out), in path order: equal
+    digests from two processes mean the two runs agree bit for bit across processes too."""
+    h = hashlib.sha256()
+    for k, x in sorted(_lane_leaves(tree).items()):
+        h.update(k.encode())
+        h.update(np.ascontiguousarray(x).tobytes())
+    return h.hexdigest()
+
+
 def run_twice(model, n: int, steps: int, chunks: int, physics, like) -> dict:
     """One row: `chunks` chunks of `steps` learning steps from the same fresh n lanes, twice."""
     exe, compile_s, (m, P, S0) = pipeline_speed.engine_chunk(model, n, steps, physics, like)
@@ -74,7 +87,7 @@ def run_twice(model, n: int, steps: int, chunks: int, physics, like) -> dict:
     state, records = compare(finals[0], finals[1]), compare(recs[0], recs[1])
     ended = int(sum(np.asarray(r.ended).sum() for r in recs[0]))
     return {"batch": n, "steps": steps * chunks, "compile_s": compile_s, "trials_ended": ended,
-            "state": state, "records": records, "identical": state["identical"] and records["identical"]}
+            "state": state, "records": records, "digest": digest((finals[0], recs[0])), "identical": state["identical"] and records["identical"]}
 
 
 def main(argv=None) -> int:
@@ -90,15 +103,15 @@ def main(argv=None) -> int:
     physics, mj, model = pipeline_speed.impl_model(ap, args.impl)
     header = pipeline_speed.device_header(model, args.impl)
     print(f"# {header}")
-    print("| lanes | learning steps | trials ended | state leaves differing | records differing | max abs diff |")
-    print("| ---: | ---: | ---: | ---: | ---: | ---: |", flush=True)
+    print("| lanes | learning steps | trials ended | state leaves differing | records differing | max abs diff | digest |")
+    print("| ---: | ---: | ---: | ---: | ---: | ---: | --- |", flush=True)
     rows = []
     for n in (int(x) for x in args.batches.split(",")):
         r = run_twice(model, n, args.steps, args.chunks, physics, robot.lane_data(mj, physics, n))
         rows.append(r)
         s, c = r["state"], r["records"]
         print(f"| {n} | {r['steps']} | {r['trials_ended']} | {len(s['differing'])} of {s['leaves']} | "
-              f"{len(c['differing'])} of {c['leaves']} | {max(s['max_abs_diff'], c['max_abs_diff']):.3g} |",
+              f"{len(c['differing'])} of {c['leaves']} | {max(s['max_abs_diff'], c['max_abs_diff']):.3g} | {r['digest'][:16]} |",
               flush=True)
         pipeline_speed.write_rows(args.json, header, rows)
     return 0

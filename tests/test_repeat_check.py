@@ -32,6 +32,13 @@ def test_compare_finds_a_one_element_change(lanes):
     assert rc.compare(lanes, steps)["differing"] == [k for k in rc._lane_leaves(lanes) if k.endswith(".step")]
 
 
+def test_the_digest_sees_one_element(lanes):
+    qvel = lanes.env.data.qvel.at[1, 3].add(1e-6)
+    other = lanes._replace(env=lanes.env._replace(data=lanes.env.data.replace(qvel=qvel)))
+    assert rc.digest(lanes) == rc.digest(jax.tree.map(np.array, lanes))
+    assert rc.digest(lanes) != rc.digest(other)
+
+
 def test_nan_equals_nan(lanes):
     qvel = lanes.env.data.qvel.at[0, 0].set(np.nan)
     bad = lanes._replace(env=lanes.env._replace(data=lanes.env.data.replace(qvel=qvel)))
