@@ -460,8 +460,9 @@ def advance(model, p: LaneParams, s: LaneState, physics=None):
 
 
 def _put_slot(buf: jax.Array, val: jax.Array, slot: jax.Array, take: jax.Array) -> jax.Array:
-    """One lane's snapshot ring `buf` (S, ...) with slot `slot` set to `val` where `take`."""
-    return jnp.where(take, buf.at[slot].set(val), buf)
+    """One lane's snapshot ring `buf` (S, ...) with slot `slot` set to `val` where `take`. The
+    choice is made on the one slot, so the step writes one slot in place, not the whole ring."""
+    return buf.at[slot].set(jnp.where(take, val, buf[slot]))
 
 
 def standing_batch(model, P: LaneParams, S: LaneState) -> robot.EnvState:

@@ -254,3 +254,10 @@ def test_checkpoint_missing_or_corrupt_is_a_clear_error(tmp_path):
             f.write_bytes(b"\0garbage")
     with pytest.raises(checkpoint.CheckpointError, match="checkpoint 4 is unreadable or corrupt"):
         checkpoint.restore(tmp_path / "ck", tree)
+
+
+def test_a_snapshot_slot_is_written_only_where_taken():
+    buf = jnp.arange(12.0).reshape(4, 3)
+    put = jax.jit(jax.vmap(trial._put_slot))
+    out = put(jnp.stack([buf, buf]), jnp.full((2, 3), -1.0), jnp.array([2, 1]), jnp.array([True, False]))
+    assert np.array_equal(out[0], buf.at[2].set(-1.0)) and np.array_equal(out[1], buf)
