@@ -30,7 +30,10 @@ Host loop (`run_sweep`), after each chunk of `chunk_steps` learning steps:
 Resume: started again on the same directory, the run restores the latest checkpoint, truncates
 ``trials.csv`` to the length recorded in it (rows written after that checkpoint are produced again,
 identically) and continues. Every random draw is keyed by the lane's own step counter, so the
-resumed run equals an uninterrupted one bit for bit (tests/test_batch.py). Results do not depend
+resumed run equals an uninterrupted one bit for bit (tests/test_batch.py) wherever the device
+repeats a chunk bit for bit: the CPU does; a GPU with JAX physics only under
+``XLA_FLAGS=--xla_gpu_deterministic_ops=true``; a GPU with Warp physics does not
+(`not_repeatable`, recorded in run.json as ``bit_repeatable``). Results do not depend
 on `chunk_steps` either, except that a `max_steps` cap is rounded up to whole chunks.
 
 After every lane has stopped, two short evaluation phases run on the same compiled program with
@@ -438,9 +441,37 @@ def source_commit() -> str:
         return "?"
 
 
-def _device_info(lay: LaneLayout, commit: str) -> dict:
+DETERMINISTIC_OPS = "--xla_gpu_deterministic_ops=true"  # XLA's GPU scatter-adds without atomics
+
+
+def not_repeatable(backend: str, physics_impl: str, xla_flags: str) -> str | None:
+    """Why a run on `backend` ("cpu", "gpu", ...) with MJX implementation `physics_impl` and these
+    XLA_FLAGS does not repeat itself bit for bit; None where it was measured to. Where it does not,
+    a resumed run goes on correctly from its checkpoint but does not equal an uninterrupted one,
+    and two runs of the same sweep differ (as two samples of the same experiment do).
+
+    Measured with benchmarks/repeat_check.py (reports/performance.md "Session 8"): the CPU repeats
+    (JAX and Warp); on an H100, JAX repeats only with XLA's deterministic ops (DETERMINISTIC_OPS:
+    MJX's scatter-adds otherwise sum in the order the GPU's atomics land), Warp not at all (its
+    contacts take pool slots by atomic counter, and the mujoco_warp that mujoco-mjx 3.17 ships
+    has no deterministic option)."""
+    if backend == "cpu":
+        return None
+    if backend != "gpu":
+        return f"not measured on a {backend} backend"
+    if physics_impl == "warp":
+        return "MuJoCo Warp on a GPU orders contacts by atomic counter"
+    if DETERMINISTIC_OPS not in xla_flags.split():
+        return f"JAX on a GPU sums scatter-adds by atomics: set XLA_FLAGS={DETERMINISTIC_OPS} to repeat"
+    return None
+
+
+def _device_info(lay: LaneLayout, commit: str, physics_impl: str) -> dict:
     d = lay.mesh.devices.flat[0]
-    return {"commit": commit, "backend": jax.default_backend(),
+    flags = os.environ.get("XLA_FLAGS", "")
+    why = not_repeatable(jax.default_backend(), physics_impl, flags)
+    return {"commit": commit, "backend": jax.default_backend(), "xla_flags": flags,
+            "bit_repeatable": why is None, "not_repeatable_because": why,
             "device": getattr(d, "device_kind", str(d)),
             "n_devices": int(lay.mesh.devices.size), "lanes_padded": lay.n_padded,
             "host": socket.gethostname(),
@@ -592,6 +623,9 @@ def run_sweep(sw: sweep_mod.Sweep, out, chunk_steps: int = 500, max_steps: int |
         print(f"[{sw.name}] {L} lanes on {n_dev} {jax.default_backend()} device(s), "
               f"{lay.n_padded // n_dev} per device ({lay.n_padded - L} stopped phantom lanes)",
               file=sys.stderr)
+        if why := not_repeatable(jax.default_backend(), sw.physics.impl, os.environ.get("XLA_FLAGS", "")):
+            print(f"[{sw.name}] note: this run does not repeat bit for bit ({why}); a resume goes on "
+                  "from its checkpoint but will not equal an uninterrupted run", file=sys.stderr)
 
     compile_s = 0.0
     exe = []  # compiled lazily: a complete run directory needs no compile
@@ -663,7 +697,7 @@ def run_sweep(sw: sweep_mod.Sweep, out, chunk_steps: int = 500, max_steps: int |
             "trials": int(H.trial.sum()), "complete": complete,
             "evaluated_at_cap": bool(finish and not complete and (out / "eval.csv").exists()),
             "resumed_from": resumed_from, "argv": sys.argv, **model_info,
-            **_device_info(lay, commit)}
+            **_device_info(lay, commit, sw.physics.impl)}
     runs = json.loads((out / "run.json").read_text()) if (out / "run.json").exists() else []
     _write_json(out / "run.json", runs + [info])
     return RunResult(out, steps, chunks, int(H.trial.sum()), complete, resumed_from,

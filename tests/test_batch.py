@@ -127,6 +127,7 @@ def test_kill_and_resume_equals_uninterrupted(sw, model, full, tmp_path):
     # progress.csv: one row per chunk of each invocation, its clock and counters
     prog = table1._read_csv(out / "progress.csv")
     runs = json.loads((out / "run.json").read_text())
+    assert all(r["bit_repeatable"] and r["not_repeatable_because"] is None for r in runs)  # the CPU
     assert [r["invocation"] for r in prog] == [0] * 5 + [1] * (len(prog) - 5)
     for inv, run in enumerate(runs):
         mine = [r for r in prog if r["invocation"] == inv]
@@ -261,3 +262,16 @@ def test_a_snapshot_slot_is_written_only_where_taken():
     put = jax.jit(jax.vmap(trial._put_slot))
     out = put(jnp.stack([buf, buf]), jnp.full((2, 3), -1.0), jnp.array([2, 1]), jnp.array([True, False]))
     assert np.array_equal(out[0], buf.at[2].set(-1.0)) and np.array_equal(out[1], buf)
+
+
+@pytest.mark.parametrize("backend,impl,flags,repeats", [
+    ("cpu", "jax", "", True), ("cpu", "warp", "", True),
+    ("gpu", "jax", "--xla_gpu_triton_gemm_any=true", False),
+    ("gpu", "jax", "--xla_gpu_triton_gemm_any=true --xla_gpu_deterministic_ops=true", True),
+    ("gpu", "jax", "--xla_gpu_deterministic_ops=false", False),
+    ("gpu", "warp", "--xla_gpu_deterministic_ops=true", False), ("tpu", "jax", "", False)])
+def test_which_runs_repeat_bit_for_bit(backend, impl, flags, repeats):
+    why = batch.not_repeatable(backend, impl, flags)
+    assert (why is None) == repeats
+    if backend == "gpu" and impl == "jax" and not repeats:
+        assert batch.DETERMINISTIC_OPS in why  # the fix is named
