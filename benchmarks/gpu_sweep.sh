@@ -15,6 +15,9 @@
 # rides with every call under the 64 MiB carry limit). On a warm machine runs/NAME stays between calls
 # (sessions 5 and 6), so a later call resumes it without carrying anything.
 # One checkpoint is kept, so the state stays small (about 15 KB per lane).
+# A GPU run repeats itself (and a resumed one equals an uninterrupted one) only on JAX physics with
+# XLA's deterministic ops (batch.not_repeatable; reports/performance.md "Session 8"): prefix
+#   XLA_FLAGS="--xla_gpu_triton_gemm_any=true --xla_gpu_deterministic_ops=true"   (its cost: gpu_determinism.sh)
 set -euo pipefail
 name=$1; max_s=$2; file=$3; shift 3
 source benchmarks/gpu_setup.sh
