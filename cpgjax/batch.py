@@ -451,8 +451,8 @@ def not_repeatable(backend: str, physics_impl: str, xla_flags: str) -> str | Non
     and two runs of the same sweep differ (as two samples of the same experiment do).
 
     Measured with benchmarks/repeat_check.py (reports/performance.md "Session 8"): the CPU repeats
-    (JAX and Warp); on an H100, JAX repeats only with XLA's deterministic ops (DETERMINISTIC_OPS:
-    MJX's scatter-adds otherwise sum in the order the GPU's atomics land), Warp not at all (its
+    (JAX and Warp); on an H100, JAX repeats only with XLA's deterministic ops (DETERMINISTIC_OPS;
+    likely cause: MJX's scatter-adds, summed in the order the GPU's atomics land), Warp not at all (its
     contacts take pool slots by atomic counter, and the mujoco_warp that mujoco-mjx 3.17 ships
     has no deterministic option)."""
     if backend == "cpu":
