@@ -346,13 +346,19 @@ def write_report(run_dir) -> Path:
                   f"rate): ![fig10]({fig10[0].name})", ""]
     if run["runs"]:
         lines += ["## How it ran", ""] + progress.markdown(d, len(sw["lanes"])) + ["| started (UTC) | wall s | compile s | steps | device | "
-                  "commit | command |", "|---|---|---|---|---|---|---|"]
+                  "bit-repeatable | commit | command |", "|---|---|---|---|---|---|---|---|"]
+        repeat = {True: "yes", False: "no", None: "not recorded"}
         for r in run["runs"]:
             lines.append(f"| {r.get('started_utc', '')[:19]} | {r.get('wall_s')} | "
                          f"{r.get('compile_s')} | {r.get('steps_from')}-{r.get('steps_to')} | "
                          f"{r.get('backend')} {r.get('device')} x{r.get('n_devices')} | "
+                         f"{repeat[r.get('bit_repeatable')]} | "
                          f"{r.get('commit', '?')} | `{' '.join(r.get('argv', []))}` |")
         lines.append("")
+        why = sorted({r["not_repeatable_because"] for r in run["runs"] if r.get("bit_repeatable") is False})
+        if why:
+            lines += [f"Not bit-repeatable ({'; '.join(why)}): this run is one sample of its experiments; "
+                      "run again, or resumed, it gives other trials with the same statistics.", ""]
     out = d / "report.md"
     out.write_text("\n".join(lines))
     return out

@@ -89,6 +89,22 @@ def test_short_sweep_end_to_end(sw, full):
         assert (out / f).stat().st_size > 1000
 
 
+def test_the_report_says_whether_a_run_repeats(full, tmp_path):
+    import shutil
+    out = tmp_path / "run"
+    shutil.copytree(full[0], out)
+    assert cli.main(["report", str(out)]) == 0
+    text = (out / "report.md").read_text()
+    assert "| yes |" in text and "Not bit-repeatable" not in text  # a CPU run
+    runs = json.loads((out / "run.json").read_text())
+    why = batch.not_repeatable("gpu", "warp", "")
+    runs[-1].update(bit_repeatable=False, not_repeatable_because=why)
+    (out / "run.json").write_text(json.dumps(runs))
+    assert cli.main(["report", str(out)]) == 0
+    text = (out / "report.md").read_text()
+    assert "| no |" in text and f"Not bit-repeatable ({why})" in text
+
+
 def test_kill_and_resume_equals_uninterrupted(sw, model, full, tmp_path):
     out_full, _ = full
     out = tmp_path / "resumed"
