@@ -441,7 +441,7 @@ def source_commit() -> str:
         return "?"
 
 
-DETERMINISTIC_OPS = "--xla_gpu_deterministic_ops=true"  # XLA's GPU scatter-adds without atomics
+DETERMINISTIC_OPS = "--xla_gpu_deterministic_ops=true"  # XLA picks deterministic GPU kernels (scatter-adds too)
 
 
 def not_repeatable(backend: str, physics_impl: str, xla_flags: str) -> str | None:
@@ -455,6 +455,7 @@ def not_repeatable(backend: str, physics_impl: str, xla_flags: str) -> str | Non
     likely cause: MJX's scatter-adds, summed in the order the GPU's atomics land), Warp not at all (its
     contacts take pool slots by atomic counter, and the mujoco_warp that mujoco-mjx 3.17 ships
     has no deterministic option)."""
+    backend = {"cuda": "gpu", "rocm": "gpu"}.get(backend, backend)  # a device's platform name
     if backend == "cpu":
         return None
     if backend != "gpu":
@@ -466,11 +467,15 @@ def not_repeatable(backend: str, physics_impl: str, xla_flags: str) -> str | Non
     return None
 
 
+def _not_repeatable_here(lay: LaneLayout, physics_impl: str) -> str | None:
+    """`not_repeatable` for the lanes' devices and this process's XLA_FLAGS."""
+    return not_repeatable(lay.mesh.devices.flat[0].platform, physics_impl, os.environ.get("XLA_FLAGS", ""))
+
+
 def _device_info(lay: LaneLayout, commit: str, physics_impl: str) -> dict:
     d = lay.mesh.devices.flat[0]
-    flags = os.environ.get("XLA_FLAGS", "")
-    why = not_repeatable(jax.default_backend(), physics_impl, flags)
-    return {"commit": commit, "backend": jax.default_backend(), "xla_flags": flags,
+    why = _not_repeatable_here(lay, physics_impl)
+    return {"commit": commit, "backend": jax.default_backend(), "xla_flags": os.environ.get("XLA_FLAGS", ""),
             "bit_repeatable": why is None, "not_repeatable_because": why,
             "device": getattr(d, "device_kind", str(d)),
             "n_devices": int(lay.mesh.devices.size), "lanes_padded": lay.n_padded,
@@ -623,7 +628,7 @@ def run_sweep(sw: sweep_mod.Sweep, out, chunk_steps: int = 500, max_steps: int |
         print(f"[{sw.name}] {L} lanes on {n_dev} {jax.default_backend()} device(s), "
               f"{lay.n_padded // n_dev} per device ({lay.n_padded - L} stopped phantom lanes)",
               file=sys.stderr)
-        if why := not_repeatable(jax.default_backend(), sw.physics.impl, os.environ.get("XLA_FLAGS", "")):
+        if why := _not_repeatable_here(lay, sw.physics.impl):
             print(f"[{sw.name}] note: this run does not repeat bit for bit ({why}); a resume goes on "
                   "from its checkpoint but will not equal an uninterrupted run", file=sys.stderr)
 
