@@ -25,7 +25,7 @@ has shape && timeout 540 python3 benchmarks/levers.py shape --impl "$impl" --bat
 has profile && timeout 150 python3 benchmarks/profile_step.py --impl "$impl" --batches 720 --steps 100 \
   --json "$OUT/profile_$impl.json" 2>&1 | f
 # repeat: twice in separate processes (the rows' digests compare the processes), and on JAX, where
-# a row is not identical, once more with XLA's deterministic-ops flag (scatter-adds without atomics).
+# a row is not identical, once more with XLA's deterministic-ops flag (deterministic GPU kernels).
 rep() { timeout "$1" python3 benchmarks/repeat_check.py --impl "$impl" --batches 27,720 --steps 400 --chunks 2 \
   --json "$OUT/$2.json" 2>&1 | f; }
 has repeat && { rep 200 "repeat_$impl"; rep 120 "repeat_${impl}_2"; }

@@ -87,7 +87,8 @@ def run_twice(model, n: int, steps: int, chunks: int, physics, like) -> dict:
     state, records = compare(finals[0], finals[1]), compare(recs[0], recs[1])
     ended = int(sum(np.asarray(r.ended).sum() for r in recs[0]))
     return {"batch": n, "steps": steps * chunks, "compile_s": compile_s, "trials_ended": ended,
-            "state": state, "records": records, "digest": digest((finals[0], recs[0])), "identical": state["identical"] and records["identical"]}
+            "state": state, "records": records, "digest": digest((finals[0], recs[0])),
+            "identical": state["identical"] and records["identical"]}
 
 
 def main(argv=None) -> int:
