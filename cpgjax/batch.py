@@ -462,7 +462,11 @@ def not_repeatable(backend: str, physics_impl: str, xla_flags: str) -> str | Non
         return f"not measured on a {backend} backend"
     if physics_impl == "warp":
         return "MuJoCo Warp on a GPU orders contacts by atomic counter"
-    if DETERMINISTIC_OPS not in xla_flags.split():
+    name, on = DETERMINISTIC_OPS.split("=")[0], False
+    for tok in xla_flags.split():  # XLA reads `--flag` as true, and the last occurrence wins
+        if tok.split("=")[0] == name:
+            on = tok.partition("=")[2].lower() in ("", "true", "1")
+    if not on:
         return f"JAX on a GPU sums scatter-adds by atomics: set XLA_FLAGS={DETERMINISTIC_OPS} to repeat"
     return None
 

@@ -286,7 +286,10 @@ def test_a_snapshot_slot_is_written_only_where_taken():
     ("gpu", "jax", "--xla_gpu_triton_gemm_any=true --xla_gpu_deterministic_ops=true", True),
     ("gpu", "jax", "--xla_gpu_deterministic_ops=false", False),
     ("gpu", "warp", "--xla_gpu_deterministic_ops=true", False), ("tpu", "jax", "", False),
-    ("cuda", "jax", "--xla_gpu_deterministic_ops=true", True), ("cuda", "jax", "", False)])
+    ("cuda", "jax", "--xla_gpu_deterministic_ops=true", True), ("cuda", "jax", "", False),
+    ("gpu", "jax", "--xla_gpu_deterministic_ops", True),
+    ("gpu", "jax", "--xla_gpu_deterministic_ops=true --xla_gpu_deterministic_ops=false", False),
+    ("gpu", "jax", "--xla_gpu_deterministic_ops_other=true", False)])
 def test_which_runs_repeat_bit_for_bit(backend, impl, flags, repeats):
     why = batch.not_repeatable(backend, impl, flags)
     assert (why is None) == repeats
