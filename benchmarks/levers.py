@@ -2,13 +2,16 @@
 
     options  the bare MJX step (jit(scan(vmap(mjx.step)))) of model variants: the solver, its
              iterations and line-search iterations, the integrator, and, as an attribution (not a
-             usable setting), contacts or all constraints switched off
+             usable setting), contacts or all constraints switched off; and the base model stepped
+             by cpgjax.mjx_step ("base, fixed solver loop": the solver's loop at a fixed trip count)
     shape    the full pipeline chunk (the engine's `batch.compiled_chunk`) against program-shape
              variants of the same chunk: a plain jit(scan) without shard_map, scan unroll, the
              lane state donated to the call, and the physics timestep 8 ms (2 physics steps per
              16 ms learning step instead of 4); and (session 7's reset lever, not in the default
              list) "reset under lax.cond", the step up to commit d800692, and "standing every
-             step", the reset's mjx.forward on every step. Time them with --steps 200: the warm-up
+             step", the reset's mjx.forward on every step; and (session 9's solver-loop lever)
+             "solver while loop" / "solver fixed loop", the engine's chunk with
+             robot.Physics.solver_loop set. Time them with --steps 200: the warm-up
              call then covers the settle and start-up phase, and the timed calls the first trial ends
     learn    a sweep run at another physics timestep (`--set sweep.physics_dt`, default 8 ms),
              for the learning outcome beside the nominal 4 ms run of the same sweep
@@ -55,7 +58,7 @@ from mujoco import mjx
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import pipeline_speed  # noqa: E402  (benchmarks/ is not a package)
 
-from cpgjax import batch, robot, trial  # noqa: E402
+from cpgjax import batch, mjx_step, robot, trial  # noqa: E402
 
 # name -> changes to the MjModel (attribute of m.opt -> value, or "disable" -> mjtDisableBit names)
 OPTION_VARIANTS = {
@@ -67,6 +70,8 @@ OPTION_VARIANTS = {
     "implicitfast": {"integrator": mujoco.mjtIntegrator.mjINT_IMPLICITFAST},
     "contacts off (attribution)": {"disable": ("mjDSBL_CONTACT",)},
     "constraints off (attribution)": {"disable": ("mjDSBL_CONSTRAINT",)},
+    # not a model change: the base model stepped by cpgjax.mjx_step (solver loop of fixed trips)
+    "base, fixed solver loop": {"solver_loop": "fixed"},
 }
 
 
@@ -74,6 +79,8 @@ def variant_model(mj: mujoco.MjModel, change: dict) -> mujoco.MjModel:
     """A copy of `mj` with the option changes of one OPTION_VARIANTS entry."""
     m = copy.deepcopy(mj)
     for k, v in change.items():
+        if k == "solver_loop":
+            continue  # chooses the step function (`bare`), not the model
         if k == "disable":
             for bit in v:
                 m.opt.disableflags |= int(getattr(mujoco.mjtDisableBit, bit))
@@ -91,13 +98,13 @@ def standing_data(model, qpos: jax.Array):
     return jax.jit(jax.vmap(make))(qpos)
 
 
-def bare(model, data, steps: int, repeats: int) -> dict:
-    """The bare physics ceiling: jit(scan(vmap(mjx.step))) over steps learning steps of the model's
+def bare(model, data, steps: int, repeats: int, step=mjx.step) -> dict:
+    """The bare physics ceiling: jit(scan(vmap(step))) over steps learning steps of the model's
     physics steps (4 at 4 ms), constant controls, from `data` (L lanes; for Warp, Data of a batch
-    of L lanes: robot.lane_data's pool)."""
+    of L lanes: robot.lane_data's pool). step: mjx.step or cpgjax.mjx_step.step."""
     n = data.qpos.shape[0]
     n_sub = pipeline_speed.substeps(model)
-    exe, compile_s = pipeline_speed.compile_timed(pipeline_speed.bare_rollout(steps * n_sub), model, data)
+    exe, compile_s = pipeline_speed.compile_timed(pipeline_speed.bare_rollout(steps * n_sub, step=step), model, data)
     _, wall, d = pipeline_speed.time_calls(exe, (model, data), repeats, 1)
     finite = bool(np.all(np.isfinite(np.asarray(d.qpos))))
     return {"lane_steps_per_s": n * steps * repeats / wall, "compile_s": compile_s,
@@ -143,6 +150,8 @@ def pipeline_variant(model, P, S, steps: int, repeats: int, variant: str, physic
     step: what the lax.cond step costs where some trial ends on every step). physics: the
     robot.Physics `model` was built with."""
     n = S.stopped.shape[0]
+    if variant in SOLVER_VARIANTS:
+        variant, physics = "engine", physics._replace(solver_loop=SOLVER_VARIANTS[variant])
     if variant == "engine":
         lay = batch.lane_layout(n, jax.devices()[:1])
         exe, compile_s = batch.compiled_chunk(model, P, S, steps, lay.mesh, physics=physics)
@@ -185,6 +194,8 @@ def learn_at_timestep(sweep_file: Path, out: Path, timestep: float, max_seconds:
 
 SHAPE_VARIANTS = ("engine", "jit(scan)", "unroll 2", "donate", "timestep 8 ms")  # the shape part's default
 RESET_VARIANTS = ("engine", "reset under lax.cond", "standing every step")  # session 7's reset lever
+# session 9's solver-loop lever: the engine's chunk with robot.Physics.solver_loop set
+SOLVER_VARIANTS = {"solver while loop": "while", "solver fixed loop": "fixed"}
 # attrib's rows: bare physics, robot.step (controller_only), the engine's chunk (pipeline_variant "engine")
 ATTRIB_PARTS = ("bare physics", "+ controller (robot.step)", "+ learner and protocol (pipeline)")
 
@@ -230,7 +241,8 @@ def run(args) -> list[dict]:
         for name in names:
             if args.part == "options":
                 mv = mjx.put_model(variant_model(mj, OPTION_VARIANTS[name]))
-                r = bare(mv, standing_data(mv, S.env.data.qpos), args.steps, args.repeats)
+                step = mjx_step.step if OPTION_VARIANTS[name].get("solver_loop") == "fixed" else mjx.step
+                r = bare(mv, standing_data(mv, S.env.data.qpos), args.steps, args.repeats, step)
             elif name == "timestep 8 ms":
                 r = timestep_variant(P, keys, 0.008, args.steps, args.repeats, args.impl)
             elif name == ATTRIB_PARTS[0]:

@@ -89,14 +89,15 @@ def time_calls(exe, args, repeats: int, carry_index: int, chunk: bool = False, e
     return first_s, time.perf_counter() - t0, out
 
 
-def bare_rollout(physics_steps: int, unroll: int = 1):
-    """(model, data) -> data after `physics_steps` of vmap(mjx.step) as one lax.scan (the bare
-    physics ceiling: the controls stay what `data` holds)."""
+def bare_rollout(physics_steps: int, unroll: int = 1, step=mjx.step):
+    """(model, data) -> data after `physics_steps` of vmap(step) as one lax.scan (the bare
+    physics ceiling: the controls stay what `data` holds). step: mjx.step, or
+    cpgjax.mjx_step.step (its solver loop at a fixed trip count)."""
     if physics_steps < 1 or unroll < 1:
         raise ValueError(f"physics_steps and unroll must be >= 1, got {physics_steps}, {unroll}")
 
     def rollout(model, data):
-        return jax.lax.scan(lambda d, _: (jax.vmap(mjx.step, in_axes=(None, 0))(model, d), None), data, None,
+        return jax.lax.scan(lambda d, _: (jax.vmap(step, in_axes=(None, 0))(model, d), None), data, None,
                             length=physics_steps, unroll=unroll)[0]
     return rollout
 

@@ -33,6 +33,12 @@ GPU, benchmarks/warp_speed.py). The same functions serve both; what differs is W
 - merging lanes' states (`select`) leaves the shared pool to one side: it is scratch, rebuilt by
   the collision pass of every physics step.
 
+Solver loop (`Physics.solver_loop`, JAX implementation only): "while" steps with mjx.step, whose
+constraint solver iterates in a data-dependent while loop; "fixed" steps with cpgjax.mjx_step,
+the same arithmetic in a loop of opt.iterations guarded trips, which on a GPU spares the host
+round trip the while loop makes before each iteration (bit-identical on the CPU,
+tests/test_mjx_step.py; its speed: reports/performance.md "Session 9").
+
 Everything is a pure function of (model, params, state[, a5]); `model` (an mjx.Model) is always an
 argument, so one compiled program serves lanes that differ in any `EnvParams` value (vmap over
 params and state with in_axes=(None, 0, 0, 0)). Per-lane physics parameters (slope, PD gains,
@@ -70,7 +76,7 @@ from mujoco.mjx._src import support as _mjx_support
 from mujoco.mjx._src.types import tree_path_to_attr_str as _mjx_field_name
 from mujoco.mjx.warp import types as _mjxw_types  # importable without warp
 
-from cpgjax import checks, kinematics
+from cpgjax import checks, kinematics, mjx_step
 from cpgjax import feedback as fb
 from cpgjax import mapper as mp
 from cpgjax import oscillator as osc
@@ -84,16 +90,22 @@ CPG_SUBSTEPS = 4  # CPG steps per physics step, PHYSICS_DT / CPG_DT
 
 
 IMPLS = ("jax", "warp")  # MJX implementations (module docstring, "Implementation")
+# How the JAX implementation runs the constraint solver's iterations: "fixed", opt.iterations
+# guarded trips (cpgjax.mjx_step, no host round trip on a GPU) or "while", mjx.step's own
+# data-dependent while loop. The same numbers either way (tests/test_mjx_step.py).
+SOLVER_LOOPS = ("fixed", "while")
 
 
 class Physics(NamedTuple):
-    """The integration steps of one learning step (module docstring, "Timestep") and the MJX
-    implementation that runs them ("Implementation"). Python floats and a str: a static, hashable
-    argument (jit static_argnames). Build it with `physics` (validated)."""
+    """The integration steps of one learning step (module docstring, "Timestep"), the MJX
+    implementation that runs them ("Implementation") and how the JAX one loops its constraint
+    solver ("Solver loop"). Python floats and strs: a static, hashable argument (jit
+    static_argnames). Build it with `physics` (validated)."""
 
     physics_dt: float = PHYSICS_DT  # s, MuJoCo timestep; LEARN_DT / physics_dt must be an integer
     cpg_dt: float = CPG_DT  # s, CPG Euler step; physics_dt / cpg_dt must be an integer
     impl: str = "jax"  # MJX implementation, one of IMPLS
+    solver_loop: str = "fixed"  # one of SOLVER_LOOPS; the JAX implementation's only (Warp has its own)
 
     @property
     def n_substeps(self) -> int:
@@ -124,10 +136,13 @@ def warp_missing() -> str | None:
     return None
 
 
-def physics(physics_dt: float = PHYSICS_DT, cpg_dt: float = CPG_DT, impl: str = "jax") -> Physics:
+def physics(physics_dt: float = PHYSICS_DT, cpg_dt: float = CPG_DT, impl: str = "jax",
+            solver_loop: str = Physics._field_defaults["solver_loop"]) -> Physics:
     """A validated `Physics`: 0 < cpg_dt <= physics_dt <= LEARN_DT, each dividing the next into a
     whole number of steps (e.g. 0.004, 0.008, 0.016; not 0.005); impl one of IMPLS, "warp" only
-    where Warp imports (`warp_missing`). ValueError otherwise."""
+    where Warp imports (`warp_missing`); solver_loop one of SOLVER_LOOPS. ValueError otherwise."""
+    if solver_loop not in SOLVER_LOOPS:
+        raise ValueError(f"solver_loop must be one of {list(SOLVER_LOOPS)}, got {solver_loop!r}")
     if impl not in IMPLS:
         raise ValueError(f"physics_impl must be one of {list(IMPLS)} (MJX's implementation), got {impl!r}")
     if impl == "warp" and (why := warp_missing()):
@@ -141,7 +156,7 @@ def physics(physics_dt: float = PHYSICS_DT, cpg_dt: float = CPG_DT, impl: str = 
     if cpg_dt > physics_dt + 1e-12 or not _whole_ratio(physics_dt, cpg_dt):
         raise ValueError(f"cpg_dt = {cpg_dt} s must divide physics_dt = {physics_dt} s into a whole "
                          f"number >= 1 of CPG steps")
-    return Physics(float(physics_dt), float(cpg_dt), impl)
+    return Physics(float(physics_dt), float(cpg_dt), impl, solver_loop)
 
 
 NOMINAL = Physics()  # 4 ms physics, 1 ms CPG: the XML's timestep
@@ -533,6 +548,7 @@ def step(model: mjx.Model, params: EnvParams, state: EnvState, a5, physics: Phys
     m = _lane_model(model, rp)
     mg = total_weight(model)
     dt = physics.physics_dt
+    physics_step = mjx_step.step if physics.impl == "jax" and physics.solver_loop == "fixed" else mjx.step
     alpha = 1.0 - jnp.exp(-2.0 * jnp.pi * rp.gyro_cutoff * dt)  # first-order IIR gain
     a5 = jnp.asarray(a5, jnp.float32)
 
@@ -546,7 +562,7 @@ def step(model: mjx.Model, params: EnvParams, state: EnvState, a5, physics: Phys
         dq_z = ramp * osc.pair_output(cpg)
         dq_x = ramp * osc.quad_outputs(cpg)[1]
         q_des = kinematics.ik(mp.foot_targets(params.mapper, dq_z, dq_x))
-        data = mjx.step(m, data.replace(ctrl=q_des))
+        data = physics_step(m, data.replace(ctrl=q_des))
         filt = filt + alpha * (data.qvel[3:6] - filt)
         return (data, cpg, filt, _foot_forces(m, data), t + dt), None
 

@@ -108,3 +108,20 @@ def test_shape_runs_the_reset_variants(tmp_path, capsys, fast_compile):
     rows = json.loads(path.read_text())["rows"]
     assert [r["variant"] for r in rows] == list(lv.RESET_VARIANTS)
     assert all(r["lane_steps_per_s"] > 0 and math.isfinite(r["lane_steps_per_s"]) for r in rows)
+
+
+def test_the_solver_loop_variants_run(tmp_path, fast_compile):
+    """Session 9's lever: the bare step under mjx.step and cpgjax.mjx_step (options), and the
+    engine's chunk with either solver loop (shape); the same physics, so the same pelvis heights
+    and trial ends (tests/test_mjx_step.py checks the numbers bit for bit)."""
+    bare, pipe = tmp_path / "bare.json", tmp_path / "pipe.json"
+    names = "base (Newton, 2 it, 5 ls);base, fixed solver loop"
+    assert lv.main(["options", *TINY, "--variants", names, "--json", str(bare)]) == 0
+    rows = json.loads(bare.read_text())["rows"]
+    assert [r["variant"] for r in rows] == names.split(";")
+    assert rows[0]["finite"] and rows[0]["pelvis_z_mean"] == rows[1]["pelvis_z_mean"]
+    assert lv.main(["shape", *TINY, "--variants", ";".join(lv.SOLVER_VARIANTS), "--json", str(pipe)]) == 0
+    rows = json.loads(pipe.read_text())["rows"]
+    assert [r["variant"] for r in rows] == list(lv.SOLVER_VARIANTS)
+    assert all(r["lane_steps_per_s"] > 0 and math.isfinite(r["lane_steps_per_s"]) for r in rows)
+    assert rows[0]["trials_ended"] == rows[1]["trials_ended"]
