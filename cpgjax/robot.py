@@ -92,7 +92,9 @@ CPG_SUBSTEPS = 4  # CPG steps per physics step, PHYSICS_DT / CPG_DT
 IMPLS = ("jax", "warp")  # MJX implementations (module docstring, "Implementation")
 # How the JAX implementation runs the constraint solver's iterations: "fixed", opt.iterations
 # guarded trips (cpgjax.mjx_step, no host round trip on a GPU) or "while", mjx.step's own
-# data-dependent while loop. The same numbers either way (tests/test_mjx_step.py).
+# data-dependent while loop. The same numbers either way (tests/test_mjx_step.py). "fixed" always
+# computes opt.iterations trips: right for this model's 2, where walking lanes use both on 99 % of
+# steps; a model of many iterations that usually stops early by its tolerance may want "while".
 SOLVER_LOOPS = ("fixed", "while")
 
 
