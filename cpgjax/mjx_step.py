@@ -24,7 +24,8 @@ solver (`solve`):
 It is built on MJX's private solver pieces (`Context`, `_linesearch`, `_update_constraint`,
 `_update_gradient`, `_rescale`): tests/test_mjx_step.py checks `step` and `forward` against
 mjx.step / mjx.forward bit for bit on lanes with contacts, so a mujoco-mjx release that changes
-them fails there first. `robot.Physics.solver_loop` chooses between this and mjx.step.
+them fails there first; one that drops them (`missing`) makes robot.step fall back to mjx.step with
+a warning. `robot.Physics.solver_loop` chooses between this and mjx.step.
 """
 from __future__ import annotations
 
@@ -37,6 +38,18 @@ from mujoco.mjx._src import math as _math
 from mujoco.mjx._src import sensor as _sensor
 from mujoco.mjx._src import solver as _solver
 from mujoco.mjx._src.types import DataJAX, DisableBit, IntegratorType, ModelJAX, SolverType
+
+
+_NEEDED = ("Context", "_linesearch", "_update_constraint", "_update_gradient", "_rescale")
+
+
+def missing() -> str | None:
+    """What this module needs from mujoco.mjx._src.solver and the installed mujoco-mjx lacks; None
+    if nothing (robot.step then steps with mjx.step instead, with a warning)."""
+    absent = [n for n in _NEEDED if not hasattr(_solver, n)]
+    if not hasattr(_solver.Context, "create"):
+        absent.append("Context.create")
+    return f"mujoco.mjx._src.solver lacks {', '.join(absent)}" if absent else None
 
 
 def _check_jax(m: mjx.Model, d: mjx.Data) -> None:

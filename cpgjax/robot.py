@@ -63,6 +63,7 @@ given):
 """
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 from typing import NamedTuple
 
@@ -550,7 +551,12 @@ def step(model: mjx.Model, params: EnvParams, state: EnvState, a5, physics: Phys
     m = _lane_model(model, rp)
     mg = total_weight(model)
     dt = physics.physics_dt
-    physics_step = mjx_step.step if physics.impl == "jax" and physics.solver_loop == "fixed" else mjx.step
+    physics_step = mjx.step
+    if physics.impl == "jax" and physics.solver_loop == "fixed":
+        if (why := mjx_step.missing()):
+            warnings.warn(f"solver_loop 'fixed' needs MJX pieces this mujoco-mjx lacks ({why}): stepping with mjx.step")
+        else:
+            physics_step = mjx_step.step
     alpha = 1.0 - jnp.exp(-2.0 * jnp.pi * rp.gyro_cutoff * dt)  # first-order IIR gain
     a5 = jnp.asarray(a5, jnp.float32)
 

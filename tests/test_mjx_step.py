@@ -89,6 +89,10 @@ def test_no_data_dependent_loop_left(lanes):
     assert "scan" in prims[mjx_step.step]
 
 
+def test_this_mjx_has_what_the_module_needs():
+      assert mjx_step.missing() is None  # else robot.step falls back to mjx.step (with a warning): slower on a GPU
+
+
 def test_refusals(lanes):
     mj, _, _, S = lanes
     m = copy.deepcopy(mj)
