@@ -90,7 +90,7 @@ def test_no_data_dependent_loop_left(lanes):
 
 
 def test_this_mjx_has_what_the_module_needs():
-      assert mjx_step.missing() is None  # else robot.step falls back to mjx.step (with a warning): slower on a GPU
+    assert mjx_step.missing() is None  # else robot.step falls back to mjx.step (with a warning): slower on a GPU
 
 
 def test_refusals(lanes):
