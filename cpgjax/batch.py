@@ -191,7 +191,8 @@ def sweep_mj_model(sw: sweep_mod.Sweep):
         mj = proxy.proxy_mj_model(mj, sw.proxy)
     sha = hashlib.sha256(robot.DEFAULT_XML.read_text().encode()).hexdigest()
     return mj, {"model_sha256": sha, "proxy": sw.proxy._asdict() if sw.proxy is not None else None,
-                "physics_dt": sw.physics.physics_dt, "physics_impl": sw.physics.impl}
+                "physics_dt": sw.physics.physics_dt, "physics_impl": sw.physics.impl,
+                "solver_loop": sw.physics.solver_loop}
 
 
 def sweep_model(sw: sweep_mod.Sweep):
@@ -576,7 +577,7 @@ def run_sweep(sw: sweep_mod.Sweep, out, chunk_steps: int = 500, max_steps: int |
         model = robot.put_model(mj, sw.physics)
     else:  # a caller's own model is not a file we can name
         model_info = {"model_sha256": None, "proxy": None, "physics_dt": sw.physics.physics_dt,
-                      "physics_impl": sw.physics.impl}
+                      "physics_impl": sw.physics.impl, "solver_loop": sw.physics.solver_loop}
     if abs(float(model.opt.timestep) - sw.physics.physics_dt) > 1e-7:  # float32 in MJX
         raise ValueError(f"{sw.path}: the model's timestep {float(model.opt.timestep):.6g} s is not the "
                          f"sweep's physics_dt {sw.physics.physics_dt} s (robot.load_model(physics=...))")

@@ -144,6 +144,7 @@ def test_kill_and_resume_equals_uninterrupted(sw, model, full, tmp_path):
     prog = table1._read_csv(out / "progress.csv")
     runs = json.loads((out / "run.json").read_text())
     assert all(r["bit_repeatable"] and r["not_repeatable_because"] is None for r in runs)  # the CPU
+    assert all(r["solver_loop"] == robot.Physics().solver_loop == "fixed" for r in runs)
     assert [r["invocation"] for r in prog] == [0] * 5 + [1] * (len(prog) - 5)
     for inv, run in enumerate(runs):
         mine = [r for r in prog if r["invocation"] == inv]
