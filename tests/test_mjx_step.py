@@ -46,8 +46,9 @@ def test_robot_steps_equal_bit_for_bit(lanes):
 
 
 def test_early_exit_by_tolerance_is_kept(lanes):
-    """Six iterations with a coarse tolerance: lanes leave the loop at different trips, which the
-    guarded trips must reproduce; with tolerance 0 the result differs, so the exit did happen."""
+    """Six iterations with a coarse tolerance: the loop ends by the tolerance before its sixth trip
+    (with tolerance 0 the result differs, so an early exit did happen), which the guarded trips
+    must reproduce bit for bit."""
     mj, _, _, S = lanes
 
     def model(tolerance):
