@@ -16,7 +16,6 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import jax
-import jax.numpy as jnp
 
 from cpgjax import checks
 from cpgjax.feedback import FeedbackParams, saturate
