@@ -11,11 +11,10 @@ set -uo pipefail
 impl=${1:?usage: gpu_attrib.sh jax|warp [BATCHES]}
 batches=${2:-27,720,16384}
 source benchmarks/gpu_setup.sh
-f() { grep -v "Failed to import"; }
 timeout 420 python3 benchmarks/levers.py attrib --impl "$impl" --batches "$batches" --steps 100 \
-  --json "$OUT/attrib_$impl.json" 2>&1 | f
+  --json "$OUT/attrib_$impl.json" 2>&1 | quiet
 if [ "$impl" = jax ]; then
   timeout 150 python3 benchmarks/pipeline_speed.py --impl jax --batches 16384 --steps 200 --repeats 2 \
-    --json "$OUT/pipeline_jax_16384.json" 2>&1 | f
+    --json "$OUT/pipeline_jax_16384.json" 2>&1 | quiet
 fi
 ls -la "$OUT"

@@ -9,14 +9,13 @@
 set -uo pipefail
 batches=${1:-27,720,16384}
 source benchmarks/gpu_setup.sh
-f() { grep -v "Failed to import"; }
 det="$XLA_FLAGS --xla_gpu_deterministic_ops=true"
 timeout 170 python3 benchmarks/levers.py shape --impl jax --batches "$batches" --steps 200 --variants engine \
-  --json "$OUT/engine_plain.json" 2>&1 | f
+  --json "$OUT/engine_plain.json" 2>&1 | quiet
 XLA_FLAGS="$det" timeout 170 python3 benchmarks/levers.py shape --impl jax --batches "$batches" --steps 200 \
-  --variants engine --json "$OUT/engine_detops.json" 2>&1 | f
+  --variants engine --json "$OUT/engine_detops.json" 2>&1 | quiet
 for i in 1 2; do
   XLA_FLAGS="$det" timeout 110 python3 benchmarks/repeat_check.py --impl jax --batches 27,720 --steps 400 \
-    --chunks 2 --json "$OUT/repeat_detops_$i.json" 2>&1 | f
+    --chunks 2 --json "$OUT/repeat_detops_$i.json" 2>&1 | quiet
 done
 ls -la "$OUT"

@@ -13,7 +13,6 @@
 set -uo pipefail
 batches=${1:-27,720}
 source benchmarks/gpu_setup.sh
-f() { grep -v "Failed to import\|^Module "; }
 base="$XLA_FLAGS"
 declare -A FLAGS=(
   [default]=""
@@ -24,6 +23,6 @@ declare -A FLAGS=(
 for name in default cmdbuf-while cmdbuf-unroll hlo-unroll; do
   echo "## $name: ${FLAGS[$name]}"
   XLA_FLAGS="$base ${FLAGS[$name]}" timeout 140 python3 benchmarks/levers.py shape --batches "$batches" --steps 200 \
-    --variants engine --json "$OUT/launch_$name.json" 2>&1 | f
+    --variants engine --json "$OUT/launch_$name.json" 2>&1 | quiet
 done
 ls -la "$OUT"

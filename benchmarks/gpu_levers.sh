@@ -6,14 +6,13 @@
 set -uo pipefail
 source benchmarks/gpu_setup.sh
 L="timeout 240 python3 benchmarks/levers.py"
-f() { grep -v "Failed to import"; }
-$L attrib --batches 1 --steps 100 --json "$OUT/levers_attrib.json" 2>&1 | f
+$L attrib --batches 1 --steps 100 --json "$OUT/levers_attrib.json" 2>&1 | quiet
 $L options --batches 27 --steps 100 --json "$OUT/levers_options.json" \
-  --variants "base (Newton, 2 it, 5 ls);iterations 1;ls_iterations 2;CG solver;implicitfast;contacts off (attribution)" 2>&1 | f
-$L shape --batches 27 --steps 200 --variants "engine;unroll 2;timestep 8 ms" --json "$OUT/levers_shape27.json" 2>&1 | f
+  --variants "base (Newton, 2 it, 5 ls);iterations 1;ls_iterations 2;CG solver;implicitfast;contacts off (attribution)" 2>&1 | quiet
+$L shape --batches 27 --steps 200 --variants "engine;unroll 2;timestep 8 ms" --json "$OUT/levers_shape27.json" 2>&1 | quiet
 
 XLA_FLAGS="$XLA_FLAGS --xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL" \
-  $L shape --batches 27 --steps 200 --variants "engine" --json "$OUT/levers_cmdbuf_while.json" 2>&1 | f
+  $L shape --batches 27 --steps 200 --variants "engine" --json "$OUT/levers_cmdbuf_while.json" 2>&1 | quiet
 XLA_FLAGS="$XLA_FLAGS --xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL" \
-  $L options --batches 27 --steps 100 --variants "base (Newton, 2 it, 5 ls)" --json "$OUT/levers_cmdbuf_while_bare.json" 2>&1 | f
+  $L options --batches 27 --steps 100 --variants "base (Newton, 2 it, 5 ls)" --json "$OUT/levers_cmdbuf_while_bare.json" 2>&1 | quiet
 ls -la "$OUT"

@@ -18,16 +18,15 @@ impl=${1:?usage: gpu_reset.sh jax|warp [PARTS (shape,profile,repeat)] [BATCHES]}
 parts=${2:-shape,profile,repeat}
 batches=${3:-27,720,16384}
 source benchmarks/gpu_setup.sh
-f() { grep -v "Failed to import\|^Module "; }
 has() { [[ ",$parts," == *",$1,"* ]]; }
 has shape && timeout 540 python3 benchmarks/levers.py shape --impl "$impl" --batches "$batches" --steps 200 \
-  --variants "engine;reset under lax.cond;standing every step" --json "$OUT/reset_$impl.json" 2>&1 | f
+  --variants "engine;reset under lax.cond;standing every step" --json "$OUT/reset_$impl.json" 2>&1 | quiet
 has profile && timeout 150 python3 benchmarks/profile_step.py --impl "$impl" --batches 720 --steps 100 \
-  --json "$OUT/profile_$impl.json" 2>&1 | f
+  --json "$OUT/profile_$impl.json" 2>&1 | quiet
 # repeat: twice in separate processes (the rows' digests compare the processes), and on JAX, where
 # a row is not identical, once more with XLA's deterministic-ops flag (deterministic GPU kernels).
 rep() { timeout "$1" python3 benchmarks/repeat_check.py --impl "$impl" --batches 27,720 --steps 400 --chunks 2 \
-  --json "$OUT/$2.json" 2>&1 | f; }
+  --json "$OUT/$2.json" 2>&1 | quiet; }
 has repeat && { rep 200 "repeat_$impl"; rep 120 "repeat_${impl}_2"; }
 differs() { python3 -c "import json,sys; sys.exit(all(r['identical'] for r in json.load(open('$1'))['rows']))"; }
 has repeat && [ "$impl" = jax ] && differs "$OUT/repeat_jax.json" && XLA_FLAGS="$XLA_FLAGS --xla_gpu_deterministic_ops=true" rep 200 repeat_jax_detops

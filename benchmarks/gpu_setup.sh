@@ -31,3 +31,6 @@ export XLA_FLAGS=${XLA_FLAGS:---xla_gpu_triton_gemm_any=true}
 export CPGJAX_COMPILATION_CACHE=$PWD/runs/jax_cache
 mkdir -p runs
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
+# The recipes pipe each run's output through this: it drops the wheels' import warnings for the
+# optional viewer and XLA's per-module compile lines, which fill the 12,000 characters a call returns.
+quiet() { grep -v "Failed to import\|^Module "; }

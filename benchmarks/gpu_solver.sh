@@ -11,9 +11,8 @@ set -uo pipefail
 bare=${1:-1,27,720,16384}
 pipe=${2:-27,720,16384}
 source benchmarks/gpu_setup.sh
-f() { grep -v "Failed to import\|^Module "; }
 timeout 200 python3 benchmarks/levers.py options --batches "$bare" --steps 100 \
-  --variants "base (Newton, 2 it, 5 ls);base, fixed solver loop" --json "$OUT/solver_bare.json" 2>&1 | f
+  --variants "base (Newton, 2 it, 5 ls);base, fixed solver loop" --json "$OUT/solver_bare.json" 2>&1 | quiet
 timeout 340 python3 benchmarks/levers.py shape --batches "$pipe" --steps 200 \
-  --variants "solver while loop;solver fixed loop" --json "$OUT/solver_pipeline.json" 2>&1 | f
+  --variants "solver while loop;solver fixed loop" --json "$OUT/solver_pipeline.json" 2>&1 | quiet
 ls -la "$OUT"

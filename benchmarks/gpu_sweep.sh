@@ -23,7 +23,7 @@ name=$1; max_s=$2; file=$3; shift 3
 source benchmarks/gpu_setup.sh
 if [ -d "runs/$name.in" ]; then cat "runs/$name.in/$name.state.tgz."* | tar -xzf - -C runs; fi
 python3 -m cpgjax.cli sweep "$file" --out "runs/$name" --max-seconds "$max_s" --keep 1 "$@" \
-  2>&1 | grep -v "Failed to import" | tail -20
+  2>&1 | quiet | tail -20
 nvidia-smi --query-gpu=memory.used --format=csv,noheader
 tar -czf - -C runs --exclude "$name/snapshots" "$name" | split -b 15M -d - "$OUT/$name.state.tgz."
 tar -cf - -C runs "$name/snapshots" | xz -T0 -6 | split -b 15M -d - "$OUT/$name.snap.txz."

@@ -11,11 +11,10 @@ set -uo pipefail
 bare_s=${1:-200}; pipe_s=${2:-240}; batches=${3:-1,27,1024,16384}
 source benchmarks/gpu_setup.sh
 if [ ! -d /tmp/site/mujoco_warp ]; then echo "MJX-Warp payload not installed; see gpu_setup.sh" >&2; exit 1; fi
-f() { grep -v "Failed to import"; }
 [ "$bare_s" -gt 0 ] && timeout "$bare_s" python3 benchmarks/warp_speed.py --batches "$batches" \
-  --json "$OUT/warp_speed_gpu.json" 2>&1 | grep -v "load on device" | f
+  --json "$OUT/warp_speed_gpu.json" 2>&1 | grep -v "load on device" | quiet
 for impl in jax warp; do
   timeout "$pipe_s" python3 benchmarks/pipeline_speed.py --impl $impl --batches "$batches" --steps 200 \
-    --repeats 2 --json "$OUT/pipeline_${impl}_gpu.json" 2>&1 | grep -v "load on device" | f
+    --repeats 2 --json "$OUT/pipeline_${impl}_gpu.json" 2>&1 | grep -v "load on device" | quiet
 done
 ls -la "$OUT"
