@@ -9,9 +9,10 @@
 #                  with MJX's data-dependent while loop, which a CUDA graph cannot unroll)
 #   cmdbuf-unroll  the same, with loops of known trip count unrolled inside the command buffer
 #   hlo-unroll     XLA's while-loop unroller on every loop of known trip count (compile time grows)
-#   device run, carry [".whl"]:  bash benchmarks/gpu_launch.sh [BATCHES]
+#   device run, carry [".whl"]:  bash benchmarks/gpu_launch.sh [BATCHES] [FLAG SET NAMES, space-separated]
 set -uo pipefail
 batches=${1:-27,720}
+sets=${2:-default cmdbuf-while cmdbuf-unroll hlo-unroll}
 source benchmarks/gpu_setup.sh
 base="$XLA_FLAGS"
 declare -A FLAGS=(
@@ -20,7 +21,7 @@ declare -A FLAGS=(
   [cmdbuf-unroll]="--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL --xla_gpu_command_buffer_unroll_loops=true"
   [hlo-unroll]="--xla_gpu_enable_while_loop_unrolling=WHILE_LOOP_UNROLLING_FULL_UNROLL"
 )
-for name in default cmdbuf-while cmdbuf-unroll hlo-unroll; do
+for name in $sets; do
   echo "## $name: ${FLAGS[$name]}"
   XLA_FLAGS="$base ${FLAGS[$name]}" timeout 140 python3 benchmarks/levers.py shape --batches "$batches" --steps 200 \
     --variants engine --json "$OUT/launch_$name.json" 2>&1 | quiet

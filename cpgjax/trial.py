@@ -70,7 +70,7 @@ ring cleared, next switch time drawn).
 from __future__ import annotations
 
 from functools import partial
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -79,6 +79,9 @@ from cpgjax import checks, learner, ngnet
 from cpgjax.feedback import saturate
 from cpgjax.learner import KimuraParams, LearnerState
 from cpgjax.reward import RewardParams, reward, reward_velocity
+
+if TYPE_CHECKING:  # for annotations only: the physics is imported lazily (_robot)
+    from cpgjax import robot
 
 # Slots of the per-lane policy snapshot ring buffer. The host empties it after every chunk, so a
 # chunk may hold at most this many snapshots per lane (batch.py checks and says so otherwise).
