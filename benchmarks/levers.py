@@ -2,7 +2,8 @@
 
     options  the bare MJX step (jit(scan(vmap(mjx.step)))) of model variants: the solver, its
              iterations and line-search iterations, the integrator, and, as an attribution (not a
-             usable setting), contacts or all constraints switched off; and the base model stepped
+             usable setting), contacts, friction losses, joint limits or all constraints switched
+             off (each row gives `nefc`, the constraint rows per lane); and the base model stepped
              by cpgjax.mjx_step ("base, fixed solver loop": the solver's loop at a fixed trip count)
     shape    the full pipeline chunk (the engine's `batch.compiled_chunk`) against program-shape
              variants of the same chunk: a plain jit(scan) without shard_map, scan unroll, the
@@ -70,6 +71,10 @@ OPTION_VARIANTS = {
     "implicitfast": {"integrator": mujoco.mjtIntegrator.mjINT_IMPLICITFAST},
     "contacts off (attribution)": {"disable": ("mjDSBL_CONTACT",)},
     "constraints off (attribution)": {"disable": ("mjDSBL_CONSTRAINT",)},
+    # the constraint rows other than the 32 of the 8 sole contacts: 12 gear-head friction losses
+    # and 12 joint-range limits (mjcf/qrio_like.xml), each a share of the solver's work and launches
+    "frictionloss off (attribution)": {"disable": ("mjDSBL_FRICTIONLOSS",)},
+    "joint limits off (attribution)": {"disable": ("mjDSBL_LIMIT",)},
     # not a model change: the base model stepped by cpgjax.mjx_step (solver loop of fixed trips)
     "base, fixed solver loop": {"solver_loop": "fixed"},
 }
@@ -242,7 +247,9 @@ def run(args) -> list[dict]:
             if args.part == "options":
                 mv = mjx.put_model(variant_model(mj, OPTION_VARIANTS[name]))
                 step = mjx_step.step if OPTION_VARIANTS[name].get("solver_loop") == "fixed" else mjx.step
-                r = bare(mv, standing_data(mv, S.env.data.qpos), args.steps, args.repeats, step)
+                d0 = standing_data(mv, S.env.data.qpos)
+                r = bare(mv, d0, args.steps, args.repeats, step)
+                r["nefc"] = int(d0._impl.efc_J.shape[-2])  # constraint rows per lane (JAX's DataJAX)
             elif name == "timestep 8 ms":
                 r = timestep_variant(P, keys, 0.008, args.steps, args.repeats, args.impl)
             elif name == ATTRIB_PARTS[0]:

@@ -125,3 +125,15 @@ def test_the_solver_loop_variants_run(tmp_path, fast_compile):
     assert [r["variant"] for r in rows] == list(lv.SOLVER_VARIANTS)
     assert all(r["lane_steps_per_s"] > 0 and math.isfinite(r["lane_steps_per_s"]) for r in rows)
     assert rows[0]["trials_ended"] == rows[1]["trials_ended"]
+
+
+def test_the_constraint_attributions_drop_their_rows(tmp_path, fast_compile):
+    """options' constraint attributions: each switches off its rows of the model's 56 per lane
+    (32 of the 8 sole contacts, 12 friction losses, 12 joint limits), and the lanes stay finite."""
+    path = tmp_path / "opt.json"
+    names = ["base (Newton, 2 it, 5 ls)", "frictionloss off (attribution)",
+             "joint limits off (attribution)", "contacts off (attribution)"]
+    assert lv.main(["options", *TINY, "--variants", ";".join(names), "--json", str(path)]) == 0
+    rows = json.loads(path.read_text())["rows"]
+    assert [r["variant"] for r in rows] == names and all(r["finite"] for r in rows)
+    assert [r["nefc"] for r in rows] == [56, 44, 44, 24]
