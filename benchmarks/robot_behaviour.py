@@ -12,6 +12,8 @@ run on CPU MJX from `robot.reset`'s standing start:
   pushwalk  lateral pushes while walking with the start-up controller (k5 = 1)
   variants  stepping in place on model variants (wider sole, heavier legs)
   options   physics timestep / solver iterations: behaviour and cost (model variants)
+  limits    stepping and walking (k5 = 1): how close the leg joints come to their ranges, i.e.
+            whether the 12 joint-limit constraint rows ever engage (levers.py options)
 
     .venv/bin/python benchmarks/robot_behaviour.py stepping --duration 20
     .venv/bin/python benchmarks/robot_behaviour.py all --duration 20 --json runs/robot_behaviour.json
@@ -60,6 +62,7 @@ def rollout(mx, m, P, S, n_steps, push_t=None, push_f=None, push_dur=0.016, time
         push_t, push_f = jnp.full((L,), 1e9), jnp.zeros((L, 3))
     geoms = jnp.array(sole_geoms(m))
     radius = float(m.geom_size[int(geoms[0, 0]), 0])
+    lo, hi = jnp.asarray(m.jnt_range[1:, 0]), jnp.asarray(m.jnt_range[1:, 1])  # the 12 leg hinges
 
     def lane(p, s_par, pt, pf, key):
         st = robot.reset(mx, p, key)
@@ -76,7 +79,8 @@ def rollout(mx, m, P, S, n_steps, push_t=None, push_f=None, push_dur=0.016, time
             rec = dict(t=st.t, h1=st.h1, roll=st.theta_roll, fz=st.f_z, obs=st.obs, v_x=st.v_x,
                        xy=q[:2], yaw=yaw, dqz=osc.pair_output(st.cpg), dqx=osc.quad_outputs(st.cpg)[1],
                        clear=bottom, fell=st.fell, nan=st.nan, a5=a5,
-                       tau=jnp.abs(st.data.actuator_force).max())
+                       tau=jnp.abs(st.data.actuator_force).max(),
+                       margin=jnp.minimum(q[7:] - lo, hi - q[7:]))  # (12,) rad inside each range
             return st, rec
 
         return jax.lax.scan(body, st, None, length=n_steps)[1]
@@ -337,14 +341,38 @@ def exp_options(duration, variants=((0.004, 1), (0.004, 2), (0.004, 3), (0.002, 
     return rows, cols, None
 
 
+def exp_limits(mx, m, duration, seeds=4, noise=0.05):
+    """Per run, over its lanes' learning steps before any fall: the share of steps on which some
+    leg joint is at or beyond its range (margin <= 0: a limit row engages), and the smallest margin
+    per joint in degrees, with the joint's name."""
+    runs = [("stepping", dict(A_x=0.0), 0.0), ("walking k5=1", dict(), 1.0)]
+    lanes = [(i, k) for i in range(len(runs)) for k in range(seeds)]
+    P = stack([robot.env_params(reset_noise=noise if k else 0.0, **runs[i][1]) for i, k in lanes])
+    S = stack([startup.startup_params(k5=runs[i][2]) for i, _ in lanes])
+    tr, wall = rollout(mx, m, P, S, int(round(duration / robot.LEARN_DT)))
+    names = [m.joint(j).name for j in range(1, m.njnt)]
+    rows = []
+    for i, (name, _, _) in enumerate(runs):
+        idx = [j for j, (gi, _) in enumerate(lanes) if gi == i]
+        up = [~np.cumsum(tr["fell"][j]).astype(bool) for j in idx]  # steps before the first fall
+        mg = np.concatenate([tr["margin"][j][u] for j, u in zip(idx, up)])  # (steps, 12)
+        worst = mg.min(0)
+        rows.append(dict(run=name, survived=f"{sum(u.all() for u in up)}/{len(idx)}", steps=len(mg),
+                         at_limit_share=float(np.mean(mg.min(1) <= 0.0)),
+                         closest_joint=names[int(worst.argmin())],
+                         closest_margin_deg=float(np.degrees(worst.min())),
+                         margins_deg=[float(v) for v in np.degrees(worst)]))
+    return rows, ["run", "survived", "steps", "at_limit_share", "closest_joint", "closest_margin_deg", "margins_deg"], wall
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("experiment", choices=["stepping", "a5zero", "walking", "slope", "push", "pushcmp", "pushwalk", "variants", "options", "all"])
+    ap.add_argument("experiment", choices=["stepping", "a5zero", "walking", "slope", "push", "pushcmp", "pushwalk", "variants", "options", "limits", "all"])
     ap.add_argument("--duration", type=float, default=20.0, help="s per run (options uses min(duration, 10))")
     ap.add_argument("--json", type=Path, help="also write the rows as JSON here")
     args = ap.parse_args(argv)
     jax.config.update("jax_compilation_cache_dir", str(Path(__file__).resolve().parent.parent / ".jax_cache"))
-    names = ["stepping", "a5zero", "walking", "slope", "push", "pushcmp", "pushwalk", "variants", "options"] if args.experiment == "all" else [args.experiment]
+    names = ["stepping", "a5zero", "walking", "slope", "push", "pushcmp", "pushwalk", "variants", "options", "limits"] if args.experiment == "all" else [args.experiment]
     results = {}
     for name in names:
         if name == "options":
@@ -354,7 +382,8 @@ def main(argv=None):
         else:
             m, mx = robot.load_model()
             rows, cols, wall = {"stepping": exp_stepping, "a5zero": exp_a5zero, "walking": exp_walking,
-                                "slope": exp_slope, "push": exp_push, "pushcmp": exp_pushcmp, "pushwalk": exp_pushwalk}[name](mx, m, args.duration)
+                                "slope": exp_slope, "push": exp_push, "pushcmp": exp_pushcmp, "pushwalk": exp_pushwalk,
+                                "limits": exp_limits}[name](mx, m, args.duration)
         print(f"\n## {name} ({args.duration:g} s" + (f", batch wall time {wall:.1f} s incl. compile)" if wall else ")"))
         print(table(rows, cols))
         sys.stdout.flush()
