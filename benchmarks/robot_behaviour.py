@@ -63,6 +63,7 @@ def rollout(mx, m, P, S, n_steps, push_t=None, push_f=None, push_dur=0.016, time
     geoms = jnp.array(sole_geoms(m))
     radius = float(m.geom_size[int(geoms[0, 0]), 0])
     lo, hi = jnp.asarray(m.jnt_range[1:, 0]), jnp.asarray(m.jnt_range[1:, 1])  # the 12 leg hinges
+    adr = jnp.asarray(m.jnt_qposadr[1:])  # their qpos entries (joint 0 is the free joint)
 
     def lane(p, s_par, pt, pf, key):
         st = robot.reset(mx, p, key)
@@ -80,7 +81,7 @@ def rollout(mx, m, P, S, n_steps, push_t=None, push_f=None, push_dur=0.016, time
                        xy=q[:2], yaw=yaw, dqz=osc.pair_output(st.cpg), dqx=osc.quad_outputs(st.cpg)[1],
                        clear=bottom, fell=st.fell, nan=st.nan, a5=a5,
                        tau=jnp.abs(st.data.actuator_force).max(),
-                       margin=jnp.minimum(q[7:] - lo, hi - q[7:]))  # (12,) rad inside each range
+                       margin=jnp.minimum(q[adr] - lo, hi - q[adr]))  # (12,) rad inside each range
             return st, rec
 
         return jax.lax.scan(body, st, None, length=n_steps)[1]
