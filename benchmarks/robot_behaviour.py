@@ -12,8 +12,9 @@ run on CPU MJX from `robot.reset`'s standing start:
   pushwalk  lateral pushes while walking with the start-up controller (k5 = 1)
   variants  stepping in place on model variants (wider sole, heavier legs)
   options   physics timestep / solver iterations: behaviour and cost (model variants)
-  limits    stepping and walking (k5 = 1): how close the leg joints come to their ranges, i.e.
-            whether the 12 joint-limit constraint rows ever engage (levers.py options)
+  limits    stepping, walking (k5 = 1) and the learner's trials (Table 1's lanes): how close the
+            leg joints come to their ranges, i.e. whether the 12 joint-limit constraint rows ever
+            engage (levers.py options)
 
     .venv/bin/python benchmarks/robot_behaviour.py stepping --duration 20
     .venv/bin/python benchmarks/robot_behaviour.py all --duration 20 --json runs/robot_behaviour.json
@@ -363,7 +364,40 @@ def exp_limits(mx, m, duration, seeds=4, noise=0.05):
                          closest_joint=names[int(worst.argmin())],
                          closest_margin_deg=float(np.degrees(worst.min())),
                          margins_deg=[float(v) for v in np.degrees(worst)]))
+    rows.append(_learning_limits(mx, m, int(round(duration / robot.LEARN_DT)), names))
     return rows, ["run", "survived", "steps", "at_limit_share", "closest_joint", "closest_margin_deg", "margins_deg"], wall
+
+
+def _learning_limits(mx, m, n_steps, names):
+    """The same margins over the learner's trials: Table 1's 27 lanes (sweeps/table1_straight.toml)
+    from a fresh learner, n_steps learning steps of the trial protocol (start-up walk, switch,
+    exploring policy, falls and resets). Margins are those of each step's starting state: the state
+    a trial ends in is reset within the step, so the last instant of a fall is not seen."""
+    from cpgjax import batch, sweep, trial
+
+    sw = sweep.load(Path(__file__).resolve().parent.parent / "sweeps" / "table1_straight.toml")
+    P = sweep.stacked(sw.params)
+    S = batch.init_batch(mx, P, jax.vmap(jax.random.PRNGKey)(jnp.arange(sw.n_lanes)))
+    lo, hi = jnp.asarray(m.jnt_range[1:, 0]), jnp.asarray(m.jnt_range[1:, 1])
+    adr = jnp.asarray(m.jnt_qposadr[1:])
+
+    @jax.jit
+    def run(S):
+        standing = trial.standing_batch(mx, P, S)
+
+        def body(S, _):
+            q = S.env.data.qpos[:, adr]
+            S2, rec = trial.step_batch(mx, P, S, standing=standing)
+            return S2, (jnp.minimum(q - lo, hi - q), rec.ended, rec.fell)
+        return jax.lax.scan(body, S, None, length=n_steps)
+
+    S, (mg, ended, fell) = jax.tree.map(np.asarray, run(S))
+    mg = mg.reshape(-1, mg.shape[-1])
+    worst = mg.min(0)
+    return dict(run=f"learning (Table 1 lanes; {int(ended.sum())} trials, {int(fell.sum())} falls)",
+                survived="-", steps=len(mg), at_limit_share=float(np.mean(mg.min(1) <= 0.0)),
+                closest_joint=names[int(worst.argmin())], closest_margin_deg=float(np.degrees(worst.min())),
+                margins_deg=[float(v) for v in np.degrees(worst)])
 
 
 def main(argv=None):

@@ -1,4 +1,5 @@
-"""benchmarks/robot_behaviour.py limits (a short run): the rows it reports summarise the trace, and
+"""benchmarks/robot_behaviour.py limits (a short run): the rows it reports (stepping, walking, and the
+learner's trials on Table 1's 27 lanes) summarise the trace, and
 the trace's joint-range margins are the leg joints' distances to their ranges (against the reset
 pose, from which the robot barely moves in one 16 ms learning step)."""
 import jax
@@ -13,10 +14,13 @@ rb = load_benchmark("robot_behaviour")
 def test_limits_rows_summarise_the_run():
     m, mx = robot.load_model()
     rows, cols, _ = rb.exp_limits(mx, m, duration=0.5, seeds=1)
-    assert [r["run"] for r in rows] == ["stepping", "walking k5=1"] and set(cols) <= set(rows[0])
+    n = round(0.5 / robot.LEARN_DT)
+    assert [r["run"] for r in rows[:2]] == ["stepping", "walking k5=1"] and set(cols) <= set(rows[0])
+    assert rows[2]["run"].startswith("learning (Table 1 lanes; ") and set(cols) <= set(rows[2])
+    assert [r["survived"] for r in rows] == ["1/1", "1/1", "-"]
+    assert [r["steps"] for r in rows] == [n, n, 27 * n]
     names = [m.joint(j).name for j in range(1, m.njnt)]
     for r in rows:
-        assert r["steps"] == round(0.5 / robot.LEARN_DT) and r["survived"] == "1/1"
         assert r["at_limit_share"] == 0.0
         assert len(r["margins_deg"]) == 12 and min(r["margins_deg"]) == r["closest_margin_deg"] > 0
         assert names[int(np.argmin(r["margins_deg"]))] == r["closest_joint"]
