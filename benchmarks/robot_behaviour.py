@@ -50,6 +50,13 @@ def sole_geoms(m):
     return [[m.geom(f"sole_{s}_{c}").id for c in ("fl", "fr", "bl", "br")] for s in ("l", "r")]
 
 
+def joint_margin(m):
+    """f(qpos) -> (12,) rad each leg hinge lies inside its range (<= 0: its limit row engages)."""
+    lo, hi = jnp.asarray(m.jnt_range[1:, 0]), jnp.asarray(m.jnt_range[1:, 1])  # the 12 leg hinges
+    adr = jnp.asarray(m.jnt_qposadr[1:])  # their qpos entries (joint 0 is the free joint)
+    return lambda qpos: jnp.minimum(qpos[..., adr] - lo, hi - qpos[..., adr])
+
+
 def rollout(mx, m, P, S, n_steps, push_t=None, push_f=None, push_dur=0.016, timed=False, physics=robot.NOMINAL):
     """Run lanes (params P, start-up params S: a5 = startup_a5) for n_steps learning steps.
 
@@ -63,8 +70,7 @@ def rollout(mx, m, P, S, n_steps, push_t=None, push_f=None, push_dur=0.016, time
         push_t, push_f = jnp.full((L,), 1e9), jnp.zeros((L, 3))
     geoms = jnp.array(sole_geoms(m))
     radius = float(m.geom_size[int(geoms[0, 0]), 0])
-    lo, hi = jnp.asarray(m.jnt_range[1:, 0]), jnp.asarray(m.jnt_range[1:, 1])  # the 12 leg hinges
-    adr = jnp.asarray(m.jnt_qposadr[1:])  # their qpos entries (joint 0 is the free joint)
+    margin = joint_margin(m)
 
     def lane(p, s_par, pt, pf, key):
         st = robot.reset(mx, p, key)
@@ -82,7 +88,7 @@ def rollout(mx, m, P, S, n_steps, push_t=None, push_f=None, push_dur=0.016, time
                        xy=q[:2], yaw=yaw, dqz=osc.pair_output(st.cpg), dqx=osc.quad_outputs(st.cpg)[1],
                        clear=bottom, fell=st.fell, nan=st.nan, a5=a5,
                        tau=jnp.abs(st.data.actuator_force).max(),
-                       margin=jnp.minimum(q[adr] - lo, hi - q[adr]))  # (12,) rad inside each range
+                       margin=margin(q))
             return st, rec
 
         return jax.lax.scan(body, st, None, length=n_steps)[1]
@@ -358,14 +364,17 @@ def exp_limits(mx, m, duration, seeds=4, noise=0.05):
         idx = [j for j, (gi, _) in enumerate(lanes) if gi == i]
         up = [~np.cumsum(tr["fell"][j]).astype(bool) for j in idx]  # steps before the first fall
         mg = np.concatenate([tr["margin"][j][u] for j, u in zip(idx, up)])  # (steps, 12)
-        worst = mg.min(0)
-        rows.append(dict(run=name, survived=f"{sum(u.all() for u in up)}/{len(idx)}", steps=len(mg),
-                         at_limit_share=float(np.mean(mg.min(1) <= 0.0)),
-                         closest_joint=names[int(worst.argmin())],
-                         closest_margin_deg=float(np.degrees(worst.min())),
-                         margins_deg=[float(v) for v in np.degrees(worst)]))
+        rows.append(_margin_row(name, f"{sum(u.all() for u in up)}/{len(idx)}", mg, names))
     rows.append(_learning_limits(mx, m, int(round(duration / robot.LEARN_DT)), names))
     return rows, ["run", "survived", "steps", "at_limit_share", "closest_joint", "closest_margin_deg", "margins_deg"], wall
+
+
+def _margin_row(run, survived, mg, names):
+    """exp_limits' row of margins mg (steps, 12) rad."""
+    worst = mg.min(0)
+    return dict(run=run, survived=survived, steps=len(mg), at_limit_share=float(np.mean(mg.min(1) <= 0.0)),
+                closest_joint=names[int(worst.argmin())], closest_margin_deg=float(np.degrees(worst.min())),
+                margins_deg=[float(v) for v in np.degrees(worst)])
 
 
 def _learning_limits(mx, m, n_steps, names):
@@ -378,26 +387,20 @@ def _learning_limits(mx, m, n_steps, names):
     sw = sweep.load(Path(__file__).resolve().parent.parent / "sweeps" / "table1_straight.toml")
     P = sweep.stacked(sw.params)
     S = batch.init_batch(mx, P, jax.vmap(jax.random.PRNGKey)(jnp.arange(sw.n_lanes)))
-    lo, hi = jnp.asarray(m.jnt_range[1:, 0]), jnp.asarray(m.jnt_range[1:, 1])
-    adr = jnp.asarray(m.jnt_qposadr[1:])
+    margin = joint_margin(m)
 
     @jax.jit
     def run(S):
         standing = trial.standing_batch(mx, P, S)
 
         def body(S, _):
-            q = S.env.data.qpos[:, adr]
             S2, rec = trial.step_batch(mx, P, S, standing=standing)
-            return S2, (jnp.minimum(q - lo, hi - q), rec.ended, rec.fell)
+            return S2, (margin(S.env.data.qpos), rec.ended, rec.fell)
         return jax.lax.scan(body, S, None, length=n_steps)
 
     S, (mg, ended, fell) = jax.tree.map(np.asarray, run(S))
-    mg = mg.reshape(-1, mg.shape[-1])
-    worst = mg.min(0)
-    return dict(run=f"learning (Table 1 lanes; {int(ended.sum())} trials, {int(fell.sum())} falls)",
-                survived="-", steps=len(mg), at_limit_share=float(np.mean(mg.min(1) <= 0.0)),
-                closest_joint=names[int(worst.argmin())], closest_margin_deg=float(np.degrees(worst.min())),
-                margins_deg=[float(v) for v in np.degrees(worst)])
+    return _margin_row(f"learning (Table 1 lanes; {int(ended.sum())} trials, {int(fell.sum())} falls)", "-",
+                       mg.reshape(-1, mg.shape[-1]), names)
 
 
 def main(argv=None):
