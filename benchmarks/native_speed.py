@@ -192,32 +192,44 @@ def update(lp, s: LearnerArrays, b: np.ndarray, r: np.ndarray, terminal: np.ndar
 # ----------------------------------------------------------------------------------------------
 
 def ik_lanes(kin: nc.Kinematics, foot_pose: np.ndarray) -> np.ndarray:
-    """numpy_controller.ik with leading lane axes: foot poses (..., 2, 4) -> joint angles (..., 12)."""
+    """numpy_controller.ik with leading lane axes: foot poses (..., 2, 4) -> joint angles (..., 12).
+
+    The same steps as numpy_controller.ik, with its rotation matrices multiplied out by hand (the
+    hip frame R_z(yaw) R_x(-ankle_roll) R_y(-(ankle_pitch + knee)) enters only through five of its
+    entries): at one or two lanes per worker the matrices' small-array NumPy calls were 38 % of a
+    learning step (profile of 2026-12-13), and this benchmark is meant to give the native path its
+    best, not to time NumPy's call overhead. tests/test_native_speed.py holds it to nc.ik (1e-12).
+    """
     d_min, d_max = kin.reach()
     foot_pose = np.asarray(foot_pose, np.float64)
     lead = foot_pose.shape[:-2]
-    p_yaw = foot_pose[..., 3]
-    sole = np.stack([foot_pose[..., 0], foot_pose[..., 1], -foot_pose[..., 2]], -1)
-    ankle = sole + np.array([0.0, 0.0, kin.ANKLE_H])
-    hips = np.array([[0.0, kin.HIP_Y, -kin.HIP_DROP], [0.0, -kin.HIP_Y, -kin.HIP_DROP]])
-    r = hips - ankle
-    rz = nc._rz(p_yaw)
-    rf = np.einsum("...ji,...j->...i", rz, r)
-    d = np.linalg.norm(rf, axis=-1)
+    yaw = foot_pose[..., 3]
+    cy, sy = np.cos(yaw), np.sin(yaw)
+    # hip - ankle in the world frame, the sole at -p_z (hips at (0, +-HIP_Y, -HIP_DROP))
+    r_x = -foot_pose[..., 0]
+    r_y = np.array([kin.HIP_Y, -kin.HIP_Y]) - foot_pose[..., 1]
+    r_z = foot_pose[..., 2] - kin.ANKLE_H - kin.HIP_DROP
+    # in the foot's yawed frame: R_z(yaw)^T r
+    f_x, f_y, f_z = cy * r_x + sy * r_y, cy * r_y - sy * r_x, r_z
+    d = np.sqrt(f_x * f_x + f_y * f_y + f_z * f_z)
     d_c = np.clip(d, d_min, d_max)
-    rf = rf * (d_c / np.maximum(d, 1e-9))[..., None]
-    rf = np.where((d < 1e-9)[..., None], np.array([0.0, 0.0, d_min]), rf)
+    scale = d_c / np.maximum(d, 1e-9)
+    tiny = d < 1e-9
+    f_x, f_y, f_z = (np.where(tiny, 0.0, f_x * scale), np.where(tiny, 0.0, f_y * scale),
+                     np.where(tiny, d_min, f_z * scale))
     cos_k = (d_c**2 - kin.L_THIGH**2 - kin.L_SHANK**2) / (2 * kin.L_THIGH * kin.L_SHANK)
     knee = np.arccos(np.clip(cos_k, -1.0, 1.0))
-    ankle_roll = np.arctan2(rf[..., 1], rf[..., 2])
-    w_z = np.sqrt(rf[..., 1] ** 2 + rf[..., 2] ** 2)
-    u_x = -kin.L_THIGH * np.sin(knee)
-    u_z = kin.L_THIGH * np.cos(knee) + kin.L_SHANK
-    ankle_pitch = np.arctan2(u_x, u_z) - np.arctan2(rf[..., 0], w_z)
-    rh = rz @ nc._rx(-ankle_roll) @ nc._ry(-(ankle_pitch + knee))
-    hip_roll = np.arcsin(np.clip(rh[..., 2, 1], -1.0, 1.0))
-    hip_pitch = np.arctan2(-rh[..., 2, 0], rh[..., 2, 2])
-    hip_yaw = np.arctan2(-rh[..., 0, 1], rh[..., 1, 1])
+    ankle_roll = np.arctan2(f_y, f_z)
+    w_z = np.sqrt(f_y * f_y + f_z * f_z)
+    ankle_pitch = (np.arctan2(-kin.L_THIGH * np.sin(knee), kin.L_THIGH * np.cos(knee) + kin.L_SHANK)
+                   - np.arctan2(f_x, w_z))
+    ca, sa = np.cos(-ankle_roll), np.sin(-ankle_roll)
+    b = -(ankle_pitch + knee)
+    cb, sb = np.cos(b), np.sin(b)
+    # entries (2,1), (2,0), (2,2), (0,1), (1,1) of R_z(yaw) R_x(-ankle_roll) R_y(b)
+    hip_roll = np.arcsin(np.clip(sa, -1.0, 1.0))
+    hip_pitch = np.arctan2(ca * sb, ca * cb)
+    hip_yaw = np.arctan2(sy * ca, cy * ca)
     return np.stack([hip_yaw, hip_roll, hip_pitch, knee, ankle_pitch, ankle_roll], -1).reshape(lead + (12,))
 
 
@@ -227,9 +239,11 @@ def startup_a5_lanes(sp, fb, obs: np.ndarray) -> np.ndarray:
 
 
 def roll_pitch_lanes(slope: float, xmat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """NativeEnv.roll_pitch for pelvis xmat (B, 9): (roll, pitch) (B,) wrt gravity, rad."""
-    r = nc._ry(-np.float64(slope)) @ xmat.reshape(-1, 3, 3)
-    return np.arctan2(r[:, 2, 1], r[:, 2, 2]), np.arcsin(np.clip(-r[:, 2, 0], -1.0, 1.0))
+    """NativeEnv.roll_pitch for pelvis xmat (B, 9): (roll, pitch) (B,) wrt gravity, rad. Only the
+    last row of R_y(-slope) xmat is needed: sin(slope) xmat row 0 + cos(slope) xmat row 2."""
+    x = xmat.reshape(-1, 3, 3)
+    row = np.sin(slope) * x[:, 0] + np.cos(slope) * x[:, 2]
+    return np.arctan2(row[:, 1], row[:, 2]), np.arcsin(np.clip(-row[:, 0], -1.0, 1.0))
 
 
 # ----------------------------------------------------------------------------------------------
