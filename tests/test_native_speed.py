@@ -134,3 +134,15 @@ def test_tiny_benchmark_through_worker_processes(policy_path):
 def test_worker_failure_is_reported_not_hung(tmp_path):
     with pytest.raises(RuntimeError, match="no such policy file"):
         ns.run_config(tmp_path / "missing.npz", workers=1, lanes_per_worker=1, steps=1, timeout_s=120)
+
+
+def test_roll_pitch_lanes_equal_the_slope_rotation():
+    # NativeEnv.roll_pitch's R_y(-slope) xmat, on tilted frames and a sloped floor (the benchmark's
+    # lanes walk on the level, so check_env alone would not see a wrong slope term)
+    rng = np.random.default_rng(3)
+    xmat = np.stack([nc._rz(a) @ nc._rx(b) @ nc._ry(c) for a, b, c in rng.uniform(-0.6, 0.6, (6, 3))])
+    for slope in (0.0, 0.1, -0.25):
+        roll, pitch = ns.roll_pitch_lanes(slope, xmat.reshape(-1, 9))
+        r = nc._ry(-np.float64(slope)) @ xmat
+        np.testing.assert_allclose(roll, np.arctan2(r[:, 2, 1], r[:, 2, 2]), rtol=0, atol=1e-14)
+        np.testing.assert_allclose(pitch, np.arcsin(-r[:, 2, 0]), rtol=0, atol=1e-14)
