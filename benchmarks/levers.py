@@ -16,7 +16,7 @@
              call then covers the settle and start-up phase, and the timed calls the first trial ends
     learn    a sweep run at another physics timestep (`--set sweep.physics_dt`, default 8 ms),
              for the learning outcome beside the nominal 4 ms run of the same sweep
-    attrib   where a step goes: the bare physics (4 mjx.step), + the controller (robot.step: CPG,
+    attrib   where a step goes: the bare physics (4 steps of robot.physics_step, the pipeline's own), + the controller (robot.step: CPG,
              mapper, IK, reflexes, per-lane model), + the learner and trial protocol (the full
              pipeline), same lanes, same batch; each row also gives its part's increment over the
              previous row in us per lane-step (`us_over_previous`; the bare physics row: its own
@@ -253,7 +253,7 @@ def run(args) -> list[dict]:
             elif name == "timestep 8 ms":
                 r = timestep_variant(P, keys, 0.008, args.steps, args.repeats, args.impl)
             elif name == ATTRIB_PARTS[0]:
-                r = bare(model, S.env.data, args.steps, args.repeats)
+                r = bare(model, S.env.data, args.steps, args.repeats, robot.physics_step(physics))
             elif name == ATTRIB_PARTS[1]:
                 r = controller_only(model, P, S, args.steps, args.repeats, physics)
             else:  # a shape variant or the pipeline of attrib

@@ -5,8 +5,11 @@ compile time and the device memory per lane (issue 6).
 The full pipeline is the sweep engine's own chunk program (`cpgjax.batch.compiled_chunk`:
 jit(shard_map(scan of trial.step_batch))), on lanes of sweeps/table1_straight.toml repeated
 cyclically to the batch size (lane i: the parameters of Table 1 lane i mod 27, key PRNGKey(i)).
-The bare ceiling runs `mjx.step` under jit(scan(vmap)) for the same number of physics steps with
-constant controls, from the same initial states. Each is timed over `--repeats` calls of
+The bare ceiling runs the pipeline's own physics step (`robot.physics_step`: cpgjax.mjx_step.step,
+the solver's loop at a fixed trip count, for the JAX implementation; mjx.step for Warp) under
+jit(scan(vmap)) for the same number of physics steps with constant controls, from the pipeline's
+final states; `--bare-step mjx` times stock mjx.step instead (the ceiling before session 12, which
+let the pipeline's faster solver loop show as a ratio above 1). Each is timed over `--repeats` calls of
 `--steps` learning steps after a warm-up call that includes the compile (reported separately);
 the pipeline's calls start where the previous one ended, so the lanes are in their trials (falls,
 resets, learning) as in a sweep.
@@ -141,9 +144,10 @@ def bench_pipeline(model, n: int, steps: int, repeats: int, physics=None, like=N
             "_data": S.env.data}
 
 
-def bench_bare(model, data, n: int, steps: int, repeats: int) -> dict:
-    """The bare physics ceiling at n lanes from `data` (the pipeline's final data), same steps."""
-    exe, compile_s = compile_timed(bare_rollout(steps * substeps(model)), model, data)
+def bench_bare(model, data, n: int, steps: int, repeats: int, step=mjx.step) -> dict:
+    """The bare physics ceiling at n lanes from `data` (the pipeline's final data), same steps;
+    step: the physics step function (bare_rollout)."""
+    exe, compile_s = compile_timed(bare_rollout(steps * substeps(model), step=step), model, data)
     _, wall, _ = time_calls(exe, (model, data), repeats, 1)
     return {"bare_lane_steps_per_s": n * steps * repeats / wall, "bare_compile_s": compile_s,
             "bare_bytes": _memory(exe)}
@@ -181,12 +185,16 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, default=100, help="learning steps (16 ms) per timed call")
     ap.add_argument("--repeats", type=int, default=2, help="timed calls per batch size")
     ap.add_argument("--no-bare", action="store_true", help="skip the bare MJX ceiling")
+    ap.add_argument("--bare-step", choices=("pipeline", "mjx"), default="pipeline",
+                    help="the ceiling's physics step: the pipeline's own (robot.physics_step) or stock mjx.step")
     ap.add_argument("--impl", choices=robot.IMPLS, default="jax",
                     help="MJX implementation of both (robot.Physics.impl; warp needs warp-lang)")
     ap.add_argument("--json", type=Path, default=None, help="write the rows here")
     args = ap.parse_args(argv)
     physics, mj, model = impl_model(ap, args.impl)
-    header = device_header(model, args.impl, steps_per_call=args.steps, repeats=args.repeats)
+    bare_step = robot.physics_step(physics) if args.bare_step == "pipeline" else mjx.step
+    header = device_header(model, args.impl, steps_per_call=args.steps, repeats=args.repeats,
+                           bare_step=f"{bare_step.__module__}.{bare_step.__name__}")
     print(f"# {header}")
     print("| lanes | pipeline lane-steps/s | bare lane-steps/s | pipeline / bare | trials/s | "
           "x real time per lane | compile s (pipeline, bare) | MiB per lane (pipeline) |")
@@ -196,7 +204,7 @@ def main(argv=None) -> int:
         r = bench_pipeline(model, n, args.steps, args.repeats, physics, robot.lane_data(mj, physics, n))
         data = r.pop("_data")
         if not args.no_bare:
-            r.update(bench_bare(model, data, n, args.steps, args.repeats))
+            r.update(bench_bare(model, data, n, args.steps, args.repeats, bare_step))
             r["ratio_pipeline_over_bare"] = r["pipeline_lane_steps_per_s"] / r["bare_lane_steps_per_s"]
         rows.append(r)
         mib = "—" if r["pipeline_bytes"] is None else f"{r['pipeline_bytes'] / n / 2**20:.3f}"

@@ -527,6 +527,18 @@ def cpg_ramp(rp: RobotParams, t) -> jax.Array:
     return jnp.clip((t - rp.settle_time) / jnp.maximum(rp.ramp_time, 1e-6), 0.0, 1.0)
 
 
+def physics_step(physics: Physics = NOMINAL):
+    """The (mjx.Model, mjx.Data) -> mjx.Data function that takes one physics step under `physics`:
+    cpgjax.mjx_step.step for the JAX implementation with solver_loop "fixed" (where this
+    mujoco-mjx has its pieces; otherwise mjx.step, with a warning), else mjx.step."""
+    if physics.impl == "jax" and physics.solver_loop == "fixed":
+        if (why := mjx_step.missing()):
+            warnings.warn(f"solver_loop 'fixed' needs MJX pieces this mujoco-mjx lacks ({why}): stepping with mjx.step")
+        else:
+            return mjx_step.step
+    return mjx.step
+
+
 def step(model: mjx.Model, params: EnvParams, state: EnvState, a5, physics: Physics = NOMINAL) -> EnvState:
     """One 16 ms learning step with the learner's feedback a5 (scalar, eq 15 already applied).
 
@@ -551,12 +563,7 @@ def step(model: mjx.Model, params: EnvParams, state: EnvState, a5, physics: Phys
     m = _lane_model(model, rp)
     mg = total_weight(model)
     dt = physics.physics_dt
-    physics_step = mjx.step
-    if physics.impl == "jax" and physics.solver_loop == "fixed":
-        if (why := mjx_step.missing()):
-            warnings.warn(f"solver_loop 'fixed' needs MJX pieces this mujoco-mjx lacks ({why}): stepping with mjx.step")
-        else:
-            physics_step = mjx_step.step
+    step_physics = physics_step(physics)
     alpha = 1.0 - jnp.exp(-2.0 * jnp.pi * rp.gyro_cutoff * dt)  # first-order IIR gain
     a5 = jnp.asarray(a5, jnp.float32)
 
@@ -570,7 +577,7 @@ def step(model: mjx.Model, params: EnvParams, state: EnvState, a5, physics: Phys
         dq_z = ramp * osc.pair_output(cpg)
         dq_x = ramp * osc.quad_outputs(cpg)[1]
         q_des = kinematics.ik(mp.foot_targets(params.mapper, dq_z, dq_x))
-        data = physics_step(m, data.replace(ctrl=q_des))
+        data = step_physics(m, data.replace(ctrl=q_des))
         filt = filt + alpha * (data.qvel[3:6] - filt)
         return (data, cpg, filt, _foot_forces(m, data), t + dt), None
 

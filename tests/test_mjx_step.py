@@ -102,3 +102,9 @@ def test_refusals(lanes):
         mjx_step.step(mjx.put_model(m), jax.tree.map(lambda x: x[0], S.env.data))
     with pytest.raises(ValueError, match="solver_loop must be one of"):
         robot.physics(solver_loop="until")
+
+
+def test_physics_step_is_the_one_robot_step_uses():
+    """robot.physics_step, which the benchmarks' bare ceiling steps with, picks by solver_loop."""
+    assert robot.physics_step(robot.physics()) is mjx_step.step  # the default: fixed trips
+    assert robot.physics_step(robot.physics(solver_loop="while")) is mjx.step
