@@ -180,7 +180,7 @@ def test_four_devices_resumed_on_four_equal_the_uninterrupted_run_bit_for_bit(ru
 def test_four_devices_run_the_same_trials_as_one(runs):
     base, _ = runs
     _assert_same_trials(base / "one", base / "four")
-    (sa, fa), (sb, fb) = _rows(base / "one"), _rows(base / "four")
+    (_, fa), (_, fb) = _rows(base / "one"), _rows(base / "four")
     assert np.any(fa != fb)  # documents the module docstring: not bitwise (remove if it becomes so)
 
 
@@ -191,7 +191,7 @@ def test_a_checkpoint_resumes_on_another_device_count(runs, resumed, first, tol)
     _assert_same_trials(base / "one", base / resumed, tol)
     _assert_same_trials(base / "four", base / resumed, tol)
     # rows logged before the checkpoint are those of the device count that wrote them
-    (s0, f0), (s1, f1) = _rows(base / first), _rows(base / resumed)
+    (s0, f0), (_, f1) = _rows(base / first), _rows(base / resumed)
     before = [i for i, r in enumerate(s0) if int(r[2]) <= PART]
     assert before and np.array_equal(f0[before], f1[before])
     assert json.loads((base / resumed / "run.json").read_text())[-1]["resumed_from"] == PART
