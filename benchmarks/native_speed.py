@@ -14,9 +14,11 @@ NGnet of `ngnet.ngnet_grid()`), and the trial counters (B,). One learning step o
    (`act`: v = mu + sigma n, eq 17; traces, eqs 23, 27) and saturation (eq 15) for all lanes; the
    start-up controller's a5 for lanes before their switch;
 2. 4 physics steps of 4 ms, each: eq 14 reflex, eq 13 feedback vector, 4 CPG Euler steps of 1 ms
-   (eqs 1-3), ramp, mapper (eqs 4-12) and IK (`ik_lanes`) for all lanes at once, then a Python loop
-   over lanes: servo targets -> `mujoco.mj_step` -> read qpos, qvel, pelvis xmat, sole normal
-   forces; the gyro low-pass vectorised;
+   (eqs 1-3), ramp, mapper (eqs 4-12) and IK, servo targets -> `mujoco.mj_step` -> read qpos,
+   qvel, pelvis xmat, sole normal forces, gyro low-pass. Up to SCALAR_MAX_LANES lanes per worker
+   each lane runs these in Python floats (`lane_substeps`: `cpg_euler`, `leg_angles`), where
+   NumPy's per-call cost would dominate. Beyond that they run for all lanes at once on arrays
+   (`numpy_controller.cpg_step`, `ik_lanes`), with a Python loop over lanes only around `mj_step`;
 3. roll/pitch, v_x, h1, the fall and non-finite tests, reward (eq 29), the Kimura update (`update`:
    TD error eq 22, weights eqs 24, 28) for all lanes, committed where the lane is past its switch;
 4. trial bookkeeping, and in-place reset (`mj_resetData` + stance + `mj_forward`) of the lanes
@@ -42,7 +44,8 @@ in cpgjax/batch.py):
 - the controller: `numpy_controller`'s CPG, reflex, feedback vector, saturation, mapper, basis and
   model set-up (`NativeEnv`'s MjModel with the lane's slope, kp, kv, torque limit; its mg, gyro
   filter gain and CPG weights), all validated against MJX in tests/test_export.py; `ik_lanes` is
-  `numpy_controller.ik` with a lane axis (`--check` and the tests compare them);
+  `numpy_controller.ik` with a lane axis, and `lane_substeps` the same steps in Python floats
+  (`--check` and the tests compare them);
 - the physics: the same MJCF (the policy file embeds mjcf/qrio_like.xml), timestep 4 ms, Newton,
   2 iterations -- native MuJoCo in float64 where MJX is float32, listing only active contacts;
 - the learner: eqs 16-28 with cpgjax/learner.py's discretisation and order (act on x_k, physics,
@@ -70,13 +73,15 @@ What differs (on purpose, all cheap next to the physics):
 `--check` (and tests/test_native_speed.py): the NumPy learner against cpgjax.learner over act ->
 update -> begin_trial cycles with terminals (measured max relative error 3e-7, float32 rounding),
 and a 3-lane LaneBatch over 150 learning steps (600 physics steps: settle, ramp, start-up walk,
-two lanes under the noisy learner) against NativeEnv replaying each lane's a5 (measured
-bit-identical qpos, qvel, obs, f_z, roll, v_x).
+two lanes under the noisy learner) against NativeEnv replaying each lane's a5, on both paths
+(measured over 60 steps: the array path bit-identical in qpos, qvel, obs, f_z, roll, v_x; the
+per-lane path within 7e-12 N in f_z and 5e-14 elsewhere, rounding of another order of operations).
 """
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import multiprocessing as mp
 import os
 import platform
@@ -247,6 +252,143 @@ def roll_pitch_lanes(slope: float, xmat: np.ndarray) -> tuple[np.ndarray, np.nda
 
 
 # ----------------------------------------------------------------------------------------------
+# one lane's physics steps in Python floats (the per-lane path of LaneBatch.env_step)
+# ----------------------------------------------------------------------------------------------
+
+# Lanes per worker up to which LaneBatch steps each lane's controller in Python floats
+# (`lane_substeps`) instead of on NumPy arrays with a lane axis. NumPy's cost per call (about 1 us)
+# on arrays of 1-12 numbers dominates the array path at few lanes, and it shrinks as the lanes
+# share each call. Measured side by side on the 2-core development VM (session 12, one worker,
+# lane-steps/s, per-lane / array path): 2.88 x at 1 lane, 1.91 x at 2, 1.75 x at 4, 1.42 x at 8,
+# 1.23 x at 16, 1.08 x at 32, 1.02 x at 64, 0.94 x at 128.
+SCALAR_MAX_LANES = 32
+
+
+class LaneConstants(NamedTuple):
+    """The parameters `lane_substeps` reads, as Python floats (one policy file's)."""
+
+    n_substeps: int
+    cpg_substeps: int
+    physics_dt: float  # s
+    cpg_dt: float  # s
+    tau_cpg: float  # eq 1, s
+    tau_prime_cpg: float  # eq 2, s
+    c: float  # eq 1
+    gamma: float  # eq 1
+    w_pair: float  # eq 1's weights (numpy_controller.weight_matrix)
+    w_quad: float
+    w_ring: float
+    h_ER: float  # eq 14
+    h_VSR: float  # eq 14
+    mg: float  # eq 14, N
+    sin_slope: float  # of the floor's slope (NativeEnv.roll_pitch)
+    cos_slope: float
+    settle_time: float  # s, cpg_ramp
+    ramp_time: float  # s, max(ramp_time, 1e-6) as cpg_ramp
+    alpha: float  # gyro filter gain
+    X0: float  # eqs 9-10, m
+    Z0: float  # eqs 4-5, m
+    A_x: float  # eq 8
+    A_z: float  # eqs 4-5
+    Y0: tuple  # (left, right), m
+    kappa: float  # 1 / R_desired, 1/m
+    lateral_correction: float  # eq 12
+    HIP_Y: float  # the leg geometry of numpy_controller.Kinematics, m
+    HIP_DROP: float
+    L_THIGH: float
+    L_SHANK: float
+    ANKLE_H: float
+    d_min: float  # Kinematics.reach, m
+    d_max: float
+
+
+def lane_constants(P, kin: nc.Kinematics, mg: float, alpha: float, n_substeps: int,
+                   cpg_substeps: int, physics_dt: float, cpg_dt: float) -> LaneConstants:
+    """LaneConstants of a policy file's parameters P and NativeEnv's kin, mg, alpha and steps."""
+    cpg, mp_, fb, rp = P.env.cpg, P.env.mapper, P.env.feedback, P.env.robot
+    d_min, d_max = kin.reach()
+    return LaneConstants(
+        n_substeps=int(n_substeps), cpg_substeps=int(cpg_substeps), physics_dt=float(physics_dt),
+        cpg_dt=float(cpg_dt), tau_cpg=float(cpg.tau_cpg), tau_prime_cpg=float(cpg.tau_prime_cpg),
+        c=float(cpg.c), gamma=float(cpg.gamma),
+        w_pair=float(cpg.w_pair), w_quad=float(cpg.w_quad), w_ring=float(cpg.w_ring),
+        h_ER=float(fb.h_ER), h_VSR=float(fb.h_VSR), mg=float(mg),
+        sin_slope=float(np.sin(rp.slope)), cos_slope=float(np.cos(rp.slope)),
+        settle_time=float(rp.settle_time), ramp_time=max(float(rp.ramp_time), 1e-6), alpha=float(alpha),
+        X0=float(mp_.X0), Z0=float(mp_.Z0), A_x=float(mp_.A_x), A_z=float(mp_.A_z),
+        Y0=(float(mp_.Y0_l), float(mp_.Y0_r)), kappa=float(1.0 / np.float64(mp_.R_desired)),
+        lateral_correction=float(mp_.lateral_correction),
+        HIP_Y=float(kin.HIP_Y), HIP_DROP=float(kin.HIP_DROP), L_THIGH=float(kin.L_THIGH),
+        L_SHANK=float(kin.L_SHANK), ANKLE_H=float(kin.ANKLE_H), d_min=float(d_min), d_max=float(d_max))
+
+
+def lane_roll(k: LaneConstants, x: list) -> float:
+    """Pelvis roll wrt gravity, rad, from its xmat (9 floats): roll_pitch_lanes' roll."""
+    return math.atan2(k.sin_slope * x[1] + k.cos_slope * x[7], k.sin_slope * x[2] + k.cos_slope * x[8])
+
+
+def cpg_euler(k: LaneConstants, z: list, zp: list, a1: float, a5: float) -> tuple[list, list]:
+    """k.cpg_substeps explicit-Euler steps of eqs 1-3 for one lane with feedback
+    a = (a1, -a1, a1, -a1, a5, -a5) (eq 13): numpy_controller.cpg_step in Python floats, the
+    inhibition W q written out (W[j, k] of numpy_controller.weight_matrix). z, zp: 6 floats each."""
+    dt, tau, tau_p, c, g = k.cpg_dt, k.tau_cpg, k.tau_prime_cpg, k.c, k.gamma
+    wp, wq, wr = k.w_pair, k.w_quad, k.w_ring
+    z0, z1, z2, z3, z4, z5 = z
+    p0, p1, p2, p3, p4, p5 = zp
+    for _ in range(k.cpg_substeps):
+        q0, q1, q2 = (z0 if z0 > 0.0 else 0.0), (z1 if z1 > 0.0 else 0.0), (z2 if z2 > 0.0 else 0.0)  # eq 3
+        q3, q4, q5 = (z3 if z3 > 0.0 else 0.0), (z4 if z4 > 0.0 else 0.0), (z5 if z5 > 0.0 else 0.0)
+        z0, z1, z2, z3, z4, z5 = (  # eq 1
+            z0 + dt * ((-z0 - wp * q1 - g * p0 + c + a1) / tau),
+            z1 + dt * ((-z1 - wp * q0 - g * p1 + c - a1) / tau),
+            z2 + dt * ((-z2 - (wq * q3 + wr * q4) - g * p2 + c + a1) / tau),
+            z3 + dt * ((-z3 - (wq * q2 + wr * q5) - g * p3 + c - a1) / tau),
+            z4 + dt * ((-z4 - (wr * q3 + wq * q5) - g * p4 + c + a5) / tau),
+            z5 + dt * ((-z5 - (wr * q2 + wq * q4) - g * p5 + c - a5) / tau))
+        p0, p1, p2 = p0 + dt * ((-p0 + q0) / tau_p), p1 + dt * ((-p1 + q1) / tau_p), p2 + dt * ((-p2 + q2) / tau_p)  # eq 2
+        p3, p4, p5 = p3 + dt * ((-p3 + q3) / tau_p), p4 + dt * ((-p4 + q4) / tau_p), p5 + dt * ((-p5 + q5) / tau_p)
+    return [z0, z1, z2, z3, z4, z5], [p0, p1, p2, p3, p4, p5]
+
+
+def leg_angles(k: LaneConstants, side: int, dq_z: float, dq_x: float) -> list:
+    """The 6 joint angles of one leg (side 0 left, 1 right) for the mapper's inputs dq_z, dq_x:
+    numpy_controller.foot_targets (eqs 4-12) then ik_lanes' steps, in Python floats."""
+    sgn, Y0 = (-1.0, 1.0)[side], k.Y0[side]
+    one_plus = 1.0 + k.kappa * Y0
+    rho = k.kappa / one_plus
+    p_z = k.Z0 + sgn * k.A_z * dq_z  # eqs 4-5
+    d = sgn * (one_plus * k.A_x) * dq_x  # eq 8
+    p_x = k.X0 + d  # eqs 9-10
+    p_yaw = -d * rho  # eq 11
+    half = 0.5 * p_yaw  # np.sinc(p_yaw / 2 pi) = sin(p_yaw / 2) / (p_yaw / 2)
+    sinc = math.sin(half) / half if half != 0.0 else 1.0
+    p_y = Y0 - k.lateral_correction * (0.5 * d * d * rho * sinc * sinc)  # eq 12
+    cy, sy = math.cos(p_yaw), math.sin(p_yaw)
+    r_x = -p_x
+    r_y = (k.HIP_Y if side == 0 else -k.HIP_Y) - p_y
+    r_z = p_z - k.ANKLE_H - k.HIP_DROP
+    f_x, f_y, f_z = cy * r_x + sy * r_y, cy * r_y - sy * r_x, r_z
+    dist = math.sqrt(f_x * f_x + f_y * f_y + f_z * f_z)
+    d_c = min(max(dist, k.d_min), k.d_max)
+    if dist < 1e-9:
+        f_x, f_y, f_z = 0.0, 0.0, k.d_min
+    else:
+        scale = d_c / dist
+        f_x, f_y, f_z = f_x * scale, f_y * scale, f_z * scale
+    L1, L2 = k.L_THIGH, k.L_SHANK
+    cos_k = (d_c * d_c - L1 * L1 - L2 * L2) / (2 * L1 * L2)
+    knee = math.acos(min(max(cos_k, -1.0), 1.0))
+    ankle_roll = math.atan2(f_y, f_z)
+    w_z = math.sqrt(f_y * f_y + f_z * f_z)
+    ankle_pitch = math.atan2(-L1 * math.sin(knee), L1 * math.cos(knee) + L2) - math.atan2(f_x, w_z)
+    ca, sa = math.cos(-ankle_roll), math.sin(-ankle_roll)
+    b = -(ankle_pitch + knee)
+    cb, sb = math.cos(b), math.sin(b)
+    return [math.atan2(sy * ca, cy * ca), math.asin(min(max(sa, -1.0), 1.0)), math.atan2(ca * sb, ca * cb),
+            knee, ankle_pitch, ankle_roll]
+
+
+# ----------------------------------------------------------------------------------------------
 # B lanes: environment, learner, protocol
 # ----------------------------------------------------------------------------------------------
 
@@ -256,6 +398,9 @@ class LaneBatch:
     policy: numpy_controller.Policy (parameters, NGnet layout, model XML). rng: NumPy Generator
     for the exploration noise, switch times and CPG reset noise. walk_steps: learning steps after
     the switch that end a fall-free trial (default round(trial.walk_time / dt), 1250 = 20 s).
+    per_lane: step each lane's controller in Python floats (`lane_substeps`) rather than on arrays
+    with a lane axis; None (default): when n_lanes <= SCALAR_MAX_LANES. The same numbers either way
+    to rounding (tests/test_native_speed.py).
 
     Environment arrays after `reset_lanes` / `env_step` (meaning as numpy_controller.EnvState):
     z, z_prime (6, B); filt (B, 3) filtered gyro; f_z (B, 2) [left, right] N; qpos (B, nq),
@@ -264,7 +409,8 @@ class LaneBatch:
     n_falls; `last_a5` (B,) the a5 applied at the last step.
     """
 
-    def __init__(self, policy: nc.Policy, n_lanes: int, rng: np.random.Generator, walk_steps: int | None = None):
+    def __init__(self, policy: nc.Policy, n_lanes: int, rng: np.random.Generator, walk_steps: int | None = None,
+                 per_lane: bool | None = None):
         if n_lanes < 1:
             raise ValueError(f"n_lanes must be >= 1, got {n_lanes}")
         P = policy.params
@@ -282,8 +428,12 @@ class LaneBatch:
         self.n_substeps, self.cpg_substeps = ref.n_substeps, ref.cpg_substeps
         self.physics_dt, self.cpg_dt, self.learn_dt = ref.physics_dt, ref.cpg_dt, ref.learn_dt
         self.pelvis = ref.pelvis
+        self.per_lane = self.B <= SCALAR_MAX_LANES if per_lane is None else bool(per_lane)
+        self.k = lane_constants(P, ref.kin, ref.mg, ref.alpha, ref.n_substeps, ref.cpg_substeps,
+                                ref.physics_dt, ref.cpg_dt)
         foot_of_geom = np.array([ref.feet.index(b) if b in ref.feet else -1 for b in m.geom_bodyid])
         self.foot_of_pair = np.maximum(foot_of_geom[:, None], foot_of_geom[None, :])  # (ngeom, ngeom): -1 no sole
+        self._foot_of_pair = self.foot_of_pair.tolist()  # the same as nested lists, for lane_substeps
         self.datas = [mujoco.MjData(m) for _ in range(self.B)]
         # per lane: (data, ctrl, qpos, qvel, pelvis xmat), views into the MjData buffers (fixed-size
         # fields; they never move), so the per-lane loop does no attribute look-ups for them
@@ -361,11 +511,51 @@ class LaneBatch:
         self.v_x[idx], self.t[idx] = 0.0, 0.0
         self.fell[idx], self.nan[idx] = False, False
 
+    def lane_substeps(self, i: int, a5: float) -> None:
+        """Lane i's n_substeps physics steps with feedback a5, the controller in Python floats: the
+        same steps as env_step's array path (eqs 1-3, 13-14, cpg_ramp, leg_angles, mj_step, sole
+        forces, gyro filter), then lane i's rows of the batch arrays written back."""
+        k, m = self.k, self.model
+        d, ctrl, qpos, qvel, xmat = self._lanes[i]
+        z, zp = self.z[:, i].tolist(), self.z_prime[:, i].tolist()
+        f_l, f_r = self.f_z[i].tolist()
+        g0, g1, g2 = self.filt[i].tolist()
+        t = float(self.t[i])
+        foot_of_pair = self._foot_of_pair
+        for _ in range(k.n_substeps):
+            a1 = k.h_ER * (f_r - f_l) / k.mg + k.h_VSR * lane_roll(k, xmat.tolist())  # eq 14
+            z, zp = cpg_euler(k, z, zp, a1, a5)
+            ramp = min(max((t + k.physics_dt - k.settle_time) / k.ramp_time, 0.0), 1.0)
+            q = [v if v > 0.0 else 0.0 for v in z]
+            dq_z, dq_x = ramp * (q[0] - q[1]), ramp * (q[4] - q[5])
+            ctrl[:] = leg_angles(k, 0, dq_z, dq_x) + leg_angles(k, 1, dq_z, dq_x)
+            mujoco.mj_step(m, d)
+            f = [0.0, 0.0]  # sole_forces: the 4 pyramid rows of each sole contact, summed per sole
+            con, efc = d.contact, d.efc_force.tolist()
+            for adr, (ga, gb) in zip(con.efc_address.tolist(), con.geom.tolist()):
+                foot = foot_of_pair[ga][gb]
+                if foot >= 0:
+                    f[foot] += efc[adr] + efc[adr + 1] + efc[adr + 2] + efc[adr + 3]
+            f_l, f_r = f
+            v = qvel[3:6].tolist()
+            g0, g1, g2 = g0 + k.alpha * (v[0] - g0), g1 + k.alpha * (v[1] - g1), g2 + k.alpha * (v[2] - g2)
+            t += k.physics_dt
+        self.z[:, i], self.z_prime[:, i] = z, zp
+        self.f_z[i] = f_l, f_r
+        self.filt[i] = g0, g1, g2
+        self.t[i] = t
+        self.qpos[i] = qpos
+        self.qvel[i] = qvel
+        self.xmat[i] = xmat
+
     def env_step(self, a5: np.ndarray) -> None:
-        """NativeEnv.step for all lanes with feedback a5 (B,) (eq 15 applied): n_substeps physics steps."""
+        """NativeEnv.step for all lanes with feedback a5 (B,) (eq 15 applied): n_substeps physics
+        steps, per lane in Python floats (`lane_substeps`) or on arrays with a lane axis (`per_lane`)."""
         p, rp, m = self.P.env, self.P.env.robot, self.model
         x0 = self.qpos[:, 0].copy()
-        for _ in range(self.n_substeps):
+        for i in range(self.B if self.per_lane else 0):
+            self.lane_substeps(i, float(a5[i]))
+        for _ in range(0 if self.per_lane else self.n_substeps):
             roll = roll_pitch_lanes(rp.slope, self.xmat)[0]
             a = nc.feedback_vector(nc.a1_reflex(p.feedback, self.f_z[:, 1], self.f_z[:, 0], self.mg, roll), a5)
             for _ in range(self.cpg_substeps):  # eqs 1-3 on (6, B)
@@ -618,7 +808,8 @@ def check_learner(lp, n_lanes: int = 4, K: int = 225, steps: int = 6, seed: int 
     return err
 
 
-def check_env(policy: nc.Policy, steps: int = 25, switch_steps=(5, 13, 10**6), seed: int = 0) -> dict:
+def check_env(policy: nc.Policy, steps: int = 25, switch_steps=(5, 13, 10**6), seed: int = 0,
+              per_lane: bool | None = None) -> dict:
     """One LaneBatch of len(switch_steps) lanes (the start-up controller until each lane's switch,
     then the learner with noise, so the lanes differ) against numpy_controller.NativeEnv replaying
     each lane's applied a5, for `steps` learning steps (4 physics steps each).
@@ -629,7 +820,7 @@ def check_env(policy: nc.Policy, steps: int = 25, switch_steps=(5, 13, 10**6), s
     NativeEnv fell (the batch did not: it raises ValueError if a lane ends); "lane_spread": max
     |qpos| difference between the lanes at the end (> 0: the lanes really differ)}.
     """
-    batch = LaneBatch(policy, len(switch_steps), np.random.default_rng(seed))
+    batch = LaneBatch(policy, len(switch_steps), np.random.default_rng(seed), per_lane=per_lane)
     batch.switch_step = np.asarray(switch_steps, np.int64)
     applied, qpos, qvel, obs, f_z, roll, v_x = ([] for _ in range(7))
     for _ in range(steps):
@@ -665,16 +856,18 @@ ENV_TOL = 1e-9  # absolute, same float64 operations on both sides (measured at r
 
 
 def check(policy_path, env_steps: int = 25) -> dict:
-    """Both fidelity checks on the benchmark's parameters; {"learner": ..., "env": ..., "ok": bool}."""
+    """The fidelity checks on the benchmark's parameters: the learner, and the environment on both
+    paths of LaneBatch; {"learner": ..., "env_per_lane": ..., "env_arrays": ..., "ok": bool}."""
     from cpgjax import learner as jl
 
     policy = nc.Policy.from_file(policy_path)
     lp = jl.KimuraParams(**policy.params.learner.fields)
-    res_l = check_learner(lp)
-    res_e = check_env(policy, env_steps)
-    ok = (res_l["max"] < LEARNER_TOL and res_e["fell_mismatch"] == 0 and res_e["lane_spread"] > 0
-          and max(res_e["errors"].values()) < ENV_TOL)
-    return {"learner": res_l, "env": res_e, "env_steps": env_steps, "ok": ok}
+    res = {"learner": check_learner(lp), "env_steps": env_steps}
+    ok = res["learner"]["max"] < LEARNER_TOL
+    for name, per_lane in (("env_per_lane", True), ("env_arrays", False)):
+        r = res[name] = check_env(policy, env_steps, per_lane=per_lane)
+        ok = ok and r["fell_mismatch"] == 0 and r["lane_spread"] > 0 and max(r["errors"].values()) < ENV_TOL
+    return {**res, "ok": ok}
 
 
 # ----------------------------------------------------------------------------------------------

@@ -2,6 +2,7 @@
 against numpy_controller (per lane and NativeEnv rollouts), in-place resets, and a tiny timed run
 through the real worker processes."""
 import math
+from types import SimpleNamespace
 
 import jax
 import jax.numpy as jnp
@@ -84,10 +85,11 @@ def test_ik_and_mapper_with_a_lane_axis_equal_per_lane(policy):
         assert a5[i] == pytest.approx(nc.startup_a5(sp, fb, obs[i]), abs=1e-15)
 
 
-def test_lane_batch_follows_native_env(policy):
+@pytest.mark.parametrize("per_lane", [True, False])
+def test_lane_batch_follows_native_env(policy, per_lane):
     # 3 lanes (switches at steps 5, 13, never) over 60 steps: settle, ramp and the learner with noise
-    res = ns.check_env(policy, steps=60)
-    assert max(res["errors"].values()) < ns.ENV_TOL, res  # measured: bit-identical (0.0)
+    res = ns.check_env(policy, steps=60, per_lane=per_lane)
+    assert max(res["errors"].values()) < ns.ENV_TOL, res  # measured: arrays 0.0, per lane 7e-12 (f_z)
     assert res["fell_mismatch"] == 0
     assert res["lane_spread"] > 1e-4  # the lanes really differ, so mixing them up would show
 
@@ -146,3 +148,40 @@ def test_roll_pitch_lanes_equal_the_slope_rotation():
         r = nc._ry(-np.float64(slope)) @ xmat
         np.testing.assert_allclose(roll, np.arctan2(r[:, 2, 1], r[:, 2, 2]), rtol=0, atol=1e-14)
         np.testing.assert_allclose(pitch, np.arcsin(-r[:, 2, 0]), rtol=0, atol=1e-14)
+
+
+def test_per_lane_cpg_and_legs_equal_numpy_controller(policy):
+    # lane_substeps' float pieces against numpy_controller's, on random states and on a curved
+    # mapper (R_desired 0.5 m: yawed feet and eq 12's shift, which the benchmark's straight lanes lack)
+    rng = np.random.default_rng(5)
+    P = policy.params
+    b = ns.LaneBatch(policy, 1, rng)
+    k, W = b.k, nc.weight_matrix(P.env.cpg)
+    for _ in range(5):
+        z, zp, a1, a5 = rng.normal(0, 0.5, 6), rng.normal(0, 0.5, 6), rng.normal(), rng.normal()
+        z2, zp2 = ns.cpg_euler(k, z.tolist(), zp.tolist(), a1, a5)
+        a = nc.feedback_vector(a1, a5)
+        for _ in range(k.cpg_substeps):
+            z, zp = nc.cpg_step(P.env.cpg, W, z, zp, a, k.cpg_dt)
+        np.testing.assert_allclose(z2, z, rtol=0, atol=1e-14)
+        np.testing.assert_allclose(zp2, zp, rtol=0, atol=1e-14)
+    fields = {f: getattr(P.env.mapper, f) for f in P.env.mapper.fields}
+    for R in (float(P.env.mapper.R_desired), 0.5, -0.8):
+        mp = SimpleNamespace(**{**fields, "R_desired": R})
+        kR = k._replace(kappa=float(1.0 / np.float64(R)))
+        for dq_z, dq_x in rng.uniform(-1, 1, (4, 2)):
+            want = nc.ik(b.kin, nc.foot_targets(mp, dq_z, dq_x))
+            got = ns.leg_angles(kR, 0, dq_z, dq_x) + ns.leg_angles(kR, 1, dq_z, dq_x)
+            np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+    xmat = np.stack([nc._rz(a) @ nc._rx(c) @ nc._ry(d) for a, c, d in rng.uniform(-0.6, 0.6, (4, 3))])
+    for slope in (0.0, 0.1, -0.25):
+        ks = k._replace(sin_slope=math.sin(slope), cos_slope=math.cos(slope))
+        want = ns.roll_pitch_lanes(slope, xmat.reshape(-1, 9))[0]
+        np.testing.assert_allclose([ns.lane_roll(ks, x.ravel().tolist()) for x in xmat], want, rtol=0, atol=1e-14)
+
+
+def test_lane_batch_picks_its_path_by_lanes_per_worker(policy):
+    rng = np.random.default_rng(0)
+    assert ns.LaneBatch(policy, ns.SCALAR_MAX_LANES, rng).per_lane
+    assert not ns.LaneBatch(policy, ns.SCALAR_MAX_LANES + 1, rng).per_lane
+    assert not ns.LaneBatch(policy, 1, rng, per_lane=False).per_lane
