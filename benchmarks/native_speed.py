@@ -63,7 +63,8 @@ What differs (on purpose, all cheap next to the physics):
   times), not the JAX per-lane fold_in keys: statistically, not sample-for-sample, the same;
 - no success/stop rule, no policy snapshot ring, no per-step trial records or host-side logging,
   no freezing of stopped lanes (nothing stops in a benchmark of hundreds of steps); the counters
-  kept are trial, step, ret, speed, streak and falls;
+  kept are trial, step, ret, speed, streak, falls and diverged. benchmarks/native_protocol.py runs
+  a sweep's lanes to trial.py's success and stop rules on this LaneBatch;
 - no v_x_stance (the turning walk's reward input of sec. 4.5): a policy with v_x_source = 1 is
   refused; no pushes (xfrc_applied);
 - a lane whose physics went non-finite is simply reset with the others that ended (MJX substitutes
@@ -406,7 +407,8 @@ class LaneBatch:
     z, z_prime (6, B); filt (B, 3) filtered gyro; f_z (B, 2) [left, right] N; qpos (B, nq),
     qvel (B, nv), xmat (B, 9) pelvis; roll, v_x, t (B,); fell, nan (B,) bool. Learner: `learner`
     (LearnerArrays). Protocol (B,): step, trial, trial_step, switch_step, ret, speed_sum, streak,
-    n_falls; `last_a5` (B,) the a5 applied at the last step.
+    n_falls, diverged (the learner's update turned non-finite at least once; as in trial.py the
+    update was discarded and the trial ended as a fall); `last_a5` (B,) the a5 applied at the last step.
     """
 
     def __init__(self, policy: nc.Policy, n_lanes: int, rng: np.random.Generator, walk_steps: int | None = None,
@@ -451,6 +453,7 @@ class LaneBatch:
         i0 = lambda: np.zeros(B, np.int64)  # noqa: E731
         self.step, self.trial, self.trial_step, self.streak, self.n_falls = i0(), i0(), i0(), i0(), i0()
         self.ret, self.speed_sum, self.last_a5 = np.zeros(B), np.zeros(B), np.zeros(B)
+        self.diverged = np.zeros(B, bool)
         self.switch_step = self.draw_switch_steps(B)
         self.reset_lanes(np.arange(B))
 
@@ -611,6 +614,7 @@ class LaneBatch:
                   & np.isfinite(v))
         lrn = where_lanes(commit & finite, upd, self.learner)
         fell = fell | (commit & ~finite)
+        self.diverged |= commit & ~finite
 
         self.step += 1
         trial_step = self.trial_step + 1

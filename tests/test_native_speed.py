@@ -185,3 +185,15 @@ def test_lane_batch_picks_its_path_by_lanes_per_worker(policy):
     assert ns.LaneBatch(policy, ns.SCALAR_MAX_LANES, rng).per_lane
     assert not ns.LaneBatch(policy, ns.SCALAR_MAX_LANES + 1, rng).per_lane
     assert not ns.LaneBatch(policy, 1, rng, per_lane=False).per_lane
+
+
+def test_a_non_finite_update_is_discarded_and_marks_the_lane_diverged(policy):
+    batch = ns.LaneBatch(policy, 2, np.random.default_rng(4))
+    batch.switch_step = np.array([0, 0])  # both learn from the first step
+    w_mu, w_c = batch.learner.w_mu.copy(), batch.learner.w_c.copy()
+    w_mu[1] = np.inf  # lane 1's mean turns non-finite: its update must be discarded
+    batch.learner = batch.learner._replace(w_mu=w_mu)
+    ended = batch.learning_step()
+    assert ended.tolist() == [False, True] and batch.diverged.tolist() == [False, True]
+    assert batch.n_falls.tolist() == [0, 1]  # the trial ended as a fall (trial.py)
+    np.testing.assert_array_equal(batch.learner.w_c[1], w_c[1])  # lane 1 kept its weights, not the update's
