@@ -1,5 +1,7 @@
 """benchmarks/native_protocol.py: a sweep's lanes run natively to trial.py's stop rules through the
 real worker processes, repeatably; the wall-time cap; the sweeps it refuses."""
+import json
+
 import pytest
 
 from conftest import load_benchmark
@@ -83,3 +85,20 @@ def test_wall_time_cap_cuts_running_lanes(tmp_path):
 def test_sweeps_it_cannot_run_are_refused(tmp_path, sweep_extra, defaults_extra, match):
     with pytest.raises(ValueError, match=match):
         npr.run(_sweep(sweep_extra, defaults_extra), workers=1, tmp_dir=tmp_path)
+
+
+def test_command_line_writes_its_json_and_refuses_bad_input(tmp_path, capsys):
+    f = tmp_path / "tiny.toml"
+    f.write_text(TINY.format(sweep_extra="", defaults_extra="", walk_time=0.5, max_trials=3, after=1))
+    out = tmp_path / "out" / "res.json"
+    assert npr.main([str(f), "--workers", "1", "--set", "trial.trials_after_success=0", "--json", str(out)]) == 0
+    res = json.loads(out.read_text())
+    assert len(res["lanes"]) == 3 and any(r["success_trial"] >= 0 for r in res["lanes"])
+    for r in res["lanes"]:  # the --set rule applied: a lane stops at its success
+        assert r["trials"] == (r["success_trial"] if r["success_trial"] >= 0 else 3), r
+    assert "| kS1 | 1 |" in capsys.readouterr().out
+    for argv, match in (([str(tmp_path / "missing.toml")], "sweep file not found"),
+                        ([str(f), "--set", "trial.nonsense=1"], "nonsense")):
+        with pytest.raises(SystemExit):
+            npr.main(argv)
+        assert match in capsys.readouterr().err
