@@ -21,8 +21,8 @@ policy files are written) to the last lane's end, and includes process start-up.
 What it does not do (as native_speed.py, whose LaneBatch it runs): no snapshots, no per-trial
 records, no evaluation trials; randomness from NumPy, not the JAX keys, so a lane's trials are
 statistically, not sample for sample, those of the JAX engine. Sweeps it refuses (ValueError):
-`[sweep] workers` > 1, a `[proxy]` section, an init_policy, sensor delay or noise, and the
-turning walk's v_x_source = 1 (LaneBatch's own refusal).
+`[sweep] workers` > 1, a `[proxy]` section, an init_policy, and sensor delay or noise. The turning
+walk (Table 2: the curved mapper, v_x_source = 1) runs.
 """
 from __future__ import annotations
 

@@ -55,7 +55,9 @@ in cpgjax/batch.py):
 - the protocol: settle + ramp + U(2, 4) s start-up walking, then the learner for 20 s or to a fall
   (trial.py's defaults); the learner's act and update are computed for every lane every step and
   committed only after the switch, as under vmap; a non-finite update is discarded and ends the
-  trial as a fall.
+  trial as a fall;
+- the reward's velocity (eq 29): the pelvis v_x, or for the turning walk (v_x_source = 1) the
+  stance sole's velocity relative to the pelvis, `v_x_stance`, both as robot.step computes them.
 
 What differs (on purpose, all cheap next to the physics):
 
@@ -65,8 +67,7 @@ What differs (on purpose, all cheap next to the physics):
   no freezing of stopped lanes (nothing stops in a benchmark of hundreds of steps); the counters
   kept are trial, step, ret, speed, streak, falls and diverged. benchmarks/native_protocol.py runs
   a sweep's lanes to trial.py's success and stop rules on this LaneBatch;
-- no v_x_stance (the turning walk's reward input of sec. 4.5): a policy with v_x_source = 1 is
-  refused; no pushes (xfrc_applied);
+- no pushes (xfrc_applied);
 - a lane whose physics went non-finite is simply reset with the others that ended (MJX substitutes
   placeholder data first); native MuJoCo may itself reset such a lane with a warning;
 - the NumPy code runs in float64.
@@ -405,7 +406,8 @@ class LaneBatch:
 
     Environment arrays after `reset_lanes` / `env_step` (meaning as numpy_controller.EnvState):
     z, z_prime (6, B); filt (B, 3) filtered gyro; f_z (B, 2) [left, right] N; qpos (B, nq),
-    qvel (B, nv), xmat (B, 9) pelvis; roll, v_x, t (B,); fell, nan (B,) bool. Learner: `learner`
+    qvel (B, nv), xmat (B, 9) pelvis; roll, v_x, v_x_stance (the turning walk's reward velocity,
+    robot.EnvState.v_x_stance), t (B,); fell, nan (B,) bool. Learner: `learner`
     (LearnerArrays). Protocol (B,): step, trial, trial_step, switch_step, ret, speed_sum, streak,
     n_falls, diverged (the learner's update turned non-finite at least once; as in trial.py the
     update was discarded and the trial ended as a fall); `last_a5` (B,) the a5 applied at the last step.
@@ -416,8 +418,6 @@ class LaneBatch:
         if n_lanes < 1:
             raise ValueError(f"n_lanes must be >= 1, got {n_lanes}")
         P = policy.params
-        if float(P.reward.v_x_source) != 0.0:
-            raise ValueError("v_x_source = 1 (the turning walk's stance-leg velocity) is not implemented here")
         ref = nc.NativeEnv(policy)  # builds and checks the lane's MjModel exactly as the NumPy controller does
         if abs(ref.learn_dt - LEARN_DT) > 1e-12 or abs(P.learner.dt - ref.learn_dt) > 1e-9:
             raise ValueError(f"learn_dt {ref.learn_dt} and learner.dt {P.learner.dt} must both be {LEARN_DT}")
@@ -430,6 +430,9 @@ class LaneBatch:
         self.n_substeps, self.cpg_substeps = ref.n_substeps, ref.cpg_substeps
         self.physics_dt, self.cpg_dt, self.learn_dt = ref.physics_dt, ref.cpg_dt, ref.learn_dt
         self.pelvis = ref.pelvis
+        self.sole_sites = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, n) for n in ("sole_l", "sole_r")]
+        if min(self.sole_sites) < 0:
+            raise ValueError("the policy's model has no sites sole_l, sole_r (robot.SOLE_SITES)")
         self.per_lane = self.B <= SCALAR_MAX_LANES if per_lane is None else bool(per_lane)
         self.k = lane_constants(P, ref.kin, ref.mg, ref.alpha, ref.n_substeps, ref.cpg_substeps,
                                 ref.physics_dt, ref.cpg_dt)
@@ -446,7 +449,7 @@ class LaneBatch:
         self.z, self.z_prime = np.zeros((6, B)), np.zeros((6, B))
         self.filt, self.f_z = np.zeros((B, 3)), np.zeros((B, 2))
         self.qpos, self.qvel, self.xmat = np.zeros((B, m.nq)), np.zeros((B, m.nv)), np.zeros((B, 9))
-        self.roll, self.v_x, self.t = np.zeros(B), np.zeros(B), np.zeros(B)
+        self.roll, self.v_x, self.v_x_stance, self.t = np.zeros(B), np.zeros(B), np.zeros(B), np.zeros(B)
         self.fell, self.nan = np.zeros(B, bool), np.zeros(B, bool)
         K = policy.centres.shape[0]
         self.learner = learner_init(B, K, float(P.trial.w_sigma0))
@@ -511,7 +514,7 @@ class LaneBatch:
         self.z[:, idx], self.z_prime[:, idx] = z, zp0[:, None]
         self.filt[idx] = 0.0
         self.roll[idx] = roll_pitch_lanes(self.P.env.robot.slope, self.xmat[idx])[0]
-        self.v_x[idx], self.t[idx] = 0.0, 0.0
+        self.v_x[idx], self.v_x_stance[idx], self.t[idx] = 0.0, 0.0, 0.0
         self.fell[idx], self.nan[idx] = False, False
 
     def lane_substeps(self, i: int, a5: float) -> None:
@@ -551,11 +554,19 @@ class LaneBatch:
         self.qvel[i] = qvel
         self.xmat[i] = xmat
 
+    def soles_in_pelvis(self) -> np.ndarray:
+        """(B, 2, 3) sole reference points [left, right] in each lane's pelvis frame, m (robot._soles_in_pelvis)."""
+        out = np.empty((self.B, 2, 3))
+        for i, d in enumerate(self.datas):
+            out[i] = (d.site_xpos[self.sole_sites] - d.xpos[self.pelvis]) @ d.xmat[self.pelvis].reshape(3, 3)
+        return out
+
     def env_step(self, a5: np.ndarray) -> None:
         """NativeEnv.step for all lanes with feedback a5 (B,) (eq 15 applied): n_substeps physics
         steps, per lane in Python floats (`lane_substeps`) or on arrays with a lane axis (`per_lane`)."""
         p, rp, m = self.P.env, self.P.env.robot, self.model
         x0 = self.qpos[:, 0].copy()
+        soles0 = self.soles_in_pelvis()
         for i in range(self.B if self.per_lane else 0):
             self.lane_substeps(i, float(a5[i]))
         for _ in range(0 if self.per_lane else self.n_substeps):
@@ -577,6 +588,9 @@ class LaneBatch:
             self.filt += self.alpha * (self.qvel[:, 3:6] - self.filt)
             self.t += self.physics_dt
         self.v_x = (self.qpos[:, 0] - x0) / self.learn_dt
+        stance = np.argmax(self.f_z, axis=1)  # robot.step: the foot with the larger f_z at the step's end
+        lanes = np.arange(self.B)
+        self.v_x_stance = -(self.soles_in_pelvis()[lanes, stance, 0] - soles0[lanes, stance, 0]) / self.learn_dt
         roll, pitch = roll_pitch_lanes(rp.slope, self.xmat)
         self.roll = roll
         finite = (np.isfinite(self.qpos).all(1) & np.isfinite(self.qvel).all(1) & np.isfinite(self.z).all(0))
@@ -605,8 +619,10 @@ class LaneBatch:
         nan = self.nan | ~np.isfinite(obs2).all(1) | ~np.isfinite(h1) | ~np.isfinite(self.v_x)
         fell = self.fell | nan
         v_x = np.where(np.isfinite(self.v_x), self.v_x, 0.0)
+        v_st = np.where(np.isfinite(self.v_x_stance), self.v_x_stance, 0.0)
         rw = P.reward
-        r = np.where(fell, rw.fall_reward, rw.k_H * (h1 - rw.h_prime) + rw.k_S * v_x)  # eq 29
+        v_r = v_st if float(rw.v_x_source) > 0.5 else v_x  # reward.reward_velocity (sec. 3.3, 4.5)
+        r = np.where(fell, rw.fall_reward, rw.k_H * (h1 - rw.h_prime) + rw.k_S * v_r)  # eq 29
 
         b2 = nc.basis(pol.centres, pol.scales, pol.x_low, pol.x_high, np.where(np.isfinite(obs2), obs2, 0.0))
         upd = update(P.learner, acted, b2, r, fell)
@@ -620,7 +636,7 @@ class LaneBatch:
         trial_step = self.trial_step + 1
         ended = fell | (trial_step >= self.switch_step + self.walk_steps)
         self.ret = np.where(ended, 0.0, self.ret + np.where(walking, r, 0.0))
-        self.speed_sum = np.where(ended, 0.0, self.speed_sum + np.where(walking, v_x, 0.0))
+        self.speed_sum = np.where(ended, 0.0, self.speed_sum + np.where(walking, v_r, 0.0))
         self.learner = begin_trial_where(ended, lrn)
         self.trial += ended
         self.streak = np.where(ended, np.where(fell, 0, self.streak + 1), self.streak)

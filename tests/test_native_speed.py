@@ -197,3 +197,40 @@ def test_a_non_finite_update_is_discarded_and_marks_the_lane_diverged(policy):
     assert ended.tolist() == [False, True] and batch.diverged.tolist() == [False, True]
     assert batch.n_falls.tolist() == [0, 1]  # the trial ended as a fall (trial.py)
     np.testing.assert_array_equal(batch.learner.w_c[1], w_c[1])  # lane 1 kept its weights, not the update's
+
+
+def test_turning_walk_reward_velocity_follows_mjx(tmp_path):
+    # v_x_stance (sec. 4.5's reward velocity, v_x_source = 1) of a turning lane (Table 2's mapper,
+    # R = 0.5 m) against robot.step replaying the same a5 in MJX: the start-up controller drives
+    # 150 steps (settle, ramp, walking), both LaneBatch paths
+    from cpgjax import export, ngnet, reward, robot, startup, trial
+    lp = trial.LaneParams(env=robot.env_params(R_desired=0.5, A_x=0.015, Y0_l=0.04, Y0_r=-0.04,
+                                               lateral_correction=0.0),
+                          learner=LP, reward=reward.reward_params(k_S=10.0, v_x_source=1.0),
+                          startup=startup.startup_params(), trial=trial.trial_params(), net=ngnet.ngnet_grid())
+    policy = nc.Policy.from_file(export.export_policy(tmp_path / "turn.npz", learner.init(lp.net), lp))
+    runs = []
+    for per_lane in (True, False):
+        b = ns.LaneBatch(policy, 1, np.random.default_rng(0), per_lane=per_lane)
+        b.switch_step = np.array([10**6])
+        rows = []
+        for _ in range(150):
+            assert not b.learning_step()[0]
+            rows.append((b.last_a5[0], b.v_x_stance[0], b.v_x[0]))
+        runs.append(np.array(rows))
+    np.testing.assert_allclose(runs[0], runs[1], rtol=0, atol=1e-9)
+    a5, v_st, v_x = runs[0].T
+    _, mx = robot.load_model()
+
+    def body(s, a):
+        s2 = robot.step(mx, lp.env, s, a)
+        return s2, (s2.v_x_stance, s2.v_x)
+
+    s0 = robot.reset(mx, lp.env, jax.random.PRNGKey(0))
+    v_st_j, v_x_j = (np.asarray(x) for x in jax.jit(lambda s, a: jax.lax.scan(body, s, a)[1])(s0, jnp.asarray(a5, jnp.float32)))
+    # measured: 0.0047 m/s at most over the first 100 steps (float32 MJX vs float64), against an
+    # rms of 0.11 m/s while walking (steps 50-100); a sign or stance-foot error would be of that size
+    assert np.abs(v_st[:100] - v_st_j[:100]).max() < 0.01
+    assert np.sqrt(np.mean(v_st_j[50:100] ** 2)) > 0.05
+    assert v_st[50:150].mean() == pytest.approx(v_st_j[50:150].mean(), abs=0.005)  # measured 0.074 both
+    assert np.abs(v_x[:100] - v_x_j[:100]).max() < 2e-3
