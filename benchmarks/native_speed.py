@@ -407,7 +407,8 @@ class LaneBatch:
     Environment arrays after `reset_lanes` / `env_step` (meaning as numpy_controller.EnvState):
     z, z_prime (6, B); filt (B, 3) filtered gyro; f_z (B, 2) [left, right] N; qpos (B, nq),
     qvel (B, nv), xmat (B, 9) pelvis; roll, v_x, v_x_stance (the turning walk's reward velocity,
-    robot.EnvState.v_x_stance), t (B,); fell, nan (B,) bool. Learner: `learner`
+    robot.EnvState.v_x_stance; computed only where reward.v_x_source = 1, else 0), t (B,); fell,
+    nan (B,) bool. Learner: `learner`
     (LearnerArrays). Protocol (B,): step, trial, trial_step, switch_step, ret, speed_sum, streak,
     n_falls, diverged (the learner's update turned non-finite at least once; as in trial.py the
     update was discarded and the trial ended as a fall); `last_a5` (B,) the a5 applied at the last step.
@@ -434,6 +435,7 @@ class LaneBatch:
         if min(self.sole_sites) < 0:
             raise ValueError("the policy's model has no sites sole_l, sole_r (robot.SOLE_SITES)")
         self.per_lane = self.B <= SCALAR_MAX_LANES if per_lane is None else bool(per_lane)
+        self.stance_velocity = float(P.reward.v_x_source) > 0.5  # reward.reward_velocity's choice
         self.k = lane_constants(P, ref.kin, ref.mg, ref.alpha, ref.n_substeps, ref.cpg_substeps,
                                 ref.physics_dt, ref.cpg_dt)
         foot_of_geom = np.array([ref.feet.index(b) if b in ref.feet else -1 for b in m.geom_bodyid])
@@ -566,7 +568,7 @@ class LaneBatch:
         steps, per lane in Python floats (`lane_substeps`) or on arrays with a lane axis (`per_lane`)."""
         p, rp, m = self.P.env, self.P.env.robot, self.model
         x0 = self.qpos[:, 0].copy()
-        soles0 = self.soles_in_pelvis()
+        soles0 = self.soles_in_pelvis() if self.stance_velocity else None
         for i in range(self.B if self.per_lane else 0):
             self.lane_substeps(i, float(a5[i]))
         for _ in range(0 if self.per_lane else self.n_substeps):
@@ -588,9 +590,10 @@ class LaneBatch:
             self.filt += self.alpha * (self.qvel[:, 3:6] - self.filt)
             self.t += self.physics_dt
         self.v_x = (self.qpos[:, 0] - x0) / self.learn_dt
-        stance = np.argmax(self.f_z, axis=1)  # robot.step: the foot with the larger f_z at the step's end
-        lanes = np.arange(self.B)
-        self.v_x_stance = -(self.soles_in_pelvis()[lanes, stance, 0] - soles0[lanes, stance, 0]) / self.learn_dt
+        if self.stance_velocity:
+            stance = np.argmax(self.f_z, axis=1)  # robot.step: the foot with the larger f_z at the step's end
+            lanes = np.arange(self.B)
+            self.v_x_stance = -(self.soles_in_pelvis()[lanes, stance, 0] - soles0[lanes, stance, 0]) / self.learn_dt
         roll, pitch = roll_pitch_lanes(rp.slope, self.xmat)
         self.roll = roll
         finite = (np.isfinite(self.qpos).all(1) & np.isfinite(self.qvel).all(1) & np.isfinite(self.z).all(0))
@@ -621,7 +624,7 @@ class LaneBatch:
         v_x = np.where(np.isfinite(self.v_x), self.v_x, 0.0)
         v_st = np.where(np.isfinite(self.v_x_stance), self.v_x_stance, 0.0)
         rw = P.reward
-        v_r = v_st if float(rw.v_x_source) > 0.5 else v_x  # reward.reward_velocity (sec. 3.3, 4.5)
+        v_r = v_st if self.stance_velocity else v_x  # reward.reward_velocity (sec. 3.3, 4.5)
         r = np.where(fell, rw.fall_reward, rw.k_H * (h1 - rw.h_prime) + rw.k_S * v_r)  # eq 29
 
         b2 = nc.basis(pol.centres, pol.scales, pol.x_low, pol.x_high, np.where(np.isfinite(obs2), obs2, 0.0))
