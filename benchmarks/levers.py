@@ -16,11 +16,12 @@
              call then covers the settle and start-up phase, and the timed calls the first trial ends
     learn    a sweep run at another physics timestep (`--set sweep.physics_dt`, default 8 ms),
              for the learning outcome beside the nominal 4 ms run of the same sweep
-    attrib   where a step goes: the bare physics (4 steps of robot.physics_step, the pipeline's own), + the controller (robot.step: CPG,
-             mapper, IK, reflexes, per-lane model), + the learner and trial protocol (the full
-             pipeline), same lanes, same batch; each row also gives its part's increment over the
-             previous row in us per lane-step (`us_over_previous`; the bare physics row: its own
-             time), so that the increments add up to the pipeline's time per lane-step
+    attrib   where a step goes: the bare physics (4 steps of robot.physics_step, the pipeline's
+             own), + the controller (robot.step: CPG, mapper, IK, reflexes, per-lane model), + the
+             learner and trial protocol (the full pipeline), same lanes, same batch; each row also
+             gives its part's increment over the previous row in us per lane-step
+             (`us_over_previous`; the bare physics row: its own time), so that the increments add
+             up to the pipeline's time per lane-step
 
 `--impl warp` runs attrib and shape on MJX's Warp implementation (robot.Physics.impl; needs
 warp-lang), as benchmarks/pipeline_speed.py does: the lanes start from `robot.lane_data` (one
@@ -59,7 +60,7 @@ from mujoco import mjx
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import pipeline_speed  # noqa: E402  (benchmarks/ is not a package)
 
-from cpgjax import batch, mjx_step, robot, trial  # noqa: E402
+from cpgjax import batch, robot, trial  # noqa: E402
 
 # name -> changes to the MjModel (attribute of m.opt -> value, or "disable" -> mjtDisableBit names)
 OPTION_VARIANTS = {
@@ -246,7 +247,8 @@ def run(args) -> list[dict]:
         for name in names:
             if args.part == "options":
                 mv = mjx.put_model(variant_model(mj, OPTION_VARIANTS[name]))
-                step = mjx_step.step if OPTION_VARIANTS[name].get("solver_loop") == "fixed" else mjx.step
+                step = robot.physics_step(physics._replace(  # stock mjx.step unless the variant says "fixed"
+                    solver_loop=OPTION_VARIANTS[name].get("solver_loop", "while")))
                 d0 = standing_data(mv, S.env.data.qpos)
                 r = bare(mv, d0, args.steps, args.repeats, step)
                 r["nefc"] = int(d0._impl.efc_J.shape[-2])  # constraint rows per lane (JAX's DataJAX)

@@ -18,7 +18,8 @@ NGnet of `ngnet.ngnet_grid()`), and the trial counters (B,). One learning step o
    qvel, pelvis xmat, sole normal forces, gyro low-pass. Up to SCALAR_MAX_LANES lanes per worker
    each lane runs these in Python floats (`lane_substeps`: `cpg_euler`, `leg_angles`), where
    NumPy's per-call cost would dominate. Beyond that they run for all lanes at once on arrays
-   (`numpy_controller.cpg_step`, `ik_lanes`), with a Python loop over lanes only around `mj_step`;
+   (`numpy_controller.cpg_step`, `ik_lanes`), with a Python loop over lanes only around `mj_step`
+   and the sole-force reader (`sole_forces`, Python floats on both paths);
 3. roll/pitch, v_x, h1, the fall and non-finite tests, reward (eq 29), the Kimura update (`update`:
    TD error eq 22, weights eqs 24, 28) for all lanes, committed where the lane is past its switch;
 4. trial bookkeeping, and in-place reset (`mj_resetData` + stance + `mj_forward`) of the lanes
@@ -102,7 +103,6 @@ from cpgjax import numpy_controller as nc
 
 LEARN_DT = 0.016  # s, one learning step (cpgjax.robot.LEARN_DT); checked against the policy file
 BLAS_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
-_PYRAMID_ROWS = np.arange(4)  # efc rows of one pyramidal contact of condim 3
 
 
 # ----------------------------------------------------------------------------------------------
@@ -261,9 +261,9 @@ def roll_pitch_lanes(slope: float, xmat: np.ndarray) -> tuple[np.ndarray, np.nda
 # (`lane_substeps`) instead of on NumPy arrays with a lane axis. NumPy's cost per call (about 1 us)
 # on arrays of 1-12 numbers dominates the array path at few lanes, and it shrinks as the lanes
 # share each call. Measured side by side on the 2-core development VM (session 12, one worker,
-# lane-steps/s, per-lane / array path): 2.88 x at 1 lane, 1.91 x at 2, 1.75 x at 4, 1.42 x at 8,
-# 1.23 x at 16, 1.08 x at 32, 1.02 x at 64, 0.94 x at 128.
-SCALAR_MAX_LANES = 32
+# lane-steps/s, per-lane / array path, both with the float sole-force reader): 2.47 x at 1 lane,
+# 1.9 x at 2, 1.58 x at 4, 1.26 x at 8, 0.91 x at 16, 0.92 x at 32, 0.85 x at 64, 0.77 x at 128.
+SCALAR_MAX_LANES = 8
 
 
 class LaneConstants(NamedTuple):
@@ -439,8 +439,8 @@ class LaneBatch:
         self.k = lane_constants(P, ref.kin, ref.mg, ref.alpha, ref.n_substeps, ref.cpg_substeps,
                                 ref.physics_dt, ref.cpg_dt)
         foot_of_geom = np.array([ref.feet.index(b) if b in ref.feet else -1 for b in m.geom_bodyid])
-        self.foot_of_pair = np.maximum(foot_of_geom[:, None], foot_of_geom[None, :])  # (ngeom, ngeom): -1 no sole
-        self._foot_of_pair = self.foot_of_pair.tolist()  # the same as nested lists, for lane_substeps
+        # (ngeom, ngeom) nested lists: the sole (0 left, 1 right) of a contact between two geoms, -1 none
+        self._foot_of_pair = np.maximum(foot_of_geom[:, None], foot_of_geom[None, :]).tolist()
         self.datas = [mujoco.MjData(m) for _ in range(self.B)]
         # per lane: (data, ctrl, qpos, qvel, pelvis xmat), views into the MjData buffers (fixed-size
         # fields; they never move), so the per-lane loop does no attribute look-ups for them
@@ -463,16 +463,18 @@ class LaneBatch:
         self.reset_lanes(np.arange(B))
 
     # sensors ----------------------------------------------------------------------------------
-    def sole_forces(self, d: mujoco.MjData) -> np.ndarray:
-        """(2,) [left, right] normal contact forces of one lane, N: a pyramidal contact's normal force
-        is the sum of its 2 (condim - 1) = 4 pyramid rows' forces (what mj_contactForce decodes),
-        summed per sole (a contact's sole: the foot body of either geom)."""
-        c = d.contact
-        g = c.geom
-        normal = np.add.reduce(d.efc_force[c.efc_address[:, None] + _PYRAMID_ROWS], axis=1)
-        foot = self.foot_of_pair[g[:, 0], g[:, 1]]
-        sole = foot >= 0
-        return np.bincount(foot[sole], normal[sole], minlength=2)
+    def sole_forces(self, d: mujoco.MjData) -> tuple[float, float]:
+        """(left, right) normal contact forces of one lane, N: a pyramidal contact's normal force is
+        the sum of its 2 (condim - 1) = 4 pyramid rows' forces (what mj_contactForce decodes),
+        summed per sole (a contact's sole: the foot body of either geom). In Python floats: it runs
+        once per lane per physics step on both paths of env_step."""
+        f = [0.0, 0.0]
+        con, efc, foot_of_pair = d.contact, d.efc_force.tolist(), self._foot_of_pair
+        for adr, (ga, gb) in zip(con.efc_address.tolist(), con.geom.tolist()):
+            foot = foot_of_pair[ga][gb]
+            if foot >= 0:
+                f[foot] += efc[adr] + efc[adr + 1] + efc[adr + 2] + efc[adr + 3]
+        return f[0], f[1]
 
     def _read(self, i: int) -> None:
         d, _, qpos, qvel, xmat = self._lanes[i]
@@ -529,7 +531,6 @@ class LaneBatch:
         f_l, f_r = self.f_z[i].tolist()
         g0, g1, g2 = self.filt[i].tolist()
         t = float(self.t[i])
-        foot_of_pair = self._foot_of_pair
         for _ in range(k.n_substeps):
             a1 = k.h_ER * (f_r - f_l) / k.mg + k.h_VSR * lane_roll(k, xmat.tolist())  # eq 14
             z, zp = cpg_euler(k, z, zp, a1, a5)
@@ -538,13 +539,7 @@ class LaneBatch:
             dq_z, dq_x = ramp * (q[0] - q[1]), ramp * (q[4] - q[5])
             ctrl[:] = leg_angles(k, 0, dq_z, dq_x) + leg_angles(k, 1, dq_z, dq_x)
             mujoco.mj_step(m, d)
-            f = [0.0, 0.0]  # sole_forces: the 4 pyramid rows of each sole contact, summed per sole
-            con, efc = d.contact, d.efc_force.tolist()
-            for adr, (ga, gb) in zip(con.efc_address.tolist(), con.geom.tolist()):
-                foot = foot_of_pair[ga][gb]
-                if foot >= 0:
-                    f[foot] += efc[adr] + efc[adr + 1] + efc[adr + 2] + efc[adr + 3]
-            f_l, f_r = f
+            f_l, f_r = self.sole_forces(d)
             v = qvel[3:6].tolist()
             g0, g1, g2 = g0 + k.alpha * (v[0] - g0), g1 + k.alpha * (v[1] - g1), g2 + k.alpha * (v[2] - g2)
             t += k.physics_dt
