@@ -18,8 +18,24 @@ policy files are written) to the last lane's end, and includes process start-up.
 `--max-seconds`: a lane still running at that wall time stops where it is and is reported with
 `cut` = true; a lane not yet started is reported with `started` = false (its trials 0).
 
-What it does not do (as native_speed.py, whose LaneBatch it runs): no snapshots, no per-trial
-records, no evaluation trials; randomness from NumPy, not the JAX keys, so a lane's trials are
+`--out DIR` keeps what the lanes learned, and makes the run resumable by lane:
+    DIR/run.json                 the sweep file, its overrides and each lane's fingerprint (seed,
+                                 parameters, model): a rerun into DIR must be the same sweep
+    DIR/init/laneNNNNN.npz       the lanes' starting policy files (what the workers read)
+    DIR/lanes/laneNNNNN.json     a lane that stopped by rule: its row and one record per trial
+                                 (cpgjax.batch.TRIAL_COLUMNS), written atomically as it ends
+    DIR/policies/laneNNNNN.npz   its learned policy at the stop, a cpgjax-policy file
+                                 (numpy_controller.run_policy, export.load_policy)
+    DIR/trials.csv, DIR/result.json   all lanes' trials in (lane, trial) order and the summary,
+                                 written when every lane has stopped by rule
+Running the same command again skips the lanes that have their file and reruns the others
+(cut or never started) from the start. A lane's trials follow from its seed alone, so a resumed
+run ends with the numbers an uninterrupted one gives (tests/test_native_protocol.py); wall_s is
+the last invocation's, and `lanes_resumed` says how many lanes came from files.
+
+What it does not do: no policy snapshots during learning, no checkpoint within a lane (a cut lane
+starts again), no evaluation trials, and a run directory of its own layout, not the one `cpgjax
+sweep` writes, so cpgjax's analysis commands do not read it; randomness from NumPy, not the JAX keys, so a lane's trials are
 statistically, not sample for sample, those of the JAX engine. Sweeps it refuses (ValueError):
 `[sweep] workers` > 1, a `[proxy]` section, an init_policy, and sensor delay or noise. The turning
 walk (Table 2: the curved mapper, v_x_source = 1) runs.
@@ -27,6 +43,7 @@ walk (Table 2: the curved mapper, v_x_source = 1) runs.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import multiprocessing as mp
 import os
@@ -72,17 +89,55 @@ def write_lane_policies(sw, out_dir: Path) -> list[Path]:
     return paths
 
 
+def _fingerprint(policy_path: Path, seed: int) -> str:
+    """What fixes a lane's trials: its seed, parameters, controller constants and model."""
+    from cpgjax import export
+
+    pf = export.read_policy_file(policy_path)
+    m = pf.metadata
+    key = {"seed": int(seed), "params": m["params"], "controller": m["controller"], "model": m["model"]["sha256"],
+           "arrays": {k: np.asarray(v).tolist() for k, v in sorted(pf.arrays.items())}}
+    return hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()
+
+
+def _atomic_text(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    with os.fdopen(fd, "w") as f:
+        f.write(text)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def _save_learned(pf, b, out: Path, lane: int, success_trial: int) -> None:
+    """The lane's learned weights as a cpgjax-policy file, with the starting file's parameters."""
+    from cpgjax import export
+
+    L = b.learner
+    arrays = dict(pf.arrays, w_mu=L.w_mu[0], w_c=L.w_c[0], w_sigma=L.w_sigma[0])
+    meta = json.loads(json.dumps(pf.metadata))
+    meta["created_utc"] = time.strftime("%Y-%m-%dT%H:%M:%S+00:00", time.gmtime())
+    meta["policy"]["sigma"] = float(native_speed.policy_sigma(L.w_sigma[0]))
+    meta["source"] = {**meta["source"], "trial": int(b.trial[0]), "step": int(b.step[0]),
+                      "success_trial": success_trial, "learned_by": "native MuJoCo, NumPy (LaneBatch)"}
+    export.write_policy_file(out / "policies" / f"lane{lane:05d}.npz", arrays, meta, pf.model_xml)
+
+
 def run_lane(task: tuple) -> dict:
-    """One lane to its stop rule (module docstring). task: (lane, policy path, seed, deadline),
-    deadline a time.time() value or None."""
-    lane, path, seed, deadline = task
+    """One lane to its stop rule (module docstring). task: (lane, policy path, seed, deadline, out),
+    deadline a time.time() value or None, out the `--out` directory or None. With out, a lane that
+    stops by rule writes its row with its trial records and its learned policy there."""
+    lane, path, seed, deadline, out = task
+    from cpgjax import export
     from cpgjax import numpy_controller as nc
 
     if deadline is not None and time.time() >= deadline:
         return {"lane": lane, "started": False, "cut": True, "trials": 0, "success_trial": -1, "steps": 0,
                 "falls": 0, "diverged": False, "seconds": 0.0}
     t0 = time.perf_counter()
-    b = native_speed.LaneBatch(nc.Policy.from_file(path), 1, np.random.default_rng(seed))
+    pf = export.read_policy_file(path)
+    b = native_speed.LaneBatch(nc.Policy(pf), 1, np.random.default_rng(seed), record_trials=out is not None)
     tp = b.P.trial
     success_trial, cut = -1, False
     while True:
@@ -97,9 +152,15 @@ def run_lane(task: tuple) -> dict:
         if deadline is not None and int(b.step[0]) % 64 == 0 and time.time() >= deadline:
             cut = True
             break
-    return {"lane": lane, "started": True, "cut": cut, "trials": int(b.trial[0]), "success_trial": success_trial,
-            "steps": int(b.step[0]), "falls": int(b.n_falls[0]), "diverged": bool(b.diverged[0]),
-            "seconds": time.perf_counter() - t0}
+    row = {"lane": lane, "started": True, "cut": cut, "trials": int(b.trial[0]), "success_trial": success_trial,
+           "steps": int(b.step[0]), "falls": int(b.n_falls[0]), "diverged": bool(b.diverged[0]),
+           "seconds": time.perf_counter() - t0}
+    if out is not None and not cut:
+        out = Path(out)
+        _save_learned(pf, b, out, lane, success_trial)
+        trials = [(lane,) + r[1:] for r in b.trial_rows]
+        _atomic_text(out / "lanes" / f"lane{lane:05d}.json", json.dumps({"row": row, "trials": trials}))
+    return row
 
 
 def _init_worker() -> None:
@@ -107,20 +168,84 @@ def _init_worker() -> None:
         os.environ.setdefault(k, "1")
 
 
-def run(sw, workers: int, max_seconds: float | None = None, tmp_dir=None) -> dict:
+def _prepare_out(sw, out: Path, overrides: list[str]) -> tuple[list[Path], dict[int, dict]]:
+    """The --out directory's starting policies (written on first use, checked on a rerun) and the
+    lanes already finished there: ({lane: its lane file's content}). ValueError if out holds
+    another sweep's run."""
+    with tempfile.TemporaryDirectory(prefix="native_protocol_") as tmp:
+        fresh = write_lane_policies(sw, Path(tmp))
+        prints = [_fingerprint(pth, ln.seed) for ln, pth in zip(sw.lanes, fresh)]
+        run_file = out / "run.json"
+        if run_file.exists():
+            old = json.loads(run_file.read_text())
+            if old.get("fingerprints") != prints:
+                bad = [i for i, (a, b) in enumerate(zip(old.get("fingerprints", []), prints)) if a != b]
+                why = (f"{len(old.get('fingerprints', []))} lanes there, {len(prints)} here" if not bad
+                       else f"lane {bad[0]} differs (seed, parameters or model)")
+                raise ValueError(f"{out} holds a native run of another sweep ({old.get('sweep')}, "
+                                 f"{old.get('overrides')}): {why}; use another --out")
+        paths = []
+        for ln, pth in zip(sw.lanes, fresh):
+            dst = out / "init" / pth.name
+            if not dst.exists():
+                dst.parent.mkdir(parents=True, exist_ok=True)
+                tmp_dst = dst.with_name(dst.name + ".tmp")
+                Path(tmp_dst).write_bytes(pth.read_bytes())
+                os.replace(tmp_dst, dst)
+            paths.append(dst)
+    if not run_file.exists():
+        _atomic_text(run_file, json.dumps({"sweep": sw.path, "overrides": overrides, "fingerprints": prints,
+                                           "lanes": [{"lane": ln.lane, "experiment": ln.experiment,
+                                                      "group": ln.group, "seed": ln.seed} for ln in sw.lanes]},
+                                          indent=1))
+    return paths, _finished(sw, out)
+
+
+def _finished(sw, out: Path) -> dict[int, dict]:
+    """{lane: its lane file's content} for the lanes of `sw` that have stopped by rule in out."""
+    done = {}
+    for ln in sw.lanes:
+        f = out / "lanes" / f"lane{ln.lane:05d}.json"
+        if f.exists() and (out / "policies" / f.with_suffix(".npz").name).exists():
+            done[ln.lane] = json.loads(f.read_text())
+    return done
+
+
+def _write_results(out: Path, res: dict, done: dict[int, dict]) -> None:
+    from cpgjax.batch import TRIAL_COLUMNS
+
+    fmt = lambda v: ("1" if v else "0") if isinstance(v, bool) else str(v) if isinstance(v, int) else f"{v:.9g}"  # noqa: E731
+    lines = [",".join(TRIAL_COLUMNS)]
+    for lane in sorted(done):
+        lines += [",".join(fmt(v) for v in r) for r in done[lane]["trials"]]
+    _atomic_text(out / "trials.csv", "\n".join(lines) + "\n")
+    _atomic_text(out / "result.json", json.dumps(res, indent=1))
+
+
+def run(sw, workers: int, max_seconds: float | None = None, tmp_dir=None, out: Path | None = None,
+        overrides: list[str] | None = None) -> dict:
     """Every lane of sweep `sw` to its stop rule on `workers` processes; {"header", "lanes",
-    "experiments", "wall_s"} (module docstring). ValueError on a refused sweep or workers < 1."""
+    "experiments", "wall_s", "lanes_resumed"} (module docstring). out: the `--out` directory (resume
+    by lane), overrides: the --set strings recorded there. ValueError on a refused sweep, workers < 1
+    or an out directory of another sweep."""
     if workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
     if (why := refusal(sw)):
         raise ValueError(f"{sw.path}: {why}")
     with tempfile.TemporaryDirectory(prefix="native_protocol_", dir=tmp_dir) as tmp:
-        paths = write_lane_policies(sw, Path(tmp))
+        if out is None:
+            paths, done = write_lane_policies(sw, Path(tmp)), {}
+        else:
+            paths, done = _prepare_out(sw, Path(out), list(overrides or []))
         t0, start = time.perf_counter(), time.time()
         deadline = None if max_seconds is None else start + max_seconds
-        tasks = [(ln.lane, str(pth), ln.seed, deadline) for ln, pth in zip(sw.lanes, paths)]
-        with mp.get_context("spawn").Pool(min(workers, len(tasks)), initializer=_init_worker) as pool:
-            rows = sorted(pool.imap_unordered(run_lane, tasks), key=lambda r: r["lane"])
+        tasks = [(ln.lane, str(pth), ln.seed, deadline, None if out is None else str(out))
+                 for ln, pth in zip(sw.lanes, paths) if ln.lane not in done]
+        rows = [dict(d["row"]) for d in done.values()]
+        if tasks:
+            with mp.get_context("spawn").Pool(min(workers, len(tasks)), initializer=_init_worker) as pool:
+                rows += list(pool.imap_unordered(run_lane, tasks))
+        rows.sort(key=lambda r: r["lane"])
         wall = time.perf_counter() - t0
     for r, ln in zip(rows, sw.lanes):
         r["experiment"], r["group"], r["seed"] = ln.experiment, ln.group, ln.seed
@@ -136,8 +261,12 @@ def run(sw, workers: int, max_seconds: float | None = None, tmp_dir=None) -> dic
     header = {"sweep": sw.path, "lanes": len(rows), "workers": workers, "max_seconds": max_seconds,
               "host": platform.node(), "cpu_model": native_speed._cpu_model(), "cpu_count": os.cpu_count(),
               "commit": _commit(), "date_utc": time.strftime("%Y-%m-%d %H:%M", time.gmtime(start))}
-    return {"header": header, "wall_s": wall, "slowest_lane_steps": max(r["steps"] for r in rows),
-            "lane_steps": sum(r["steps"] for r in rows), "experiments": experiments, "lanes": rows}
+    res = {"header": header, "wall_s": wall, "lanes_resumed": len(done),
+           "slowest_lane_steps": max(r["steps"] for r in rows),
+           "lane_steps": sum(r["steps"] for r in rows), "experiments": experiments, "lanes": rows}
+    if out is not None and not any(r["cut"] for r in rows):
+        _write_results(Path(out), res, _finished(sw, Path(out)))
+    return res
 
 
 def _commit() -> str:
@@ -165,11 +294,13 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=os.cpu_count(), help="worker processes (default: all cores)")
     ap.add_argument("--max-seconds", type=float, default=None, help="wall-time cap; running lanes stop there")
     ap.add_argument("--json", type=Path, default=None, help="write the result here (atomically)")
+    ap.add_argument("--out", type=Path, default=None,
+                    help="keep trial records and learned policies here; rerun to resume (module docstring)")
     args = ap.parse_args(argv)
     os.environ.setdefault("JAX_PLATFORMS", "cpu")  # the parent writes the policy files with JAX
     try:
         sw = sweep.load(args.sweep_file, sweep.parse_overrides(args.set))
-        res = run(sw, args.workers, args.max_seconds)
+        res = run(sw, args.workers, args.max_seconds, out=args.out, overrides=args.set)
     except (ValueError, FileNotFoundError) as e:
         ap.error(str(e))
     print(f"# {res['header']}")

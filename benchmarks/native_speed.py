@@ -402,7 +402,9 @@ class LaneBatch:
     the switch that end a fall-free trial (default round(trial.walk_time / dt), 1250 = 20 s).
     per_lane: step each lane's controller in Python floats (`lane_substeps`) rather than on arrays
     with a lane axis; None (default): when n_lanes <= SCALAR_MAX_LANES. The same numbers either way
-    to rounding (tests/test_native_speed.py).
+    to rounding (tests/test_native_speed.py). record_trials: append one row per ended trial to
+`trial_rows`, the columns of cpgjax.batch.TRIAL_COLUMNS with trial.TrialRecord's meaning (lane is
+the index in this batch); off for the speed rows.
 
     Environment arrays after `reset_lanes` / `env_step` (meaning as numpy_controller.EnvState):
     z, z_prime (6, B); filt (B, 3) filtered gyro; f_z (B, 2) [left, right] N; qpos (B, nq),
@@ -415,7 +417,7 @@ class LaneBatch:
     """
 
     def __init__(self, policy: nc.Policy, n_lanes: int, rng: np.random.Generator, walk_steps: int | None = None,
-                 per_lane: bool | None = None):
+                 per_lane: bool | None = None, record_trials: bool = False):
         if n_lanes < 1:
             raise ValueError(f"n_lanes must be >= 1, got {n_lanes}")
         P = policy.params
@@ -459,6 +461,7 @@ class LaneBatch:
         self.step, self.trial, self.trial_step, self.streak, self.n_falls = i0(), i0(), i0(), i0(), i0()
         self.ret, self.speed_sum, self.last_a5 = np.zeros(B), np.zeros(B), np.zeros(B)
         self.diverged = np.zeros(B, bool)
+        self.trial_rows: list[tuple] | None = [] if record_trials else None
         self.switch_step = self.draw_switch_steps(B)
         self.reset_lanes(np.arange(B))
 
@@ -633,18 +636,33 @@ class LaneBatch:
         self.step += 1
         trial_step = self.trial_step + 1
         ended = fell | (trial_step >= self.switch_step + self.walk_steps)
-        self.ret = np.where(ended, 0.0, self.ret + np.where(walking, r, 0.0))
-        self.speed_sum = np.where(ended, 0.0, self.speed_sum + np.where(walking, v_r, 0.0))
-        self.learner = begin_trial_where(ended, lrn)
+        ret = self.ret + np.where(walking, r, 0.0)
+        speed_sum = self.speed_sum + np.where(walking, v_r, 0.0)
+        self.ret = np.where(ended, 0.0, ret)
+        self.speed_sum = np.where(ended, 0.0, speed_sum)
         self.trial += ended
         self.streak = np.where(ended, np.where(fell, 0, self.streak + 1), self.streak)
         self.n_falls += ended & fell
-        self.trial_step = np.where(ended, 0, trial_step)
         idx = np.flatnonzero(ended)
+        if idx.size and self.trial_rows is not None:
+            self._record(idx, ret, speed_sum, trial_step, fell, nan | (commit & ~finite), lrn.w_sigma)
+        self.learner = begin_trial_where(ended, lrn)
+        self.trial_step = np.where(ended, 0, trial_step)
         if idx.size:
             self.switch_step[idx] = self.draw_switch_steps(idx.size)
             self.reset_lanes(idx)
         return ended
+
+    def _record(self, idx, ret, speed_sum, trial_step, fell, nan, w_sigma) -> None:
+        """Rows of the trials that ended at this step (lanes idx), as trial.py's TrialRecord."""
+        dt = float(self.P.learner.dt)
+        n_walk = np.maximum(trial_step - self.switch_step, 0)
+        speed = np.where(n_walk > 0, speed_sum / np.maximum(n_walk, 1), 0.0)
+        sigma = policy_sigma(w_sigma)
+        for i in idx.tolist():
+            self.trial_rows.append((i, int(self.trial[i]), int(self.step[i]), float(ret[i]), float(n_walk[i]) * dt,
+                                    float(self.switch_step[i]) * dt, bool(fell[i]), bool(nan[i]),
+                                    float(speed[i]), float(sigma[i])))
 
 
 # ----------------------------------------------------------------------------------------------

@@ -1,11 +1,15 @@
 """benchmarks/native_protocol.py: a sweep's lanes run natively to trial.py's stop rules through the
-real worker processes, repeatably; the wall-time cap; the sweeps it refuses."""
+real worker processes, repeatably; the wall-time cap; the sweeps it refuses; the --out directory's
+records, learned policies and resume."""
+import csv
 import json
 
+import numpy as np
 import pytest
 
 from conftest import load_benchmark
-from cpgjax import sweep
+from cpgjax import export, sweep
+from cpgjax.batch import TRIAL_COLUMNS
 
 npr = load_benchmark("native_protocol")
 
@@ -61,7 +65,7 @@ def test_every_lane_stops_by_the_protocol_and_repeats(tmp_path):
     assert sum(e["successes"] for e in res["experiments"]) == sum(r["success_trial"] >= 0 for r in res["lanes"])
     assert res["slowest_lane_steps"] == max(r["steps"] for r in res["lanes"])
     # a lane's result is a function of its parameters and seed: the same in another process
-    again = npr.run_lane((1, str(npr.write_lane_policies(sw, tmp_path)[1]), sw.lanes[1].seed, None))
+    again = npr.run_lane((1, str(npr.write_lane_policies(sw, tmp_path)[1]), sw.lanes[1].seed, None, None))
     first = res["lanes"][1]
     assert {k: again[k] for k in ("trials", "success_trial", "steps", "falls")} == \
         {k: first[k] for k in ("trials", "success_trial", "steps", "falls")}
@@ -102,3 +106,60 @@ def test_command_line_writes_its_json_and_refuses_bad_input(tmp_path, capsys):
         with pytest.raises(SystemExit):
             npr.main(argv)
         assert match in capsys.readouterr().err
+
+
+def _trials(out):
+    with open(out / "trials.csv") as f:
+        return list(csv.DictReader(f))
+
+
+def test_out_dir_keeps_trial_records_and_learned_policies(tmp_path):
+    sw, out = _sweep(), tmp_path / "run"
+    res = npr.run(sw, workers=2, out=out, overrides=["x=1"])
+    assert res["lanes_resumed"] == 0 and json.loads((out / "run.json").read_text())["overrides"] == ["x=1"]
+    rows = _trials(out)
+    assert list(rows[0]) == list(TRIAL_COLUMNS)
+    for r in res["lanes"]:
+        mine = [t for t in rows if int(t["lane"]) == r["lane"]]
+        assert [int(t["trial"]) for t in mine] == list(range(1, r["trials"] + 1))
+        assert int(mine[-1]["step"]) == r["steps"] and sum(t["fell"] == "1" for t in mine) == r["falls"]
+        fall_free = [t["fell"] == "0" for t in mine]  # success: the first 2 fall-free trials in a row
+        first = next((i + 1 for i in range(1, len(mine)) if fall_free[i] and fall_free[i - 1]), -1)
+        assert first == r["success_trial"], (r, fall_free)
+        full = round(0.5 / 0.016) * 0.016  # a fall-free trial walks trial.walk_time in whole steps
+        for t in mine:
+            walk = float(t["length"])
+            assert 1.3 - 1e-6 <= float(t["switch_time"]) <= 1.8 + 0.016 and 0.0 <= walk <= full + 1e-6
+            assert (t["fell"] == "0") == (abs(walk - full) < 1e-6), t
+            assert 0.0 < float(t["sigma"]) < 1.0
+        pol = export.load_policy(out / "policies" / f"lane{r['lane']:05d}.npz")
+        init = export.load_policy(out / "init" / f"lane{r['lane']:05d}.npz")
+        assert pol.metadata["source"]["trial"] == r["trials"] and pol.metadata["source"]["step"] == r["steps"]
+        assert np.abs(np.asarray(pol.learner_state.w_c)).max() > 0 == np.abs(np.asarray(init.learner_state.w_c)).max()
+        assert abs(pol.metadata["policy"]["sigma"] - float(mine[-1]["sigma"])) < 1e-6
+    assert json.loads((out / "result.json").read_text())["lane_steps"] == res["lane_steps"]
+
+
+def test_an_interrupted_out_dir_resumes_to_the_same_numbers(tmp_path):
+    sw = _sweep()
+    whole = npr.run(sw, workers=2, out=tmp_path / "whole")
+    cut = npr.run(sw, workers=2, out=tmp_path / "cut", max_seconds=0.0)  # no lane gets to start
+    assert all(r["cut"] and not r["started"] for r in cut["lanes"])
+    assert not (tmp_path / "cut" / "trials.csv").exists() and not list((tmp_path / "cut").glob("lanes/*"))
+    (tmp_path / "whole" / "lanes" / "lane00001.json").unlink()  # as if lane 1 had been cut
+    resumed = npr.run(sw, workers=2, out=tmp_path / "whole")
+    assert resumed["lanes_resumed"] == 2
+    again = npr.run(sw, workers=1, out=tmp_path / "cut")
+    keys = ("lane", "trials", "success_trial", "steps", "falls", "diverged")
+    for res in (resumed, again):
+        assert [{k: r[k] for k in keys} for r in res["lanes"]] == [{k: r[k] for k in keys} for r in whole["lanes"]]
+    assert (tmp_path / "whole" / "trials.csv").read_text() == (tmp_path / "cut" / "trials.csv").read_text()
+    assert len(_trials(tmp_path / "cut")) == sum(r["trials"] for r in whole["lanes"])
+
+
+def test_out_dir_of_another_sweep_is_refused(tmp_path):
+    out = tmp_path / "run"
+    npr.run(_sweep(), workers=1, out=out)
+    for other in (_sweep(defaults_extra="reward.k_H = 2.0"), _sweep(sweep_extra="seeds = 2")):
+        with pytest.raises(ValueError, match="another sweep"):
+            npr.run(other, workers=1, out=out)
