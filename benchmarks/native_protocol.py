@@ -28,10 +28,15 @@ policy files are written) to the last lane's end, and includes process start-up.
                                  (numpy_controller.run_policy, export.load_policy)
     DIR/trials.csv, DIR/result.json   all lanes' trials in (lane, trial) order and the summary,
                                  written when every lane has stopped by rule
+    DIR/replay.csv               with `--replay`, once every lane has stopped: each learned policy
+                                 run once without noise for the file's walk_time (20 s), the
+                                 start-up walk the middle of [switch_min, switch_max]
+                                 (numpy_controller.run_policy): REPLAY_COLUMNS
 Running the same command again skips the lanes that have their file and reruns the others
 (cut or never started) from the start. A lane's trials follow from its seed alone, so a resumed
 run ends with the numbers an uninterrupted one gives (tests/test_native_protocol.py); wall_s is
-the last invocation's, and `lanes_resumed` says how many lanes came from files.
+the last invocation's, `wall_s_invocations` every invocation's into DIR (DIR/invocations.json),
+and `lanes_resumed` says how many lanes came from files.
 
 What it does not do: no policy snapshots during learning, no checkpoint within a lane (a cut lane
 starts again), no evaluation trials, and a run directory of its own layout, not the one `cpgjax
@@ -163,6 +168,31 @@ def run_lane(task: tuple) -> dict:
     return row
 
 
+REPLAY_COLUMNS = ("lane", "success_trial", "fell", "walk_time", "mean_speed", "distance")
+
+
+def replay_lane(path: str) -> tuple:
+    """One learned policy, deterministic, one trial (module docstring): (fell, walk_time s,
+    mean_speed m/s, distance m)."""
+    from cpgjax import numpy_controller as nc
+
+    r = nc.run_policy(path)
+    return bool(r.fell), float(r.walk_time), float(r.mean_speed), float(r.distance)
+
+
+def replay(out: Path, workers: int) -> list[dict]:
+    """Replay every learned policy of a finished --out directory; writes DIR/replay.csv."""
+    res = json.loads((out / "result.json").read_text())
+    paths = [str(out / "policies" / f"lane{r['lane']:05d}.npz") for r in res["lanes"]]
+    with mp.get_context("spawn").Pool(min(workers, len(paths)), initializer=_init_worker) as pool:
+        got = pool.map(replay_lane, paths)
+    rows = [dict(zip(REPLAY_COLUMNS, (r["lane"], r["success_trial"]) + g)) for r, g in zip(res["lanes"], got)]
+    lines = [",".join(REPLAY_COLUMNS)] + [",".join(str(int(v)) if isinstance(v, bool) else str(v) for v in row.values())
+                                          for row in rows]
+    _atomic_text(out / "replay.csv", "\n".join(lines) + "\n")
+    return rows
+
+
 def _init_worker() -> None:
     for k in native_speed.BLAS_THREAD_VARS:
         os.environ.setdefault(k, "1")
@@ -261,7 +291,12 @@ def run(sw, workers: int, max_seconds: float | None = None, tmp_dir=None, out: P
     header = {"sweep": sw.path, "lanes": len(rows), "workers": workers, "max_seconds": max_seconds,
               "host": platform.node(), "cpu_model": native_speed._cpu_model(), "cpu_count": os.cpu_count(),
               "commit": _commit(), "date_utc": time.strftime("%Y-%m-%d %H:%M", time.gmtime(start))}
-    res = {"header": header, "wall_s": wall, "lanes_resumed": len(done),
+    walls = [wall]
+    if out is not None:  # every invocation's wall time, cut ones included
+        log = Path(out) / "invocations.json"
+        walls = (json.loads(log.read_text()) if log.exists() else []) + [wall]
+        _atomic_text(log, json.dumps(walls))
+    res = {"header": header, "wall_s": wall, "wall_s_invocations": walls, "lanes_resumed": len(done),
            "slowest_lane_steps": max(r["steps"] for r in rows),
            "lane_steps": sum(r["steps"] for r in rows), "experiments": experiments, "lanes": rows}
     if out is not None and not any(r["cut"] for r in rows):
@@ -296,10 +331,14 @@ def main(argv=None) -> int:
     ap.add_argument("--json", type=Path, default=None, help="write the result here (atomically)")
     ap.add_argument("--out", type=Path, default=None,
                     help="keep trial records and learned policies here; rerun to resume (module docstring)")
+    ap.add_argument("--replay", action="store_true",
+                    help="with --out: replay each learned policy once without noise (DIR/replay.csv)")
     args = ap.parse_args(argv)
     os.environ.setdefault("JAX_PLATFORMS", "cpu")  # the parent writes the policy files with JAX
     try:
         sw = sweep.load(args.sweep_file, sweep.parse_overrides(args.set))
+        if args.replay and args.out is None:
+            raise ValueError("--replay needs --out")
         res = run(sw, args.workers, args.max_seconds, out=args.out, overrides=args.set)
     except (ValueError, FileNotFoundError) as e:
         ap.error(str(e))
@@ -307,6 +346,14 @@ def main(argv=None) -> int:
     print(markdown(res))
     print(f"\nwall {res['wall_s']:.1f} s for {res['header']['lanes']} lanes on {args.workers} workers;"
           f" slowest lane {res['slowest_lane_steps']:,} learning steps, {res['lane_steps']:,} in all")
+    if args.replay and not any(r["cut"] for r in res["lanes"]):
+        rows = replay(args.out, args.workers)
+        walks = sum(not r["fell"] for r in rows)
+        won = [r for r in rows if r["success_trial"] >= 0]
+        print(f"replay: {walks} of {len(rows)} learned policies walk without a fall"
+              f" ({sum(not r['fell'] for r in won)} of the {len(won)} that succeeded); {args.out / 'replay.csv'}")
+    elif args.replay:
+        print("replay: not run, some lanes were cut (rerun to finish them)")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         tmp = args.json.with_suffix(args.json.suffix + ".tmp")

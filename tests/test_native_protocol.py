@@ -101,8 +101,19 @@ def test_command_line_writes_its_json_and_refuses_bad_input(tmp_path, capsys):
     for r in res["lanes"]:  # the --set rule applied: a lane stops at its success
         assert r["trials"] == (r["success_trial"] if r["success_trial"] >= 0 else 3), r
     assert "| kS1 | 1 |" in capsys.readouterr().out
+    run_dir = tmp_path / "run"
+    assert npr.main([str(f), "--workers", "2", "--out", str(run_dir), "--replay"]) == 0
+    assert "learned policies walk without a fall" in capsys.readouterr().out
+    with open(run_dir / "replay.csv") as fh:
+        replayed = list(csv.DictReader(fh))
+    lanes = json.loads((run_dir / "result.json").read_text())["lanes"]
+    assert [int(r["lane"]) for r in replayed] == [0, 1, 2]
+    for r, ln in zip(replayed, lanes):  # one 0.5 s trial of the learned policy, or a fall before its end
+        assert int(r["success_trial"]) == ln["success_trial"] and r["fell"] in ("0", "1")
+        assert (r["fell"] == "0") == (abs(float(r["walk_time"]) - round(0.5 / 0.016) * 0.016) < 1e-6), r
     for argv, match in (([str(tmp_path / "missing.toml")], "sweep file not found"),
-                        ([str(f), "--set", "trial.nonsense=1"], "nonsense")):
+                        ([str(f), "--set", "trial.nonsense=1"], "nonsense"),
+                        ([str(f), "--replay"], "--replay needs --out")):
         with pytest.raises(SystemExit):
             npr.main(argv)
         assert match in capsys.readouterr().err
@@ -148,7 +159,8 @@ def test_an_interrupted_out_dir_resumes_to_the_same_numbers(tmp_path):
     assert not (tmp_path / "cut" / "trials.csv").exists() and not list((tmp_path / "cut").glob("lanes/*"))
     (tmp_path / "whole" / "lanes" / "lane00001.json").unlink()  # as if lane 1 had been cut
     resumed = npr.run(sw, workers=2, out=tmp_path / "whole")
-    assert resumed["lanes_resumed"] == 2
+    assert resumed["lanes_resumed"] == 2 and len(resumed["wall_s_invocations"]) == 2
+    assert resumed["wall_s_invocations"][0] == whole["wall_s"]
     again = npr.run(sw, workers=1, out=tmp_path / "cut")
     keys = ("lane", "trials", "success_trial", "steps", "falls", "diverged")
     for res in (resumed, again):
