@@ -19,8 +19,10 @@ policy files are written) to the last lane's end, and includes process start-up.
 `cut` = true; a lane not yet started is reported with `started` = false (its trials 0).
 
 `--out DIR` keeps what the lanes learned, and makes the run resumable by lane:
-    DIR/run.json                 the sweep file, its overrides and each lane's fingerprint (seed,
+    DIR/native.json              the sweep file, its overrides and each lane's fingerprint (seed,
                                  parameters, model): a rerun into DIR must be the same sweep
+                                 (not `cpgjax sweep`'s run.json: this directory has its own layout)
+    DIR/invocations.json         every invocation's wall time, s
     DIR/init/laneNNNNN.npz       the lanes' starting policy files (what the workers read)
     DIR/lanes/laneNNNNN.json     a lane that stopped by rule: its row and one record per trial
                                  (cpgjax.batch.TRIAL_COLUMNS), written atomically as it ends
@@ -205,9 +207,9 @@ def _prepare_out(sw, out: Path, overrides: list[str]) -> tuple[list[Path], dict[
     with tempfile.TemporaryDirectory(prefix="native_protocol_") as tmp:
         fresh = write_lane_policies(sw, Path(tmp))
         prints = [_fingerprint(pth, ln.seed) for ln, pth in zip(sw.lanes, fresh)]
-        run_file = out / "run.json"
-        if run_file.exists():
-            old = json.loads(run_file.read_text())
+        meta_file = out / "native.json"
+        if meta_file.exists():
+            old = json.loads(meta_file.read_text())
             if old.get("fingerprints") != prints:
                 bad = [i for i, (a, b) in enumerate(zip(old.get("fingerprints", []), prints)) if a != b]
                 why = (f"{len(old.get('fingerprints', []))} lanes there, {len(prints)} here" if not bad
@@ -223,8 +225,8 @@ def _prepare_out(sw, out: Path, overrides: list[str]) -> tuple[list[Path], dict[
                 Path(tmp_dst).write_bytes(pth.read_bytes())
                 os.replace(tmp_dst, dst)
             paths.append(dst)
-    if not run_file.exists():
-        _atomic_text(run_file, json.dumps({"sweep": sw.path, "overrides": overrides, "fingerprints": prints,
+    if not meta_file.exists():
+        _atomic_text(meta_file, json.dumps({"sweep": sw.path, "overrides": overrides, "fingerprints": prints,
                                            "lanes": [{"lane": ln.lane, "experiment": ln.experiment,
                                                       "group": ln.group, "seed": ln.seed} for ln in sw.lanes]},
                                           indent=1))

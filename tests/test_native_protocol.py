@@ -127,7 +127,7 @@ def _trials(out):
 def test_out_dir_keeps_trial_records_and_learned_policies(tmp_path):
     sw, out = _sweep(), tmp_path / "run"
     res = npr.run(sw, workers=2, out=out, overrides=["x=1"])
-    assert res["lanes_resumed"] == 0 and json.loads((out / "run.json").read_text())["overrides"] == ["x=1"]
+    assert res["lanes_resumed"] == 0 and json.loads((out / "native.json").read_text())["overrides"] == ["x=1"]
     rows = _trials(out)
     assert list(rows[0]) == list(TRIAL_COLUMNS)
     for r in res["lanes"]:
