@@ -28,8 +28,13 @@ policy files are written) to the last lane's end, and includes process start-up.
                                  (cpgjax.batch.TRIAL_COLUMNS), written atomically as it ends
     DIR/policies/laneNNNNN.npz   its learned policy at the stop, a cpgjax-policy file
                                  (numpy_controller.run_policy, export.load_policy)
-    DIR/trials.csv, DIR/result.json   all lanes' trials in (lane, trial) order and the summary,
-                                 written when every lane has stopped by rule
+    DIR/sweep.toml, sweep.json, trials.csv, eval.csv, lanes.json   when every lane has stopped
+                                 by rule: the files of cpgjax/batch.py's run directory that
+                                 `cpgjax report DIR` reads (Table 1 and 2, Figs 9 and 15), the
+                                 trials in (lane, trial) order; eval.csv holds batch's two phases
+                                 (`evaluate_lane`: `[sweep] eval_trials` paired trials of the
+                                 start-up controller and of the learned policy, no noise)
+    DIR/result.json              the summary (as --json)
     DIR/replay.csv               with `--replay`, once every lane has stopped: each learned policy
                                  run once without noise for the file's walk_time (20 s), the
                                  start-up walk the middle of [switch_min, switch_max]
@@ -40,9 +45,8 @@ run ends with the numbers an uninterrupted one gives (tests/test_native_protocol
 the last invocation's, `wall_s_invocations` every invocation's into DIR (DIR/invocations.json),
 and `lanes_resumed` says how many lanes came from files.
 
-What it does not do: no policy snapshots during learning, no checkpoint within a lane (a cut lane
-starts again), no evaluation trials, and a run directory of its own layout, not the one `cpgjax
-sweep` writes, so cpgjax's analysis commands do not read it; randomness from NumPy, not the JAX keys, so a lane's trials are
+What it does not do: no policy snapshots during learning (so no Fig. 10 in the report), no
+checkpoint within a lane (a cut lane starts again), no run.json or progress.csv; randomness from NumPy, not the JAX keys, so a lane's trials are
 statistically, not sample for sample, those of the JAX engine. Sweeps it refuses (ValueError):
 `[sweep] workers` > 1, a `[proxy]` section, an init_policy, and sensor delay or noise. The turning
 walk (Table 2: the curved mapper, v_x_source = 1) runs.
@@ -131,11 +135,34 @@ def _save_learned(pf, b, out: Path, lane: int, success_trial: int) -> None:
     export.write_policy_file(out / "policies" / f"lane{lane:05d}.npz", arrays, meta, pf.model_xml)
 
 
+def evaluate_lane(pf, learned, lane: int, seed: int, eval_trials: int) -> list[tuple]:
+    """cpgjax.batch's two evaluation phases for one lane, rows (phase, *TRIAL_COLUMNS): `reference`
+    (the start-up controller alone) and `final` (the learned weights `learned`, a 1-lane
+    LearnerArrays), eval_trials trials each with learning and exploration noise off. Both phases
+    draw from one generator seeded (seed, 2), so they run paired trials (the same switch times)."""
+    from cpgjax import export
+    from cpgjax import numpy_controller as nc
+
+    rows = []
+    for phase, use_policy in (("reference", 0.0), ("final", 1.0)):
+        meta = json.loads(json.dumps(pf.metadata))
+        meta["params"]["trial"]["fields"].update(use_policy=use_policy, learn=0.0, noise_scale=0.0)
+        pol = nc.Policy(export.PolicyFile(pf.path, pf.arrays, meta, pf.model_xml))
+        b = native_speed.LaneBatch(pol, 1, np.random.default_rng([seed, 2]), record_trials=True)
+        b.learner = b.learner._replace(w_mu=learned.w_mu.copy(), w_c=learned.w_c.copy(),
+                                       w_sigma=learned.w_sigma.copy())
+        while int(b.trial[0]) < eval_trials:
+            b.learning_step()
+        rows += [(phase, lane) + r[1:] for r in b.trial_rows]
+    return rows
+
+
 def run_lane(task: tuple) -> dict:
-    """One lane to its stop rule (module docstring). task: (lane, policy path, seed, deadline, out),
-    deadline a time.time() value or None, out the `--out` directory or None. With out, a lane that
-    stops by rule writes its row with its trial records and its learned policy there."""
-    lane, path, seed, deadline, out = task
+    """One lane to its stop rule (module docstring). task: (lane, policy path, seed, deadline, out,
+    eval_trials), deadline a time.time() value or None, out the `--out` directory or None. With out,
+    a lane that stops by rule writes there its row, its trial records, its evaluation rows
+    (`evaluate_lane`, if eval_trials > 0) and its learned policy."""
+    lane, path, seed, deadline, out, eval_trials = task
     from cpgjax import export
     from cpgjax import numpy_controller as nc
 
@@ -166,7 +193,9 @@ def run_lane(task: tuple) -> dict:
         out = Path(out)
         _save_learned(pf, b, out, lane, success_trial)
         trials = [(lane,) + r[1:] for r in b.trial_rows]
-        _atomic_text(out / "lanes" / f"lane{lane:05d}.json", json.dumps({"row": row, "trials": trials}))
+        evals = evaluate_lane(pf, b.learner, lane, seed, eval_trials) if eval_trials > 0 else []
+        _atomic_text(out / "lanes" / f"lane{lane:05d}.json",
+                     json.dumps({"row": row, "trials": trials, "eval": evals}))
     return row
 
 
@@ -239,18 +268,36 @@ def _finished(sw, out: Path) -> dict[int, dict]:
     for ln in sw.lanes:
         f = out / "lanes" / f"lane{ln.lane:05d}.json"
         if f.exists() and (out / "policies" / f.with_suffix(".npz").name).exists():
-            done[ln.lane] = json.loads(f.read_text())
+            d = json.loads(f.read_text())
+            if "eval" in d:  # files of an earlier layout, without evaluation rows, run again
+                done[ln.lane] = d
     return done
 
 
-def _write_results(out: Path, res: dict, done: dict[int, dict]) -> None:
+def _write_results(sw, out: Path, res: dict, done: dict[int, dict]) -> None:
+    """The files `cpgjax report` reads (cpgjax/batch.py's layout): sweep.toml, sweep.json,
+    trials.csv, eval.csv, lanes.json; and result.json."""
+    from cpgjax import sweep as sweep_mod
     from cpgjax.batch import TRIAL_COLUMNS
 
-    fmt = lambda v: ("1" if v else "0") if isinstance(v, bool) else str(v) if isinstance(v, int) else f"{v:.9g}"  # noqa: E731
-    lines = [",".join(TRIAL_COLUMNS)]
-    for lane in sorted(done):
-        lines += [",".join(fmt(v) for v in r) for r in done[lane]["trials"]]
-    _atomic_text(out / "trials.csv", "\n".join(lines) + "\n")
+    fmt = lambda v: (v if isinstance(v, str) else ("1" if v else "0") if isinstance(v, bool)  # noqa: E731
+                     else str(v) if isinstance(v, int) else f"{v:.9g}")
+    csv_text = lambda head, rows: "\n".join([",".join(head)] + [",".join(fmt(v) for v in r) for r in rows]) + "\n"  # noqa: E731
+    lanes = sorted(done)
+    _atomic_text(out / "sweep.toml", sw.source)
+    _atomic_text(out / "sweep.json", json.dumps(sweep_mod.resolved(sw), indent=1, sort_keys=True))
+    _atomic_text(out / "trials.csv", csv_text(TRIAL_COLUMNS, [r for ln in lanes for r in done[ln]["trials"]]))
+    _atomic_text(out / "eval.csv", csv_text(("phase",) + TRIAL_COLUMNS,
+                                            [r for ph in ("reference", "final") for ln in lanes
+                                             for r in done[ln]["eval"] if r[0] == ph]))
+    summary = []
+    for ln in lanes:
+        r, trials = done[ln]["row"], done[ln]["trials"]
+        summary.append({"lane": ln, "trials": r["trials"],
+                        "success_trial": r["success_trial"] if r["success_trial"] >= 0 else None,
+                        "stopped": True, "falls": r["falls"], "nans": sum(bool(t[7]) for t in trials),
+                        "diverged": r["diverged"], "steps": r["steps"]})
+    _atomic_text(out / "lanes.json", json.dumps(summary, indent=1))
     _atomic_text(out / "result.json", json.dumps(res, indent=1))
 
 
@@ -271,7 +318,7 @@ def run(sw, workers: int, max_seconds: float | None = None, tmp_dir=None, out: P
             paths, done = _prepare_out(sw, Path(out), list(overrides or []))
         t0, start = time.perf_counter(), time.time()
         deadline = None if max_seconds is None else start + max_seconds
-        tasks = [(ln.lane, str(pth), ln.seed, deadline, None if out is None else str(out))
+        tasks = [(ln.lane, str(pth), ln.seed, deadline, None if out is None else str(out), sw.eval_trials)
                  for ln, pth in zip(sw.lanes, paths) if ln.lane not in done]
         rows = [dict(d["row"]) for d in done.values()]
         if tasks:
@@ -302,7 +349,7 @@ def run(sw, workers: int, max_seconds: float | None = None, tmp_dir=None, out: P
            "slowest_lane_steps": max(r["steps"] for r in rows),
            "lane_steps": sum(r["steps"] for r in rows), "experiments": experiments, "lanes": rows}
     if out is not None and not any(r["cut"] for r in rows):
-        _write_results(Path(out), res, _finished(sw, Path(out)))
+        _write_results(sw, Path(out), res, _finished(sw, Path(out)))
     return res
 
 

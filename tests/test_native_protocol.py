@@ -20,7 +20,7 @@ TINY = """
 [sweep]
 name = "tiny_native"
 seed = 7
-eval_trials = 0
+eval_trials = {eval_trials}
 {sweep_extra}
 
 [defaults]
@@ -45,9 +45,9 @@ reward.k_S = 1.0
 """
 
 
-def _sweep(sweep_extra="", defaults_extra="", walk_time=0.5, max_trials=3, after=1):
+def _sweep(sweep_extra="", defaults_extra="", walk_time=0.5, max_trials=3, after=1, eval_trials=0):
     return sweep.parse(TINY.format(sweep_extra=sweep_extra, defaults_extra=defaults_extra, walk_time=walk_time,
-                                   max_trials=max_trials, after=after), "tiny.toml")
+                                   max_trials=max_trials, after=after, eval_trials=eval_trials), "tiny.toml")
 
 
 def test_every_lane_stops_by_the_protocol_and_repeats(tmp_path):
@@ -65,7 +65,7 @@ def test_every_lane_stops_by_the_protocol_and_repeats(tmp_path):
     assert sum(e["successes"] for e in res["experiments"]) == sum(r["success_trial"] >= 0 for r in res["lanes"])
     assert res["slowest_lane_steps"] == max(r["steps"] for r in res["lanes"])
     # a lane's result is a function of its parameters and seed: the same in another process
-    again = npr.run_lane((1, str(npr.write_lane_policies(sw, tmp_path)[1]), sw.lanes[1].seed, None, None))
+    again = npr.run_lane((1, str(npr.write_lane_policies(sw, tmp_path)[1]), sw.lanes[1].seed, None, None, 0))
     first = res["lanes"][1]
     assert {k: again[k] for k in ("trials", "success_trial", "steps", "falls")} == \
         {k: first[k] for k in ("trials", "success_trial", "steps", "falls")}
@@ -93,7 +93,7 @@ def test_sweeps_it_cannot_run_are_refused(tmp_path, sweep_extra, defaults_extra,
 
 def test_command_line_writes_its_json_and_refuses_bad_input(tmp_path, capsys):
     f = tmp_path / "tiny.toml"
-    f.write_text(TINY.format(sweep_extra="", defaults_extra="", walk_time=0.5, max_trials=3, after=1))
+    f.write_text(TINY.format(sweep_extra="", defaults_extra="", walk_time=0.5, max_trials=3, after=1, eval_trials=0))
     out = tmp_path / "out" / "res.json"
     assert npr.main([str(f), "--workers", "1", "--set", "trial.trials_after_success=0", "--json", str(out)]) == 0
     res = json.loads(out.read_text())
@@ -175,3 +175,26 @@ def test_out_dir_of_another_sweep_is_refused(tmp_path):
     for other in (_sweep(defaults_extra="reward.k_H = 2.0"), _sweep(sweep_extra="seeds = 2")):
         with pytest.raises(ValueError, match="another sweep"):
             npr.run(other, workers=1, out=out)
+
+
+def test_out_dir_is_a_run_directory_cpgjax_report_reads(tmp_path):
+    from analysis import table1
+
+    sw, out = _sweep(eval_trials=2), tmp_path / "run"
+    res = npr.run(sw, workers=2, out=out)
+    with open(out / "eval.csv") as fh:
+        ev = list(csv.DictReader(fh))
+    for r in res["lanes"]:
+        ref = [e for e in ev if int(e["lane"]) == r["lane"] and e["phase"] == "reference"]
+        fin = [e for e in ev if int(e["lane"]) == r["lane"] and e["phase"] == "final"]
+        assert [int(e["trial"]) for e in ref] == [int(e["trial"]) for e in fin] == [1, 2]
+        # paired trials: the same switch times; the start-up controller and the policy differ
+        assert [e["switch_time"] for e in ref] == [e["switch_time"] for e in fin]
+    lanes = json.loads((out / "lanes.json").read_text())
+    assert [(x["lane"], x["trials"], x["stopped"]) for x in lanes] == [(r["lane"], r["trials"], True) for r in res["lanes"]]
+    got = table1.straight_results(table1.load_run(out))
+    assert [(g["lane"], g["trials"], g["success_trial"] or -1, g["falls"]) for g in got] == \
+        [(r["lane"], r["trials"], r["success_trial"], r["falls"]) for r in res["lanes"]]
+    assert all(g["final_walks"] is not None and g["ref_speed"] == g["ref_speed"] for g in got)
+    text = table1.write_report(out).read_text()
+    assert "| 0 |" in text and "| 1 |" in text, text[:2000]  # a row per k_S of the tiny sweep
