@@ -139,7 +139,9 @@ def evaluate_lane(pf, learned, lane: int, seed: int, eval_trials: int) -> list[t
     """cpgjax.batch's two evaluation phases for one lane, rows (phase, *TRIAL_COLUMNS): `reference`
     (the start-up controller alone) and `final` (the learned weights `learned`, a 1-lane
     LearnerArrays), eval_trials trials each with learning and exploration noise off. Both phases
-    draw from one generator seeded (seed, 2), so they run paired trials (the same switch times)."""
+    draw from one generator seeded (seed, 2): their first trials have the same switch time, and so
+    do later ones while the two phases' trials end at the same steps (as in batch, whose draws are
+    keyed by the lane's step)."""
     from cpgjax import export
     from cpgjax import numpy_controller as nc
 

@@ -188,8 +188,10 @@ def test_out_dir_is_a_run_directory_cpgjax_report_reads(tmp_path):
         ref = [e for e in ev if int(e["lane"]) == r["lane"] and e["phase"] == "reference"]
         fin = [e for e in ev if int(e["lane"]) == r["lane"] and e["phase"] == "final"]
         assert [int(e["trial"]) for e in ref] == [int(e["trial"]) for e in fin] == [1, 2]
-        # paired trials: the same switch times; the start-up controller and the policy differ
-        assert [e["switch_time"] for e in ref] == [e["switch_time"] for e in fin]
+        # paired trials: the first switch time is shared, the next one too where trial 1 ended at the same step
+        assert ref[0]["switch_time"] == fin[0]["switch_time"]
+        if ref[0]["step"] == fin[0]["step"]:
+            assert ref[1]["switch_time"] == fin[1]["switch_time"]
     lanes = json.loads((out / "lanes.json").read_text())
     assert [(x["lane"], x["trials"], x["stopped"]) for x in lanes] == [(r["lane"], r["trials"], True) for r in res["lanes"]]
     got = table1.straight_results(table1.load_run(out))
