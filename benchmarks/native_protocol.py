@@ -34,6 +34,8 @@ policy files are written) to the last lane's end, and includes process start-up.
                                  trials in (lane, trial) order; eval.csv holds batch's two phases
                                  (`evaluate_lane`: `[sweep] eval_trials` paired trials of the
                                  start-up controller and of the learned policy, no noise)
+    DIR/snapshots/lane_LLL/final.npz   each lane's final policy snapshot (batch.write_snapshot:
+                                 the NGnet layout and Fig. 10's policy-mean grid)
     DIR/result.json              the summary (as --json)
     DIR/replay.csv               with `--replay`, once every lane has stopped: each learned policy
                                  run once without noise for the file's walk_time (20 s), the
@@ -45,7 +47,7 @@ run ends with the numbers an uninterrupted one gives (tests/test_native_protocol
 the last invocation's, `wall_s_invocations` every invocation's into DIR (DIR/invocations.json),
 and `lanes_resumed` says how many lanes came from files.
 
-What it does not do: no policy snapshots during learning (so no Fig. 10 in the report), no
+What it does not do: no policy snapshots during learning (only each lane's final one), no
 checkpoint within a lane (a cut lane starts again), no run.json or progress.csv; randomness from NumPy, not the JAX keys, so a lane's trials are
 statistically, not sample for sample, those of the JAX engine. Sweeps it refuses (ValueError):
 `[sweep] workers` > 1, a `[proxy]` section, an init_policy, and sensor delay or noise. The turning
@@ -278,7 +280,7 @@ def _finished(sw, out: Path) -> dict[int, dict]:
 
 def _write_results(sw, out: Path, res: dict, done: dict[int, dict]) -> None:
     """The files `cpgjax report` reads (cpgjax/batch.py's layout): sweep.toml, sweep.json,
-    trials.csv, eval.csv, lanes.json; and result.json."""
+    trials.csv, eval.csv, lanes.json, snapshots/lane_LLL/final.npz; and result.json."""
     from cpgjax import sweep as sweep_mod
     from cpgjax.batch import TRIAL_COLUMNS
 
@@ -300,6 +302,10 @@ def _write_results(sw, out: Path, res: dict, done: dict[int, dict]) -> None:
                         "stopped": True, "falls": r["falls"], "nans": sum(bool(t[7]) for t in trials),
                         "diverged": r["diverged"], "steps": r["steps"]})
     _atomic_text(out / "lanes.json", json.dumps(summary, indent=1))
+    from cpgjax import batch, export
+    for ln, p in zip(sw.lanes, sw.params):
+        a = export.read_policy_file(out / "policies" / f"lane{ln.lane:05d}.npz").arrays
+        batch.write_snapshot(out, p.net, ln.lane, done[ln.lane]["row"]["trials"], a["w_mu"], a["w_c"], a["w_sigma"])
     _atomic_text(out / "result.json", json.dumps(res, indent=1))
 
 

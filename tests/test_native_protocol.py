@@ -198,5 +198,9 @@ def test_out_dir_is_a_run_directory_cpgjax_report_reads(tmp_path):
     assert [(g["lane"], g["trials"], g["success_trial"] or -1, g["falls"]) for g in got] == \
         [(r["lane"], r["trials"], r["success_trial"], r["falls"]) for r in res["lanes"]]
     assert all(g["final_walks"] is not None and g["ref_speed"] == g["ref_speed"] for g in got)
+    snap = np.load(out / "snapshots" / "lane_002" / "final.npz")
+    pol = np.load(out / "policies" / "lane00002.npz")
+    assert int(snap["trial"]) == res["lanes"][2]["trials"] and np.array_equal(snap["w_mu"], pol["w_mu"])
     text = table1.write_report(out).read_text()
+    assert "Fig. 10 (lane" in text
     assert "| 0 |" in text and "| 1 |" in text, text[:2000]  # a row per k_S of the tiny sweep
