@@ -255,7 +255,7 @@ def _prepare_out(sw, out: Path, overrides: list[str]) -> tuple[list[Path], dict[
             if not dst.exists():
                 dst.parent.mkdir(parents=True, exist_ok=True)
                 tmp_dst = dst.with_name(dst.name + ".tmp")
-                Path(tmp_dst).write_bytes(pth.read_bytes())
+                tmp_dst.write_bytes(pth.read_bytes())
                 os.replace(tmp_dst, dst)
             paths.append(dst)
     if not meta_file.exists():
@@ -281,12 +281,9 @@ def _finished(sw, out: Path) -> dict[int, dict]:
 def _write_results(sw, out: Path, res: dict, done: dict[int, dict]) -> None:
     """The files `cpgjax report` reads (cpgjax/batch.py's layout): sweep.toml, sweep.json,
     trials.csv, eval.csv, lanes.json, snapshots/lane_LLL/final.npz; and result.json."""
-    from cpgjax import sweep as sweep_mod
-    from cpgjax.batch import TRIAL_COLUMNS
+    from cpgjax import batch, export, sweep as sweep_mod
 
-    fmt = lambda v: (v if isinstance(v, str) else ("1" if v else "0") if isinstance(v, bool)  # noqa: E731
-                     else str(v) if isinstance(v, int) else f"{v:.9g}")
-    csv_text = lambda head, rows: "\n".join([",".join(head)] + [",".join(fmt(v) for v in r) for r in rows]) + "\n"  # noqa: E731
+    csv_text, TRIAL_COLUMNS = batch.csv_text, batch.TRIAL_COLUMNS
     lanes = sorted(done)
     _atomic_text(out / "sweep.toml", sw.source)
     _atomic_text(out / "sweep.json", json.dumps(sweep_mod.resolved(sw), indent=1, sort_keys=True))
@@ -302,7 +299,6 @@ def _write_results(sw, out: Path, res: dict, done: dict[int, dict]) -> None:
                         "stopped": True, "falls": r["falls"], "nans": sum(bool(t[7]) for t in trials),
                         "diverged": r["diverged"], "steps": r["steps"]})
     _atomic_text(out / "lanes.json", json.dumps(summary, indent=1))
-    from cpgjax import batch, export
     for ln, p in zip(sw.lanes, sw.params):
         a = export.read_policy_file(out / "policies" / f"lane{ln.lane:05d}.npz").arrays
         batch.write_snapshot(out, p.net, ln.lane, done[ln.lane]["row"]["trials"], a["w_mu"], a["w_c"], a["w_sigma"])

@@ -403,8 +403,8 @@ class LaneBatch:
     per_lane: step each lane's controller in Python floats (`lane_substeps`) rather than on arrays
     with a lane axis; None (default): when n_lanes <= SCALAR_MAX_LANES. The same numbers either way
     to rounding (tests/test_native_speed.py). record_trials: append one row per ended trial to
-`trial_rows`, the columns of cpgjax.batch.TRIAL_COLUMNS with trial.TrialRecord's meaning (lane is
-the index in this batch); off for the speed rows.
+    `trial_rows`, the columns of cpgjax.batch.TRIAL_COLUMNS with trial.TrialRecord's meaning (lane
+    is the index in this batch); off for the speed rows.
 
     Environment arrays after `reset_lanes` / `env_step` (meaning as numpy_controller.EnvState):
     z, z_prime (6, B); filt (B, 3) filtered gyro; f_z (B, 2) [left, right] N; qpos (B, nq),

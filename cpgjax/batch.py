@@ -344,6 +344,8 @@ def _save_npz(path: Path, **arrays) -> None:
 
 
 def _fmt(v) -> str:
+    if isinstance(v, str):
+        return v
     if isinstance(v, (bool, np.bool_)):
         return "1" if v else "0"
     if isinstance(v, (int, np.integer)):
@@ -362,6 +364,12 @@ def record_rows(rec: trial.TrialRecord) -> list[tuple]:
 
 def _rows_text(rows, prefix: str = "") -> str:
     return "".join(prefix + ",".join(_fmt(v) for v in row) + "\n" for row in rows)
+
+
+def csv_text(columns, rows) -> str:
+    """A whole CSV file of the run directory (trials.csv, eval.csv): the header, then the rows as
+    run_sweep formats them (bools 0/1, ints as is, floats to 9 significant digits)."""
+    return ",".join(columns) + "\n" + _rows_text(rows)
 
 
 class _Policy:
@@ -705,9 +713,7 @@ def run_sweep(sw: sweep_mod.Sweep, out, chunk_steps: int = 500, max_steps: int |
     if (complete or finish) and not (out / "eval.csv").exists() and sw.eval_trials > 0:
         rows = _evaluate(lay, model, model_d, call, P, keys, real_lanes(lay, S.learner),
                          sw.eval_trials, n_delay, like)
-        _atomic_write(out / "eval.csv", (",".join(("phase",) + TRIAL_COLUMNS) + "\n"
-                                         + "".join(",".join([r[0]] + [_fmt(v) for v in r[1:]]) + "\n"
-                                                   for r in rows)).encode())
+        _atomic_write(out / "eval.csv", csv_text(("phase",) + TRIAL_COLUMNS, rows).encode())
     wall = time.time() - t_start
     steps = int(H.step.max())
     info = {"started_utc": datetime.datetime.fromtimestamp(t_start, datetime.UTC).isoformat(),
