@@ -408,10 +408,7 @@ def main(argv=None) -> int:
     elif args.replay:
         print("replay: not run, some lanes were cut (rerun to finish them)")
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        tmp = args.json.with_suffix(args.json.suffix + ".tmp")
-        tmp.write_text(json.dumps(res, indent=1))
-        os.replace(tmp, args.json)
+        _atomic_text(args.json, json.dumps(res, indent=1))
     return 0
 
 
