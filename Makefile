@@ -6,10 +6,11 @@ STAMP := $(VENV)/.installed
 
 .PHONY: demo test venv clean
 
-$(STAMP): pyproject.toml
+# requirements.lock pins every package to the versions the reports were made with.
+$(STAMP): pyproject.toml requirements.lock
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
-	$(BIN)/pip install -q -e '.[test,render]'
+	$(BIN)/pip install -q -c requirements.lock -e '.[test,render]'
 	touch $(STAMP)
 
 venv: $(STAMP)

@@ -17,7 +17,9 @@ is `sweep_model(sw)`: mjcf/qrio_like.xml, or for a sweep with a [proxy] section 
 proxy's (cpgjax/proxy.py; same shapes, so the same compiled program), whose per-lane torque limit,
 gyro cutoff and input delay and noise the sweep has put into the lanes' parameters.
 
-Host loop (`run_sweep`), after each chunk of `chunk_steps` learning steps:
+Host loop (`run_sweep`), holding the run directory's lock (cpgjax/rundir.py: one writer at a
+time; a second run on the same directory is refused, naming the holder), after each chunk of
+`chunk_steps` learning steps:
 
 1. trial ends (a per-step `TrialRecord` of shape (n_steps, L)) become rows appended to
    ``trials.csv`` (flushed and fsynced);
@@ -25,7 +27,8 @@ Host loop (`run_sweep`), after each chunk of `chunk_steps` learning steps:
    each lane that stopped in the chunk;
 3. every `checkpoint_every` chunks (and when the loop ends) the whole batch state is saved with
    Orbax, with the byte length of ``trials.csv`` in its metadata;
-4. a progress line: trials/s, successes, lanes still running.
+4. a progress line: trials/s, successes, lanes still running, and an estimate of the share done
+   and the time left if no lane succeeds from now on (`remaining_steps`).
 
 Resume: started again on the same directory, the run restores the latest checkpoint, truncates
 ``trials.csv`` to the length recorded in it (rows written after that checkpoint are produced again,
@@ -48,13 +51,19 @@ lanes had not stopped. Resumed later, the run deletes that eval.csv as soon as l
 Run directory (all plain files; `analysis/` reads only these):
 
     sweep.toml        copy of the sweep file
-    sweep.json        resolved sweep (cpgjax.sweep.resolved): every lane's parameters, seed and
-                      initial policy (path, hashes, source), the [proxy] parameters
+    sweep.json        resolved sweep (cpgjax.sweep.resolved, compact: what the lanes share once):
+                      every lane's parameters, seed and initial policy (path, hashes, source), the
+                      [proxy] parameters; cpgjax.sweep.lane_entries reads each lane's entry
     trials.csv        one row per finished trial (columns TRIAL_COLUMNS)
     eval.csv          evaluation rows: phase + TRIAL_COLUMNS
-    run.json          one entry per invocation: wall and compile time, steps, device, commit, argv,
-                      model_sha256 (of mjcf/qrio_like.xml; `cpgjax export` refuses a changed model),
-                      proxy (the ProxyParams the model was built with, or null)
+    run.json          one entry per invocation (`invocations`), numbered as in progress.csv: wall
+                      and compile time, steps, device, CPU and GPU model, package versions, commit,
+                      argv, model_sha256 (of mjcf/qrio_like.xml; `cpgjax export` refuses a changed
+                      model), proxy (the ProxyParams the model was built with, or null). Written
+                      when an invocation starts ("running": true) and when it ends; an invocation
+                      killed in between is marked "killed" at the next start, with its wall time
+                      from its progress rows
+    lock              the writer's lock and who holds it (cpgjax/rundir.py)
     lanes.json        per-lane summary (trials, success_trial, stopped, falls, NaNs, diverged, steps),
                       rewritten after every chunk
     progress.csv      one row per chunk (columns PROGRESS_COLUMNS): the invocation (index into
@@ -112,6 +121,8 @@ from __future__ import annotations
 
 import datetime
 import hashlib
+import importlib.metadata
+import io
 import json
 import os
 import platform
@@ -127,7 +138,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from cpgjax import checkpoint, sweep as sweep_mod, trial
+from cpgjax import checkpoint, rundir, sweep as sweep_mod, trial
 
 TRIAL_COLUMNS = ("lane", "trial", "step", "return", "length", "switch_time", "fell", "nan", "speed",
                  "sigma")
@@ -323,24 +334,11 @@ def _counters(lay: LaneLayout, S):
                                       snap_w_sigma=None, snap_trial=None, obs_buf=None))
 
 
-def _atomic_write(path: Path, data: bytes) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
-def _write_json(path: Path, obj) -> None:
-    _atomic_write(path, (json.dumps(obj, indent=1, sort_keys=True) + "\n").encode())
-
-
 def _save_npz(path: Path, **arrays) -> None:
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp.npz")
-    np.savez(tmp, **arrays)
-    os.replace(tmp, path)
+    rundir.atomic_write(path, buf.getvalue())
 
 
 def _fmt(v) -> str:
@@ -503,7 +501,34 @@ def _device_info(lay: LaneLayout, commit: str, physics_impl: str) -> dict:
             "n_devices": int(lay.mesh.devices.size), "lanes_padded": lay.n_padded,
             "host": socket.gethostname(),
             "platform": platform.platform(), "python": sys.version.split()[0],
-            "jax": jax.__version__}
+            "jax": jax.__version__, "versions": package_versions(), "cpu": cpu_model(),
+            "gpu": getattr(d, "device_kind", None) if d.platform == "gpu" else None}
+
+
+VERSIONED = ("jax", "jaxlib", "mujoco", "mujoco-mjx", "numpy", "optax", "orbax-checkpoint", "cpgjax")
+
+
+def package_versions() -> dict:
+    """Versions of Python and of the packages a run's numbers depend on (None: not installed);
+    keys with '_' for '-' (mujoco_mjx)."""
+    out = {"python": sys.version.split()[0]}
+    for name in VERSIONED:
+        try:
+            out[name.replace("-", "_")] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            out[name.replace("-", "_")] = None
+    return out
+
+
+def cpu_model() -> str:
+    """The CPU's model name (/proc/cpuinfo on Linux, else platform.processor())."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.partition(":")[2].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
 
 
 PROGRESS_COLUMNS = ("invocation", "chunk", "step", "wall_s", "compile_s", "running", "succeeded",
@@ -517,13 +542,48 @@ def _progress_row(invocation: int, chunks: int, wall: float, compile_s: float, H
             f"{int(H.trial.sum())}\n")
 
 
-def _progress(name, step, dt, trials, t_trials, steps_run, wall, S, L):
-    stopped = np.asarray(S.stopped)
-    succ = int(np.sum(np.asarray(S.success_trial) >= 0))
-    rate = trials / max(wall, 1e-9)
-    print(f"[{name}] step {step} ({step * dt:.0f} s/lane) | trials {t_trials} "
-          f"({rate:.1f}/s) | successes {succ}/{L} | running {L - int(stopped.sum())}/{L} | "
-          f"{steps_run * L / max(wall, 1e-9):.0f} lane-steps/s", file=sys.stderr, flush=True)
+def remaining_steps(H, stop: trial.TrialParams, max_steps: int | None, workers: int = 1) -> int | None:
+    """Estimated learning steps until the slowest running lane stops, if no lane succeeds from now on.
+
+    H: the real lanes' counters (host arrays); stop: stacked TrialParams (lane axis). A lane's
+    stop rule bounds its trials (success + trials_after_success, or max_trials_without_success,
+    within max_trials); in a team of `workers` lanes the team's trials count and each worker runs a
+    1/workers share. Trials left times the lane's mean steps per trial so far, the largest over
+    running lanes, within max_steps. A later success moves a lane's bound, so this is an estimate.
+    None while a running lane has finished no trial."""
+    run = ~H.stopped
+    if not run.any():
+        return 0
+    n = H.trial.reshape(-1, workers).sum(1).repeat(workers)  # the team's trial count (its own, M = 1)
+    bound = np.where(H.success_trial >= 0, H.success_trial + stop.trials_after_success,
+                     stop.max_trials_without_success)
+    bound = np.minimum(bound, stop.max_trials)
+    if np.any(H.trial[run] == 0):
+        return None
+    left = np.maximum(bound - n, 0)[run] / workers * (H.step[run] / H.trial[run])
+    out = int(np.ceil(left.max()))
+    return out if max_steps is None else min(out, max(max_steps - int(H.step.max()), 0))
+
+
+def _duration(s: float) -> str:
+    s = int(round(s))
+    return f"{s // 3600}h{s % 3600 // 60:02d}m" if s >= 3600 else f"{s // 60}m{s % 60:02d}s"
+
+
+def _progress(name, dt, trials, steps_run, wall, H, L, left, max_seconds, elapsed):
+    """The progress line: trials, successes, lanes running, speed, share done and time left."""
+    step = int(H.step.max())
+    succ = int(np.sum(H.success_trial >= 0))
+    rate = steps_run / max(wall, 1e-9)  # learning steps of the batch per second
+    eta = ""
+    if left is not None:
+        t_left = left / max(rate, 1e-9)
+        if max_seconds is not None:
+            t_left = min(t_left, max(max_seconds - elapsed, 0.0))
+        eta = f" | {100 * step / max(step + left, 1):.0f} % (est.), {_duration(t_left)} left"
+    print(f"[{name}] step {step} ({step * dt:.0f} s/lane) | trials {int(H.trial.sum())} "
+          f"({trials / max(wall, 1e-9):.1f}/s) | successes {succ}/{L} | running "
+          f"{L - int(H.stopped.sum())}/{L} | {rate * L:.0f} lane-steps/s{eta}", file=sys.stderr, flush=True)
 
 
 def _eval_params(P, eval_trials: int, use_policy: float):
@@ -600,6 +660,16 @@ def run_sweep(sw: sweep_mod.Sweep, out, chunk_steps: int = 500, max_steps: int |
                          f"sweep's physics_dt {sw.physics.physics_dt} s (robot.load_model(physics=...))")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    with rundir.RunLock(out):
+        return _run_locked(sw, out, model, mj, model_info, t_start, commit, chunk_steps, max_steps,
+                           max_seconds, checkpoint_every, keep, progress, devices, finish)
+
+
+def _run_locked(sw, out: Path, model, mj, model_info: dict, t_start: float, commit: str, chunk_steps: int,
+                max_steps, max_seconds, checkpoint_every: int, keep: int, progress: bool, devices,
+                finish: bool) -> RunResult:
+    """run_sweep's work once it holds the run directory's lock."""
+    from cpgjax import robot
     res = sweep_mod.resolved(sw)
     sj = out / "sweep.json"
     if sj.exists():
@@ -609,8 +679,8 @@ def run_sweep(sw: sweep_mod.Sweep, out, chunk_steps: int = 500, max_steps: int |
                              f"{old.get('sweep_id')}) than {sw.path} ({sw.name!r}, id "
                              f"{res['sweep_id']}): use another --out directory")
     else:
-        _atomic_write(out / "sweep.toml", sw.source.encode())
-        _write_json(sj, res)
+        rundir.atomic_write(out / "sweep.toml", sw.source.encode())
+        rundir.write_json(sj, res)
 
     L = sw.n_lanes
     dt = float(sw.params[0].learner.dt)
@@ -643,7 +713,7 @@ def run_sweep(sw: sweep_mod.Sweep, out, chunk_steps: int = 500, max_steps: int |
             print(f"[{sw.name}] resuming from checkpoint at step {resumed_from}", file=sys.stderr)
     else:
         S = init_batch(model, P, keys, sweep_mod.init_weights(sw), n_delay=n_delay, like=like)
-        _atomic_write(log, (",".join(TRIAL_COLUMNS) + "\n").encode())
+        rundir.atomic_write(log, (",".join(TRIAL_COLUMNS) + "\n").encode())
         chunks = 0
     S = place_lanes(lay, S, stopped_phantoms=True)
     if progress:
@@ -660,20 +730,31 @@ def run_sweep(sw: sweep_mod.Sweep, out, chunk_steps: int = 500, max_steps: int |
     def call(m, p, s):
         nonlocal compile_s
         if not exe:
+            if progress:
+                print(f"[{sw.name}] compiling the chunk program ({lay.n_padded} lanes x {chunk_steps} "
+                      "steps) ...", file=sys.stderr, flush=True)
             fn, compile_s = compiled_chunk(m, p, s, chunk_steps, lay.mesh, sw.workers, sw.worker_update,
                                            sw.physics)
+            if progress:
+                print(f"[{sw.name}] compiled in {compile_s:.1f} s", file=sys.stderr, flush=True)
             exe.append(fn)
         return exe[0](m, p, s)
 
     H = _counters(lay, S)  # the real lanes' counters, on host
-    invocation = len(json.loads((out / "run.json").read_text())) if (out / "run.json").exists() else 0
     prog = out / "progress.csv"
     if not prog.exists():
-        _atomic_write(prog, (",".join(PROGRESS_COLUMNS) + "\n").encode())
+        rundir.atomic_write(prog, (",".join(PROGRESS_COLUMNS) + "\n").encode())
+    runs = invocations(out)
+    invocation = max((r["invocation"] for r in runs), default=-1) + 1
+    step0 = int(H.step.max())
+    started = {"invocation": invocation, "running": True, "started_utc": _utc(t_start),
+               "steps_from": step0, "resumed_from": resumed_from, "argv": sys.argv, **model_info,
+               **_device_info(lay, commit, sw.physics.impl)}
+    rundir.write_json(out / "run.json", runs + [started])  # a killed invocation stays on record
     written = H.snap_count.copy()
     was_stopped = H.stopped.copy()
-    step0 = int(H.step.max())
     trials0 = int(H.trial.sum())
+    stop = jax.tree.map(np.asarray, sweep_mod.stacked([p.trial for p in sw.params]))  # for the ETA
     t_loop = time.time()
     ran = 0
 
@@ -687,46 +768,82 @@ def run_sweep(sw: sweep_mod.Sweep, out, chunk_steps: int = 500, max_steps: int |
             (out / "eval.csv").unlink()  # an earlier --finish evaluation: learning moves on now
         S, rec = call(model_d, P_d, S)
         H = _counters(lay, S)
-        rows = record_rows(rec)  # phantom lanes are stopped: they report no trial ends
-        with open(log, "ab") as f:
-            f.write(_rows_text(rows).encode())
-            f.flush()
-            os.fsync(f.fileno())
+        rundir.append(log, _rows_text(record_rows(rec)))  # phantom lanes report no trial ends
         written = _write_snapshots(out, pol, S, written)
         _write_policies(out, pol, S, np.nonzero(H.stopped & ~was_stopped)[0], "final")
-        _write_json(out / "lanes.json", lane_summary(H))  # current, so a killed run is reportable
+        rundir.write_json(out / "lanes.json", lane_summary(H))  # current, so a killed run is reportable
         was_stopped = H.stopped.copy()
         chunks += 1
-        with open(prog, "a") as f:
-            f.write(_progress_row(invocation, chunks, time.time() - t_start, compile_s, H))
+        rundir.append(prog, _progress_row(invocation, chunks, time.time() - t_start, compile_s, H))
         ran += 1
         if ran % checkpoint_every == 0:
             _checkpoint(ckdir, real_lanes(lay, S), res, log, chunks, keep)
         if progress:
-            _progress(sw.name, int(H.step.max()), dt, int(H.trial.sum()) - trials0,
-                      int(H.trial.sum()), ran * chunk_steps, time.time() - t_loop - compile_s, H, L)
+            wall = time.time() - t_loop - compile_s
+            _progress(sw.name, dt, int(H.trial.sum()) - trials0, ran * chunk_steps, wall, H, L,
+                      remaining_steps(H, stop, max_steps, sw.workers), max_seconds, time.time() - t_start)
     if ran % checkpoint_every != 0 or (ran == 0 and resumed_from is None):
         _checkpoint(ckdir, real_lanes(lay, S), res, log, chunks, keep)
     _write_policies(out, pol, S, range(L), "last")
-    _write_json(out / "lanes.json", lane_summary(H))
+    rundir.write_json(out / "lanes.json", lane_summary(H))
     complete = bool(np.all(H.stopped))
     if (complete or finish) and not (out / "eval.csv").exists() and sw.eval_trials > 0:
+        if progress:
+            print(f"[{sw.name}] evaluating the final policies ({sw.eval_trials} trials per lane and phase)",
+                  file=sys.stderr, flush=True)
         rows = _evaluate(lay, model, model_d, call, P, keys, real_lanes(lay, S.learner),
                          sw.eval_trials, n_delay, like)
-        _atomic_write(out / "eval.csv", csv_text(("phase",) + TRIAL_COLUMNS, rows).encode())
+        rundir.atomic_write(out / "eval.csv", csv_text(("phase",) + TRIAL_COLUMNS, rows).encode())
     wall = time.time() - t_start
     steps = int(H.step.max())
-    info = {"started_utc": datetime.datetime.fromtimestamp(t_start, datetime.UTC).isoformat(),
+    info = {**{k: v for k, v in started.items() if k != "running"},
             "wall_s": round(wall, 3), "compile_s": round(compile_s, 3), "chunk_steps": chunk_steps,
-            "steps_from": step0, "steps_to": steps, "chunks_run": ran, "lanes": L,
+            "steps_to": steps, "chunks_run": ran, "lanes": L,
             "trials": int(H.trial.sum()), "complete": complete,
-            "evaluated_at_cap": bool(finish and not complete and (out / "eval.csv").exists()),
-            "resumed_from": resumed_from, "argv": sys.argv, **model_info,
-            **_device_info(lay, commit, sw.physics.impl)}
-    runs = json.loads((out / "run.json").read_text()) if (out / "run.json").exists() else []
-    _write_json(out / "run.json", runs + [info])
+            "evaluated_at_cap": bool(finish and not complete and (out / "eval.csv").exists())}
+    rundir.write_json(out / "run.json", runs + [info])
     return RunResult(out, steps, chunks, int(H.trial.sum()), complete, resumed_from,
                      wall, compile_s)
+
+
+def _utc(t: float) -> str:
+    return datetime.datetime.fromtimestamp(t, datetime.UTC).isoformat()
+
+
+def invocations(out: Path) -> list[dict]:
+    """run.json's entries, one per earlier invocation, each with its number ("invocation"). An
+    invocation that died before writing its final entry (kill -9, power loss) is recorded as
+    killed: its wall and compile seconds, steps and chunks from its last progress.csv row
+    (wall_s None if it died before its first chunk). Older run directories, whose entries carry
+    no number and whose killed invocations left only progress rows, get numbers by position and
+    entries rebuilt from those rows."""
+    path = out / "run.json"
+    runs = json.loads(path.read_text()) if path.exists() else []
+    last = {}  # invocation -> its last progress row
+    prog = out / "progress.csv"
+    if prog.exists():
+        lines = prog.read_text().splitlines()
+        for line in lines[1:]:
+            row = dict(zip(PROGRESS_COLUMNS, line.split(",")))
+            if len(row) == len(PROGRESS_COLUMNS):
+                last[int(row["invocation"])] = row
+    out_runs = []
+    for i, r in enumerate(runs):
+        r = {**r, "invocation": r.get("invocation", i)}
+        if r.pop("running", False):
+            row = last.get(r["invocation"])
+            r.update(killed=True, wall_s=float(row["wall_s"]) if row else None,
+                     compile_s=float(row["compile_s"]) if row else None,
+                     steps_to=int(row["step"]) if row else None,
+                     chunks_run=None)
+        out_runs.append(r)
+    known = {r["invocation"] for r in out_runs}
+    for n in sorted(set(last) - known):
+        row = last[n]
+        out_runs.append({"invocation": n, "killed": True, "wall_s": float(row["wall_s"]),
+                         "compile_s": float(row["compile_s"]), "steps_to": int(row["step"])})
+    out_runs.sort(key=lambda r: r["invocation"])
+    return out_runs
 
 
 def _checkpoint(ckdir: Path, S, res: dict, log: Path, chunks: int, keep: int) -> None:
