@@ -77,13 +77,27 @@ on). The proxy parameters are recorded in sweep.json and are part of the sweep's
 
 Lanes are ordered experiment by experiment (file order), then grid point, then count, then
 seed replicate, then worker (with `workers` = M > 1 every experiment is a team of M consecutive
-lanes, each with its own seed, sharing one learner). Everything is validated here, before anything is traced: unknown sections or keys,
-values of the wrong type (a number where a number is expected, an integer for counts, a string
-for names) and values outside a constructor's range raise one ValueError naming the file, the
-experiment, the key and the allowed range.
+lanes, each with its own seed, sharing one learner); a sweep has at most MAX_LANES lanes.
+Everything is validated here, before anything is traced: unknown sections or keys, values of the
+wrong type (a number where a number is expected, an integer for counts, a string for names) and
+values outside a constructor's range raise one ValueError naming the file, the experiment, the
+key and the allowed range. So do values the engine cannot hold: a float parameter outside
+float32 (the lanes run in it), and a lane whose step counts do not fit its int32 counters
+(`trial.lane_steps`: walk_time of at least one 16 ms learning step; the longest possible run,
+trials x (start-up + walk) steps, within the lane step counter; the evaluation's trials too).
+`cpgjax sweep` also checks its own numbers (`check_arguments`), the chunk length against the
+policy-snapshot ring (`check_chunk`), and what the run needs against the host, the devices and
+the disk (`footprint`, `check_footprint`), before anything is compiled.
 
-Identity (`resolved`'s sweep_id): a hash of every lane's parameters and seed, the NGnet, the
-initial policies' weights, the proxy, the workers, the physics timestep and implementation.
+sweep.json (`resolved`) is compact: parameter values all lanes share are written once and the
+lanes come in points (a grid point's count x seeds x workers lanes), so its size and the time to
+write it grow with the points, not the lanes' parameters; `lane_entries` gives every lane's
+entry, of this form and of the per-lane one that run directories written before it hold.
+
+Identity (`resolved`'s sweep_id, `sweep_id`): a hash of every lane's parameters and seed, the
+NGnet, the initial policies' weights, the proxy, the workers, the physics timestep and
+implementation, taken over the per-lane form (streamed, linear in the lanes), so a run directory
+written before sweep.json was compact keeps its id.
 Parameters and sections added after run directories existed (sensor.obs_delay and
 sensor.obs_noise at their default 0, no init_policy, no [proxy], workers = 1, physics_dt at the
 nominal 0.004, physics_impl "jax") are left out of the hash, so a sweep that does not use them
@@ -93,11 +107,17 @@ always (absent in older ones: nominal), physics_impl when it is not "jax" (like 
 """
 from __future__ import annotations
 
+import bisect
 import hashlib
 import itertools
 import json
+import math
+import os
 import re
+import shutil
+import sys
 import tomllib
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -114,6 +134,14 @@ PROXY_LANE_KEYS = {"torque_limit": "env.robot.torque_limit", "gyro_cutoff": "env
                    "gyro_delay": "sensor.obs_delay", "gyro_noise": "sensor.obs_noise"}
 # Parameters left out of sweep_id while at these values (module docstring, "Identity").
 _ID_OPTIONAL = {"sensor.obs_delay": 0, "sensor.obs_noise": 0.0}
+# Most lanes of one sweep. `parse` holds a Lane per lane on the host (about 0.1 ms and a few hundred
+# bytes each), and every lane holds a LaneState (32 KB with the 15 x 15 NGnet, `footprint`): 10^7
+# lanes are 320 GB of state, beyond a host of 8 80-GB devices.
+MAX_LANES = 10_000_000
+# Largest ngnet.n: the grid's K = n^2 basis functions are built when the sweep is read, and a lane
+# holds about 70 bytes per basis function (weights, traces, snapshot ring, NGnet arrays; `footprint`),
+# 70 MB per lane at n = 1000 (the paper's n is 15).
+MAX_NGNET_N = 1000
 
 
 class Lane(NamedTuple):
@@ -205,6 +233,10 @@ def _build_startup(kw):
 
 def _build_ngnet(kw):
     from cpgjax.ngnet import ngnet_grid
+    n = kw.get("n", 15)
+    if isinstance(n, int) and n > MAX_NGNET_N:
+        raise ValueError(f"n must be an integer in [2, {MAX_NGNET_N}] (points per axis of the NGnet "
+                         f"grid), got {n!r}")
     return ngnet_grid(**kw)
 
 
@@ -283,31 +315,85 @@ def _check_type(where: str, key: str, value, default) -> Any:
     return value
 
 
-def _build_lane(where: str, values: dict[str, Any]):
-    """LaneParams from {dotted key: value}, via each group's validating constructor."""
-    from cpgjax.trial import LaneParams
+_F32 = np.finfo(np.float32)
+
+
+def _check_float32(where: str, group: str, built) -> None:
+    """Every float field of a built parameter group must survive the float32 the lanes run in
+    (`stacked`): a finite value beyond float32's range would become inf, a nonzero one below its
+    smallest normal 0 (or a denormal, flushed to 0 by XLA)."""
+    for key, v in flat_params(built, group + ".").items():
+        for x in (v if isinstance(v, list) else [v]):
+            if (isinstance(x, float) and np.isfinite(x) and x != 0
+                    and not float(_F32.tiny) <= abs(x) <= float(_F32.max)):
+                raise ValueError(f"{where}: {key}: {v!r} does not fit float32 (the lanes' parameters "
+                                 f"are float32): its magnitude must be 0 or in [{_F32.tiny:.4g}, "
+                                 f"{_F32.max:.4g}]")
+
+
+def _build_group(where: str, group: str, kw: dict, cache: dict | None):
+    """One group's NamedTuple from its {field: value}, by its validating constructor, float32-checked;
+    `cache` (a dict, or None) remembers groups already built from the same values (the groups a grid
+    point does not change are built once per sweep)."""
+    key = (group, repr(sorted((k, type(v).__name__, _freeze(v)) for k, v in kw.items())))  # repr: -0.0
+    if cache is not None and key in cache:
+        return cache[key]
+    try:
+        built = _BUILDERS[group](dict(kw))
+    except ValueError as exc:
+        names = [k for k in kw if k.rsplit(".", 1)[-1] in str(exc)] or sorted(kw)
+        keys = ", ".join(f"{group}.{k}" for k in names) or f"{group} defaults"
+        raise ValueError(f"{where}: {keys}: {exc}") from None
+    if group != "ngnet":
+        _check_float32(where, group, built)
+    if cache is not None:
+        cache[key] = built
+    return built
+
+
+def _freeze(v):
+    """A parameter value with arrays and lists as tuples of Python numbers."""
+    if isinstance(v, (np.ndarray, list)):
+        return tuple(np.asarray(v, dtype=object).ravel().tolist()) + (np.shape(v),)
+    return v
+
+
+def _build_lane(where: str, values: dict[str, Any], workers: int = 1, eval_trials: int = 0,
+                cache: dict | None = None):
+    """LaneParams from {dotted key: value}, via each group's validating constructor (`_build_group`),
+    then the lane's step counts checked against the engine's int32 counters (`trial.lane_steps`, for
+    teams of `workers`; and its `eval_trials` evaluation trials of the longest trial)."""
+    from cpgjax import trial
     per: dict[str, dict] = {g: {} for g in _BUILDERS}
     for key, v in values.items():
         group, field = key.split(".", 1)
         per[group][field] = v
-    built = {}
-    for group, kw in per.items():
+    built = {group: _build_group(where, group, kw, cache) for group, kw in per.items()}
+    lp = trial.LaneParams(env=built["env"], learner=built["learner"], reward=built["reward"],
+                          startup=built["startup"], trial=built["trial"], net=built["ngnet"],
+                          sensor=built["sensor"])
+    key = ("steps", id(lp.trial), id(lp.env), id(lp.learner))  # the groups it reads, alive in cache
+    steps = cache.get(key) if cache is not None else None
+    if steps is None:
         try:
-            built[group] = _BUILDERS[group](kw)
+            steps = trial.lane_steps(lp, workers)
         except ValueError as exc:
-            names = [k for k in kw if k.rsplit(".", 1)[-1] in str(exc)] or sorted(kw)
-            keys = ", ".join(f"{group}.{k}" for k in names) or f"{group} defaults"
-            raise ValueError(f"{where}: {keys}: {exc}") from None
-    return LaneParams(env=built["env"], learner=built["learner"], reward=built["reward"],
-                      startup=built["startup"], trial=built["trial"], net=built["ngnet"],
-                      sensor=built["sensor"])
+            raise ValueError(f"{where}: {exc}") from None
+        if cache is not None:
+            cache[key] = steps
+    if eval_trials * steps.trial_max > trial.MAX_LANE_STEPS:
+        raise ValueError(f"{where}: [sweep] eval_trials, trial.walk_time, trial.switch_max: the "
+                         f"evaluation runs {eval_trials} trials of up to {steps.trial_max} learning steps, "
+                         f"{eval_trials * steps.trial_max} steps, more than the int32 lane step counter "
+                         f"holds ({trial.MAX_LANE_STEPS})")
+    return lp
 
 
 def _check_lane_consistency(where: str, lanes_params) -> None:
     """Lanes must agree where the compiled program needs one value (dt, NGnet size)."""
     from cpgjax import robot
     ref = lanes_params[0]
-    for p in lanes_params:
+    for p in {id(p): p for p in lanes_params}.values():  # lanes of a grid point share one LaneParams
         if p.net.centres.shape != ref.net.centres.shape:
             raise ValueError(f"{where}: ngnet.n must be the same in every experiment "
                              f"(the lanes share one compiled program), got {ref.net.centres.shape[0]}"
@@ -495,6 +581,7 @@ def parse(text: str, path: str = "<string>", overrides: dict[str, Any] | None = 
     if not isinstance(experiments, list) or not experiments:
         raise ValueError(f"{path}: no [[experiment]] tables (need at least one)")
     lanes, params, seen, where_of = [], [], set(), []
+    n_total, cache = 0, {}
     for i, exp in enumerate(experiments):
         ename = exp.get("name")
         where = f"{path}: experiment {i + 1}"
@@ -523,6 +610,10 @@ def parse(text: str, path: str = "<string>", overrides: dict[str, Any] | None = 
             if key in forced:
                 raise ValueError(f"{where}: --set {key} would override the grid that sweeps it")
             axes.append([(key, v) for v in vals])
+        n_total += math.prod(len(a) for a in axes) * count * ints["seeds"] * ints["workers"]
+        if n_total > MAX_LANES:
+            raise ValueError(f"{where}: the sweep has {n_total} lanes or more (grid points x count x "
+                             f"seeds x workers, summed over experiments), more than {MAX_LANES}")
         for point in itertools.product(*axes):
             pvals = check_values(where, {k: v for k, v in point}) if point else {}
             values = {**proxy_values, **defaults, **own, **pvals, **forced}
@@ -530,13 +621,14 @@ def parse(text: str, path: str = "<string>", overrides: dict[str, Any] | None = 
             if init_path is not None and "trial.w_sigma0" in values:
                 raise ValueError(f"{path}: experiment {label!r}: trial.w_sigma0 has no effect on lanes "
                                  f"that start from init_policy (the file's w_sigma is used)")
-            lp = _build_lane(f"{path}: experiment {label!r}", values)
+            lp = _build_lane(f"{path}: experiment {label!r}", values, ints["workers"],
+                             ints["eval_trials"], cache)
+            given = {k: _jsonable(v) for k, v in values.items()}  # one dict for the point's lanes
             for c in range(count):
                 for s in range(ints["seeds"]):
                     for w in range(ints["workers"]):
                         lane = len(lanes)
-                        lanes.append(Lane(lane, label, ename, c, s, ints["seed"] + lane,
-                                          {k: _jsonable(v) for k, v in values.items()}, init_path, w))
+                        lanes.append(Lane(lane, label, ename, c, s, ints["seed"] + lane, given, init_path, w))
                         params.append(lp)
                         where_of.append(where)
     _check_lane_consistency(path, params)
@@ -585,53 +677,256 @@ def flat_params(tree, prefix: str = "") -> dict[str, Any]:
         if hasattr(v, "_fields"):
             if f != "net":
                 out.update(flat_params(v, key + "."))
+        elif type(v) in (float, int, bool, str):
+            out[key] = v
         else:
             out[key] = _jsonable(np.asarray(v).item() if np.ndim(v) == 0 else np.asarray(v))
     return out
 
 
+_COMPACT_KEYS = ("n_lanes", "common", "points")  # resolved()'s layout, not part of sweep_id
+
+
+def _same(a, b) -> bool:
+    """a and b are the same JSON value (0.0 and -0.0, 1 and 1.0 and True told apart)."""
+    if type(a) is not type(b):
+        return False
+    if isinstance(a, float):
+        return a == b and math.copysign(1.0, a) == math.copysign(1.0, b)
+    if isinstance(a, (list, dict)):
+        return json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True)
+    return a == b
+
+
+def _split_common(dicts: list[dict]) -> tuple[dict, list[dict]]:
+    """({key: value} shared by every dict of `dicts`, each dict's remaining items). Dicts that
+    are the same object are compared once."""
+    first = dicts[0]
+    common = dict(first)
+    for d in {id(d): d for d in dicts[1:]}.values():
+        if d is not first:
+            for k in [k for k in common if k not in d or not _same(d[k], common[k])]:
+                del common[k]
+    rest: dict = {}
+    for d in dicts:
+        if id(d) not in rest:
+            rest[id(d)] = {k: v for k, v in d.items() if k not in common}
+    return common, [rest[id(d)] for d in dicts]
+
+
 def resolved(sw: Sweep) -> dict:
-    """The sweep as JSON-able data: every lane's full parameter values (constructor defaults
-    included), seed and initial policy (path, kind, hashes, source), the shared NGnet layout, the
-    [proxy] parameters, and `sweep_id`, a hash of all that but the initial policies' paths, file
-    hashes and sources (their weights' hash is in it) and the optional keys of the module
-    docstring's "Identity" at their defaults (chunking and checkpoint settings are not part of it
-    either: they do not change results)."""
+    """The sweep as JSON-able data (a run directory's sweep.json), compact: linear in the lanes,
+    with each parameter value written once where lanes share it.
+
+    Lanes come in points: runs of consecutive lanes with one experiment label (grid point),
+    LaneParams and initial policy, ordered count, then seed replicate, then worker (`parse`). Keys:
+    name, description, eval_trials, the shared NGnet layout (ngnet), n_lanes, the [proxy]
+    parameters (proxy), workers and worker_update (when workers > 1), physics_dt, physics_impl
+    (when not "jax"); common: {"params": every lane's full parameter values (constructor defaults
+    included) where all lanes agree, "values": the values as given (Lane.values) where all
+    agree}; points: [{"lane": first lane, "lanes": how many, "experiment", "group", "count",
+    "seeds", "seed": the first lane's seed (lane i of the point has seed + i), "params" and
+    "values": the point's own where lanes differ, "init_policy": path, kind, hashes, source (if
+    any)}]. `lane_entries` gives the per-lane view every reader uses.
+
+    sweep_id (`sweep_id`): a hash of every lane's parameters and seed, the NGnet, the proxy, ... but
+    not the initial policies' paths, file hashes and sources (their weights' hash is in it) nor the
+    optional keys of the module docstring's "Identity" at their defaults (chunking and checkpoint
+    settings are not part of it either: they do not change results). It is the hash of the
+    per-lane form sweep.json had before it was compact, so existing run directories resume."""
     net = sw.params[0].net
-    lanes = []
-    for ln, p in zip(sw.lanes, sw.params):
-        entry = {"lane": ln.lane, "experiment": ln.experiment, "group": ln.group,
-                 "index": ln.index, "replicate": ln.replicate, "seed": ln.seed,
-                 "values": ln.values, "params": flat_params(p)}
-        if sw.workers > 1:
-            entry["worker"] = ln.worker
+    W = sw.workers
+    runs = []  # [first lane, last lane + 1] of each point
+    for i, (ln, p) in enumerate(zip(sw.lanes, sw.params)):
+        prev = sw.lanes[i - 1] if i else None
+        if (prev is None or ln.experiment != prev.experiment or p is not sw.params[i - 1]
+                or ln.init is not prev.init or ln.values is not prev.values):
+            runs.append([i, i + 1])
+        else:
+            runs[-1][1] = i + 1
+    heads = [sw.params[a] for a, _ in runs]
+    common_p, varying, memo = {}, {}, {}
+
+    def flat(p, f):  # one group's {dotted key: value}, once per group object
+        g = getattr(p, f)
+        if id(g) not in memo:
+            memo[id(g)] = (g, flat_params(g, f + "."))
+        return memo[id(g)][1]
+    for f in (f for f in heads[0]._fields if f != "net"):  # group by group: most are one object
+        c, _ = _split_common([flat(p, f) for p in {id(getattr(p, f)): p for p in heads}.values()])
+        common_p.update(c)
+        varying[f] = [k for k in flat(heads[0], f) if k not in c]
+    own_p = [{k: flat(p, f)[k] for f, ks in varying.items() for k in ks} for p in heads]
+    common_v, own_v = _split_common([sw.lanes[a].values for a, _ in runs])
+    points = []
+    for (a, b), pp, vv in zip(runs, own_p, own_v):
+        ln = sw.lanes[a]
+        count = max(x.index for x in sw.lanes[a:b]) + 1
+        seeds = max(x.replicate for x in sw.lanes[a:b]) + 1
+        want = ((j // (W * seeds), j // W % seeds, j % W, ln.seed + j) for j in range(b - a))
+        if b - a != count * seeds * W or any((x.index, x.replicate, x.worker, x.seed) != w
+                                             for x, w in zip(sw.lanes[a:b], want)):
+            raise ValueError(f"{sw.path}: lanes {a}..{b - 1} are not in parse's order (count, seed "
+                             "replicate, worker; consecutive seeds)")
+        pt = {"lane": a, "lanes": b - a, "experiment": ln.experiment, "group": ln.group,
+              "count": count, "seeds": seeds, "seed": ln.seed, "params": pp, "values": vv}
         if ln.init is not None:
-            entry["init_policy"] = {"path": ln.init.path, "kind": ln.init.kind,
-                                    "file_sha256": ln.init.file_sha256,
-                                    "weights_sha256": ln.init.weights_sha256,
-                                    "source": ln.init.source}
-        lanes.append(entry)
+            pt["init_policy"] = {"path": ln.init.path, "kind": ln.init.kind,
+                                 "file_sha256": ln.init.file_sha256,
+                                 "weights_sha256": ln.init.weights_sha256, "source": ln.init.source}
+        points.append(pt)
     body = {
         "name": sw.name, "description": sw.description, "eval_trials": sw.eval_trials,
         "ngnet": {k: np.asarray(getattr(net, k)).tolist() for k in net._fields},
-        "lanes": lanes,
+        "n_lanes": sw.n_lanes, "common": {"params": common_p, "values": common_v}, "points": points,
     }
     if sw.proxy is not None:
         body["proxy"] = sw.proxy._asdict()
-    if sw.workers > 1:  # absent at 1, so the ids of sweeps written before workers existed stay
-        body["workers"], body["worker_update"] = sw.workers, sw.worker_update
+    if W > 1:  # absent at 1, so the ids of sweeps written before workers existed stay
+        body["workers"], body["worker_update"] = W, sw.worker_update
     body["physics_dt"] = sw.physics.physics_dt
     if sw.physics.impl != "jax":  # absent for "jax", so the ids of sweeps written before it stay
         body["physics_impl"] = sw.physics.impl
-    nominal_dt = sw.physics.physics_dt == _nominal_physics_dt()
-    ident = {**{k: v for k, v in body.items() if not (k == "physics_dt" and nominal_dt)}, "lanes": [
-        {**{k: v for k, v in e.items() if k != "init_policy"},
-         "params": {k: v for k, v in e["params"].items()
-                    if not (k in _ID_OPTIONAL and v == _ID_OPTIONAL[k])},
-         **({"init_policy": e["init_policy"]["weights_sha256"]} if "init_policy" in e else {})}
-        for e in lanes]}
-    body["sweep_id"] = hashlib.sha256(json.dumps(ident, sort_keys=True).encode()).hexdigest()[:16]
+    body["sweep_id"] = sweep_id(body)
     return body
+
+
+class _LaneView(Sequence):
+    """The per-lane entries of compact `resolved()` data, built on access (`lane_entries`)."""
+
+    def __init__(self, res: dict):
+        self._points, self._n = res["points"], int(res["n_lanes"])
+        self._workers = int(res.get("workers", 1))
+        self._first = [pt["lane"] for pt in self._points]
+        self._common = res["common"]
+        self._merged = (-1, None, None)  # the last point's (index, params, values): lanes come in runs
+
+    def __len__(self) -> int:
+        return self._n
+
+    def ints(self, k: int, i: int) -> dict:
+        """Lane i's integer fields (lane, index, replicate, seed, worker), i in point k."""
+        pt, W = self._points[k], self._workers
+        j = i - pt["lane"]
+        return {"lane": i, "index": j // (W * pt["seeds"]), "replicate": j // W % pt["seeds"],
+                "seed": pt["seed"] + j, "worker": j % W}
+
+    def entry(self, k: int, i: int) -> dict:
+        """Lane i's entry, i in point k."""
+        pt = self._points[k]
+        if self._merged[0] != k:
+            self._merged = (k, {**self._common["params"], **pt["params"]},
+                            {**self._common["values"], **pt["values"]})
+        e = self.ints(k, i)
+        entry = {"lane": i, "experiment": pt["experiment"], "group": pt["group"], "index": e["index"],
+                 "replicate": e["replicate"], "seed": e["seed"], "values": self._merged[2],
+                 "params": self._merged[1]}
+        if self._workers > 1:
+            entry["worker"] = e["worker"]
+        if "init_policy" in pt:
+            entry["init_policy"] = pt["init_policy"]
+        return entry
+
+    def __getitem__(self, i):
+        if isinstance(i, slice):
+            return [self[j] for j in range(*i.indices(self._n))]
+        i = int(i) + (self._n if i < 0 else 0)
+        if not 0 <= i < self._n:
+            raise IndexError(f"lane {i} out of range (the sweep has {self._n} lanes)")
+        return self.entry(bisect.bisect_right(self._first, i) - 1, i)
+
+    def __iter__(self):
+        for k, pt in enumerate(self._points):
+            for i in range(pt["lane"], pt["lane"] + pt["lanes"]):
+                yield self.entry(k, i)
+
+
+def lane_entries(res: dict) -> Sequence:
+    """Every lane's entry of `resolved()` data (a run directory's sweep.json, compact or written
+    before it was): a sequence of n_lanes dicts {"lane", "experiment", "group", "index",
+    "replicate", "seed", "values", "params" (every parameter's value), "worker" (teams only),
+    "init_policy" (if any)}. Compact data's entries are built on access, and consecutive lanes of
+    one point share their "params" and "values" dicts: read them, do not change them."""
+    return res["lanes"] if "lanes" in res else _LaneView(res)
+
+
+def _id_params(params: dict) -> dict:
+    """`params` without the optional keys at their defaults (module docstring, "Identity")."""
+    return {k: v for k, v in params.items() if not (k in _ID_OPTIONAL and v == _ID_OPTIONAL[k])}
+
+
+def _json_items(d: dict) -> list[tuple[str, str]]:
+    """[(key, 'json(key): json(value)')] of `d` in json.dumps(sort_keys=True)'s order."""
+    return [(k, json.dumps(k) + ": " + json.dumps(v, sort_keys=True)) for k, v in sorted(d.items())]
+
+
+def _lane_templates(res: dict):
+    """(template, per-lane fields) of the identity's lane objects: template.format_map(fields) is
+    json.dumps(lane, sort_keys=True) of the lane's entry (`lane_entries`) with init_policy replaced
+    by its weights' hash and the optional parameters at their defaults dropped (`_id_params`). One
+    template per point of compact data (its lanes differ only in the integer fields), one per lane
+    of the per-lane form. A point's params text is spliced from the common parameters' JSON,
+    serialised once, and the point's own."""
+    def esc(text: str) -> str:  # literal text inside a str.format template
+        return text.replace("{", "{{").replace("}", "}}")
+
+    def template(entry: dict, varying: tuple, params_text: str) -> str:
+        parts = {k: "{" + k + "}" if k in varying else esc(json.dumps(v, sort_keys=True))
+                 for k, v in entry.items() if k not in ("init_policy", "params")}
+        if "init_policy" in entry:
+            parts["init_policy"] = esc(json.dumps(entry["init_policy"]["weights_sha256"]))
+        parts["params"] = esc(params_text)
+        return "{{" + ", ".join(esc(json.dumps(k)) + ": " + p for k, p in sorted(parts.items())) + "}}"
+    if "lanes" in res:
+        for entry in res["lanes"]:
+            yield template(entry, (), json.dumps(_id_params(entry["params"]), sort_keys=True)), ({},)
+        return
+    common = _json_items(_id_params(res["common"]["params"]))
+    layouts: dict = {}  # own keys -> the common JSON between them
+
+    def params_text(own: dict) -> str:
+        mine = _json_items(_id_params(own))
+        keys = tuple(k for k, _ in mine)
+        if keys not in layouts:
+            rest = [(k, s) for k, s in common if k not in own]
+            cut = [bisect.bisect_left([k for k, _ in rest], k) for k in keys]
+            layouts[keys] = [", ".join(s for _, s in rest[a:b])
+                             for a, b in zip([0] + cut, cut + [len(rest)])]
+        segs = layouts[keys]
+        pieces = [segs[0]] + [p for (_, s), seg in zip(mine, segs[1:]) for p in (s, seg)]
+        return "{" + ", ".join(p for p in pieces if p) + "}"
+    view = _LaneView(res)
+    varying = ("lane", "index", "replicate", "seed", "worker")
+    for k, pt in enumerate(res["points"]):
+        lanes = range(pt["lane"], pt["lane"] + pt["lanes"])
+        yield (template(view.entry(k, pt["lane"]), varying, params_text(pt["params"])),
+               (view.ints(k, i) for i in lanes))
+
+
+def sweep_id(res: dict) -> str:
+    """The identity of `resolved()` data, compact or per-lane (a sweep.json written before it was
+    compact): 16 hex digits of sha256(json.dumps(ident, sort_keys=True)), ident being the per-lane
+    form (`_lane_templates`' lane objects under "lanes", and every other top-level key but sweep_id,
+    the compact layout's keys and a nominal physics_dt). The JSON text is fed to the hash piece by
+    piece, one template per point, so time is linear in the lanes and memory in the points."""
+    head = {k: v for k, v in res.items() if k not in ("sweep_id", "lanes") + _COMPACT_KEYS}
+    if head.get("physics_dt") == _nominal_physics_dt():
+        del head["physics_dt"]
+    h = hashlib.sha256(b"{")
+    for n, k in enumerate(sorted([*head, "lanes"])):
+        h.update((", " if n else "").encode() + json.dumps(k).encode() + b": ")
+        if k != "lanes":
+            h.update(json.dumps(head[k], sort_keys=True).encode())
+            continue
+        h.update(b"[")
+        sep = b""
+        for tmpl, rows in _lane_templates(res):
+            for row in rows:
+                h.update(sep + tmpl.format_map(row).encode())
+                sep = b", "
+        h.update(b"]")
+    h.update(b"}")
+    return h.hexdigest()[:16]
 
 
 def _nominal_physics_dt() -> float:
@@ -656,17 +951,22 @@ def params_from_resolved(res: dict, lane: int):
     existed lacks take their defaults), the NGnet from the recorded arrays."""
     import jax.numpy as jnp
     from cpgjax.ngnet import NGnet
-    entry = res["lanes"][lane]
+    entry = lane_entries(res)[lane]
     vals = {k: v for k, v in entry["params"].items() if not k.startswith("ngnet.")}
-    p = _build_lane(f"sweep.json lane {lane}", vals)
+    p = _build_lane(f"sweep.json lane {lane}", vals, int(res.get("workers", 1)),
+                    int(res.get("eval_trials", 0)))
     net = NGnet(**{k: jnp.asarray(np.asarray(v, np.float32)) for k, v in res["ngnet"].items()})
     return p._replace(net=net)
 
 
 def stacked(params: list):
-    """Stack per-lane LaneParams along a leading lane axis (float32 / int32 / bool arrays)."""
+    """Stack per-lane LaneParams along a leading lane axis (float32 / int32 / bool arrays). Lanes
+    holding the same LaneParams object (a grid point's, `parse`) are stacked once and repeated."""
     import jax
     import jax.numpy as jnp
+    first: dict[int, int] = {}
+    idx = np.fromiter((first.setdefault(id(p), len(first)) for p in params), np.int64, len(params))
+    distinct = list({id(p): p for p in params}.values())  # in first-seen order, as `first` numbers them
 
     def stack(*xs):
         a = np.stack([np.asarray(x) for x in xs])
@@ -676,9 +976,9 @@ def stacked(params: list):
             a = a.astype(np.int32)
         elif a.dtype.kind != "b":
             raise ValueError(f"cannot stack a non-numeric parameter ({a.dtype})")
-        return jnp.asarray(a)
+        return jnp.asarray(a[idx])
 
-    return jax.tree.map(stack, *params)
+    return jax.tree.map(stack, *distinct)
 
 
 def init_weights(sw: Sweep):
@@ -686,18 +986,137 @@ def init_weights(sw: Sweep):
     init_policy, or learner.init's w_mu = w_c = 0 and w_sigma = trial.w_sigma0."""
     import jax.numpy as jnp
     from cpgjax.trial import PolicyWeights
-    K = int(sw.params[0].net.centres.shape[0])
-    zero = np.zeros(K, np.float32)
-    rows = [(ln.init.w_mu, ln.init.w_c, ln.init.w_sigma) if ln.init is not None
-            else (zero, zero, np.float32(p.trial.w_sigma0)) for ln, p in zip(sw.lanes, sw.params)]
-    return PolicyWeights(*(jnp.asarray(np.stack(col).astype(np.float32)) for col in zip(*rows)))
+    K, L = int(sw.params[0].net.centres.shape[0]), sw.n_lanes
+    w_mu, w_c = np.zeros((L, K), np.float32), np.zeros((L, K), np.float32)
+    w_sigma = np.fromiter((p.trial.w_sigma0 for p in sw.params), np.float32, L)
+    for i, ln in enumerate(sw.lanes):
+        if ln.init is not None:
+            w_mu[i], w_c[i], w_sigma[i] = ln.init.w_mu, ln.init.w_c, ln.init.w_sigma
+    return PolicyWeights(jnp.asarray(w_mu), jnp.asarray(w_c), jnp.asarray(w_sigma))
 
 
 def lane_keys(sw: Sweep):
-    """(L, 2) uint32 root keys, jax.random.PRNGKey(seed) per lane."""
+    """(L, 2) uint32 root keys, jax.random.PRNGKey(seed) per lane (vmapped: one dispatch, not one per
+    lane; seeds are below 2**32, `parse`'s seed and lane bounds)."""
     import jax
     import jax.numpy as jnp
-    return jnp.stack([jax.random.PRNGKey(ln.seed) for ln in sw.lanes])
+    seeds = np.fromiter((ln.seed for ln in sw.lanes), np.uint32, sw.n_lanes)
+    return jax.vmap(jax.random.PRNGKey)(jnp.asarray(seeds))
+
+
+# Measured sizes behind `footprint` (bytes; K = basis functions of the NGnet).
+RECORD_BYTES = 31  # trial.TrialRecord per lane per step: 3 bools + 7 four-byte fields (the records
+#                    batch.run_chunk returns; tests/test_sweep_limits.py checks it with jax.eval_shape)
+ROW_BYTES = 80  # a trials.csv row: 72 on reports/table1_gpu/trials.csv (3,076,297 bytes, 42,680 rows,
+#                 270 lanes), + 8 for lane and trial numbers of 7 digits
+ROW_HOST_BYTES = 620  # host memory per row while a chunk's rows are written: 543 at peak (tracemalloc
+#                       of batch.record_rows and _rows_text, 1,947 rows) + 80 for the encoded copy
+WORKSPACE_FACTOR = 1.9  # XLA's temporary buffers of one chunk per lane, in LaneStates: 59,344 bytes
+#                         per lane (the 32 KB state of K = 225) from compiled.memory_analysis() of
+#                         batch.sharded_chunk at 4 and 16 lanes, 25 and 100 steps, CPU (jax 0.10.2):
+#                         the same for both chunk lengths (the records are outputs, not temporaries)
+CHECKPOINT_FACTOR = 1.0  # an Orbax checkpoint per byte of LaneState: 0.94 for a random-valued state
+#                          of 64 lanes (its zarr chunks compress; an all-zero one takes 0.012)
+COMPILE_HOST_BYTES = 2 << 30  # host memory of compiling the chunk program: the process grew 1.16 GB
+#                               compiling 4 lanes' chunk on the CPU (VmRSS before and after); 2 GB allowed
+
+
+def snapshot_bytes(K: int) -> int:
+    """Bytes of one policy snapshot .npz (batch.write_snapshot) for K basis functions: 24 K + 10,278,
+    measured exactly for K = 25, 225 and 900 (w_mu, w_c, centres, scales, the 41 x 41 policy-mean
+    grid and 13 arrays' npz headers)."""
+    return 24 * K + 10_278
+
+
+class Footprint(NamedTuple):
+    """What a run of a sweep needs (`footprint`), in bytes unless named otherwise.
+
+    lanes, devices, lanes_per_device: the sweep's lanes, the devices they are split over, and the
+    lanes on each (padded to whole teams per device, batch.lane_layout).
+    state_per_lane: a lane's LaneState (jax.eval_shape of batch.init_batch). params_per_lane: its
+    stacked LaneParams (the NGnet's arrays included).
+    device: memory of one device while a chunk runs: the model, its lanes' parameters, the state
+    in and out, XLA's workspace (WORKSPACE_FACTOR) and two chunks' records (RECORD_BYTES per step).
+    host: memory the run adds to this process: the checkpoint's host copy of the state and what
+    Orbax buffers of it, one chunk's records and rows (ROW_HOST_BYTES), the policy grid of the
+    snapshots, the compile (COMPILE_HOST_BYTES); on a CPU the device's memory as well.
+    trials_per_chunk: trial ends one chunk may log, with every trial as short as the earliest
+    possible learned one (reset to the switch, plus one step).
+    disk_chunk: one chunk's trials.csv rows and snapshots plus keep + 1 checkpoints (the one being
+    written beside the kept ones). disk_run: the whole run up to its stop rules (or max_steps):
+    every lane's trials (rows and snapshots every snapshot_every), its final and last snapshots,
+    the evaluation rows and the checkpoints; an upper bound, as lanes that succeed stop earlier.
+    """
+
+    lanes: int
+    devices: int
+    lanes_per_device: int
+    state_per_lane: int
+    params_per_lane: int
+    device: int
+    host: int
+    trials_per_chunk: int
+    disk_chunk: int
+    disk_run: int
+
+
+def _tree_bytes(tree) -> int:
+    import jax
+    return int(sum(int(np.prod(x.shape)) * np.dtype(x.dtype).itemsize for x in jax.tree.leaves(tree)))
+
+
+def footprint(sw: Sweep, chunk_steps: int = 500, n_devices: int = 1, keep: int = 3,
+              max_steps: int | None = None, backend: str = "cpu") -> Footprint:
+    """Estimate what running `sw` in chunks of `chunk_steps` steps over `n_devices` devices needs
+    (host and device memory, disk), without compiling anything (see `Footprint`, and the measured
+    sizes RECORD_BYTES ... COMPILE_HOST_BYTES above). The LaneState size is this sweep's own:
+    jax.eval_shape of batch.init_batch on one lane (its NGnet size and input ring; a Warp sweep is
+    sized with the JAX layout, whose per-lane arrays it shares). keep: checkpoints kept. max_steps:
+    the run's step cap (None: to the stop rules). backend: jax.default_backend(); on "cpu" the
+    device memory is host memory."""
+    from functools import partial
+
+    import jax
+
+    from cpgjax import batch, robot, trial
+    mj, _ = batch.sweep_mj_model(sw)
+    model = robot.put_model(mj, sw.physics._replace(impl="jax"))
+    distinct = list({id(p): p for p in sw.params}.values())
+    n_delay = max(int(p.sensor.obs_delay) for p in distinct)
+    P1 = stacked(sw.params[:1])
+    S1 = jax.eval_shape(partial(batch.init_batch, n_delay=n_delay), model, P1,
+                        jax.ShapeDtypeStruct((1, 2), np.uint32))
+    state, params, model_b = _tree_bytes(S1), _tree_bytes(P1), _tree_bytes(model)
+    K = int(sw.params[0].net.centres.shape[0])
+    L, W = sw.n_lanes, sw.workers
+    unit = n_devices * W
+    per_dev = -(-L // unit) * unit // n_devices
+    records = chunk_steps * RECORD_BYTES
+    device = model_b + per_dev * (params + int(state * (2 + WORKSPACE_FACTOR)) + 2 * records)
+
+    counts: dict = {}  # id(LaneParams) -> [lanes, LaneParams]
+    for p in sw.params:
+        counts.setdefault(id(p), [0, p])[0] += 1
+    chunk_trials = chunk_snaps = run_rows = run_snaps = 0
+    for n, p in counts.values():
+        st = trial.lane_steps(p, W)
+        shortest = st.switch_min + 1  # reset to the switch, one learned step, a fall
+        trials = st.trials if max_steps is None else min(st.trials, -(-max_steps // shortest))
+        per_chunk = min(trials, -(-chunk_steps // shortest))
+        every = int(p.trial.snapshot_every)
+        chunk_trials += n * per_chunk
+        chunk_snaps += n * min(trial.SNAPSHOT_SLOTS, -(-per_chunk // every))
+        run_rows += n * trials
+        run_snaps += n * (trials // every + 2)  # + final.npz and last.npz
+    snap = snapshot_bytes(K)
+    ckpt = int((keep + 1) * CHECKPOINT_FACTOR * state * L)
+    disk_chunk = chunk_trials * ROW_BYTES + chunk_snaps * snap + ckpt
+    disk_run = run_rows * ROW_BYTES + run_snaps * snap + 2 * L * sw.eval_trials * (ROW_BYTES + 10) + ckpt
+    host = (2 * state * L + L * (records + params) + chunk_trials * ROW_HOST_BYTES
+            + batch.GRID_N ** 2 * K * 8 + COMPILE_HOST_BYTES)
+    if backend == "cpu":
+        host += n_devices * device
+    return Footprint(L, n_devices, per_dev, state, params, device, host, chunk_trials, disk_chunk, disk_run)
 
 
 # `cpgjax sweep FILE --out DIR`: the command line (cpgjax/cli.py dispatches here).
@@ -706,14 +1125,18 @@ def add_arguments(parser) -> None:
     parser.add_argument("--out", required=True, help="run directory; resumed if it holds a "
                         "checkpoint of the same sweep, refused if it holds another sweep")
     parser.add_argument("--chunk-steps", type=int, default=500,
-                        help="16 ms learning steps per jitted chunk (default 500 = 8 s)")
+                        help="16 ms learning steps per jitted chunk, 1 to 2147483647 (default 500 = "
+                        "8 s)")
     parser.add_argument("--max-steps", type=int, default=None,
-                        help="stop when the lanes reach this many learning steps (whole chunks)")
+                        help="stop when the lanes reach this many learning steps (whole chunks), "
+                        "1 to 2147483647 (default: run until every lane stops)")
     parser.add_argument("--max-seconds", type=float, default=None,
-                        help="stop (with a checkpoint) after this wall time; rerun to continue")
+                        help="stop (with a checkpoint) after this wall time, s, a finite number > 0; "
+                        "rerun to continue (default: no limit)")
     parser.add_argument("--checkpoint-every", type=int, default=20,
-                        help="chunks between Orbax checkpoints (default 20)")
-    parser.add_argument("--keep", type=int, default=3, help="checkpoints kept (default 3)")
+                        help="chunks between Orbax checkpoints, 1 to 2147483647 (default 20)")
+    parser.add_argument("--keep", type=int, default=3,
+                        help="checkpoints kept, 1 to 2147483647 (default 3)")
     parser.add_argument("--finish", action="store_true",
                         help="at the cap, evaluate every lane's current policy (eval.csv) even if "
                         "some lanes are still running; a later resume discards that evaluation")
@@ -723,9 +1146,108 @@ def add_arguments(parser) -> None:
                         " or a [sweep] key (sweep.seeds=10); repeatable; part of the sweep's identity")
 
 
+def check_arguments(args) -> None:
+    """ValueError naming the option when a number of `cpgjax sweep` is out of its range: the step
+    and chunk counts are integers in [1, 2**31 - 1] (the engine's int32 counters), --max-seconds a
+    finite number > 0."""
+    from cpgjax.trial import INT32_MAX
+    for opt, v in (("--chunk-steps", args.chunk_steps), ("--max-steps", args.max_steps),
+                   ("--checkpoint-every", args.checkpoint_every), ("--keep", args.keep)):
+        if v is not None and not 1 <= v <= INT32_MAX:
+            raise ValueError(f"{opt} must be an integer in [1, {INT32_MAX}], got {v}")
+    s = args.max_seconds
+    if s is not None and not (math.isfinite(s) and s > 0):
+        raise ValueError(f"--max-seconds must be a finite number > 0 (s), got {s}")
+
+
+def check_chunk(sw: Sweep, chunk_steps: int) -> None:
+    """ValueError naming the option and the keys when chunks of `chunk_steps` steps would give a
+    lane more policy snapshots than the engine's ring holds (trial.SNAPSHOT_SLOTS, emptied after
+    each chunk): fall-free trials of at least settle + ramp + switch_min + walk_time steps end at
+    most ceil(chunk_steps / that) times per chunk, with a snapshot every snapshot_every of them
+    (a run of falls can still be shorter: the engine stops then, batch.run_sweep)."""
+    from cpgjax import trial
+    for p in {id(p): p for p in sw.params}.values():
+        st = trial.lane_steps(p, sw.workers)
+        shortest, every = st.switch_min + st.walk, int(p.trial.snapshot_every)
+        snaps = (-(-chunk_steps // shortest) - 1) // every + 1
+        if snaps > trial.SNAPSHOT_SLOTS:
+            raise ValueError(f"{sw.path}: --chunk-steps {chunk_steps}: with fall-free trials of "
+                             f"{shortest} learning steps (env.robot.settle_time + env.robot.ramp_time + "
+                             f"trial.switch_min, then trial.walk_time) and a snapshot every "
+                             f"trial.snapshot_every = {every} trials, a lane takes up to {snaps} policy "
+                             f"snapshots per chunk, more than the engine's {trial.SNAPSHOT_SLOTS} slots: use "
+                             f"--chunk-steps <= {trial.SNAPSHOT_SLOTS * every * shortest} or a larger "
+                             "trial.snapshot_every")
+
+
+def _size(n: int) -> str:
+    """Bytes as a short decimal size (12.3 MB)."""
+    for unit, scale in (("TB", 1e12), ("GB", 1e9), ("MB", 1e6), ("kB", 1e3)):
+        if n >= scale:
+            return f"{n / scale:.3g} {unit}"
+    return f"{n} B"
+
+
+def _host_available() -> int | None:
+    """Bytes of memory the host can still give (MemAvailable; None where it cannot be read)."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def _disk_free(out: Path) -> int:
+    """Free bytes of the filesystem `out` is (or will be) on: that of its nearest existing parent."""
+    p = out.resolve()
+    while not p.exists():
+        p = p.parent
+    return shutil.disk_usage(p).free
+
+
+def check_footprint(sw: Sweep, fp: Footprint, out: Path, backend: str, device_limit: int | None) -> str:
+    """The line `cpgjax sweep` prints before compiling (lanes, devices, the estimates of `fp`);
+    ValueError with the estimate when the run cannot fit: more host memory than is available,
+    more device memory than `device_limit` (bytes per device, where JAX reports it), or more disk
+    than the filesystem of `out` has free, for one chunk with its checkpoints or for the whole run."""
+    line = (f"[{sw.name}] {fp.lanes} lanes on {fp.devices} {backend} device(s), {fp.lanes_per_device} per "
+            f"device; estimated: {_size(fp.device)} of device memory per device, {_size(fp.host)} of host "
+            f"memory, disk {_size(fp.disk_chunk)} per chunk with the checkpoints and up to "
+            f"{_size(fp.disk_run)} for the whole run (LaneState: {fp.state_per_lane} bytes per lane)")
+    free = _disk_free(out)
+    on = f"free on the filesystem of {out}"
+    need = [("host memory", fp.host, _host_available(), "available", "fewer lanes"),
+            ("device memory per device", fp.device, device_limit, "per device",
+             "fewer lanes, more devices or a smaller --chunk-steps"),
+            ("disk for one chunk and the checkpoints", fp.disk_chunk, free, on,
+             "fewer lanes, a smaller --chunk-steps or --keep"),
+            ("disk for the whole run", fp.disk_run, free, on,
+             "fewer lanes, or a part of the run with --max-steps")]
+    for what, n, have, where, hint in need:
+        if have is not None and n > have:
+            raise ValueError(f"{sw.path}: the sweep does not fit: its {fp.lanes} lanes need an estimated "
+                             f"{_size(n)} of {what}, {_size(have)} {where}: {hint}")
+    return line
+
+
 def run(args) -> int:
-    sw = load(args.file, parse_overrides(args.set))  # validated before anything is imported from the engine or compiled
+    check_arguments(args)
+    sw = load(args.file, parse_overrides(args.set))  # validated before the engine runs or compiles
+    check_chunk(sw, args.chunk_steps)
+    import jax
+
     from cpgjax import batch
+    devices, backend = jax.devices(), jax.default_backend()  # those batch.run_sweep splits the lanes over
+    fp = footprint(sw, args.chunk_steps, len(devices), args.keep, args.max_steps, backend)
+    limit = (devices[0].memory_stats() or {}).get("bytes_limit")  # None where JAX does not say (CPU)
+    print(check_footprint(sw, fp, Path(args.out), backend, limit), file=sys.stderr, flush=True)
     r = batch.run_sweep(sw, args.out, chunk_steps=args.chunk_steps, max_steps=args.max_steps,
                         max_seconds=args.max_seconds, checkpoint_every=args.checkpoint_every,
                         keep=args.keep, progress=not args.quiet, finish=args.finish)

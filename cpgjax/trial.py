@@ -74,6 +74,7 @@ from typing import TYPE_CHECKING, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from cpgjax import checks, learner, ngnet
 from cpgjax.feedback import saturate
@@ -129,6 +130,8 @@ def trial_params(**kw) -> TrialParams:
     0 <= switch_min <= switch_max (finite); walk_time > 0; counts are integers with
     success_trials, max_trials_without_success, max_trials, snapshot_every >= 1 and
     trials_after_success >= 0; w_sigma0 finite; use_policy, learn in {0, 1}; noise_scale >= 0.
+    What these mean in learning steps with the learner's dt and the robot's start-up (walk_time
+    of at least one step, runs that fit the int32 counters) is `lane_steps`' check.
     """
     f = checks.with_defaults(TrialParams, kw)
     out = {}
@@ -198,6 +201,88 @@ class LaneParams(NamedTuple):
     trial: TrialParams
     net: ngnet.NGnet
     sensor: SensorParams = SensorParams()
+
+
+INT32_MAX = 2**31 - 1
+# The most learning steps one lane may take: LaneState.step is int32, keys the lane's randomness
+# and `advance` also keys step + 1 (the next input's noise).
+MAX_LANE_STEPS = INT32_MAX - 1
+
+
+class LaneSteps(NamedTuple):
+    """A lane's step and trial counts as the engine computes them (`lane_steps`).
+
+    walk: learning steps of a fall-free trial after the switch (`_walk_steps`), >= 1.
+    switch_min, switch_max: fewest and most steps from reset to the switch (`_draw_switch_step`:
+    settle_time + ramp_time + U(switch_min, switch_max) s).
+    trial_max: most steps of one trial, switch_max + walk (LaneState.trial_step's bound).
+    trials: most trials the lane runs under the stop rules (a team of `workers` may end up to
+    workers - 1 trials past its rule, `team_protocol`).
+    longest: most learning steps the lane runs, trials * trial_max (<= MAX_LANE_STEPS).
+    """
+
+    walk: int
+    switch_min: int
+    switch_max: int
+    trial_max: int
+    trials: int
+    longest: int
+
+
+def _engine_steps(seconds: tuple[float, ...], dt: float) -> int:
+    """round(sum(seconds) / dt) as the engine takes it in float32 (`_walk_steps`,
+    `_draw_switch_step`: left to right, then divided), or as float64 gives it: the larger."""
+    s64 = round(sum(seconds) / dt)
+    if s64 > MAX_LANE_STEPS:  # beyond any bound; float32 might not even hold it
+        return s64
+    t = np.float32(0.0)
+    for s in seconds:
+        t = np.float32(t + np.float32(s))
+    return max(s64, int(np.round(np.float32(t / np.float32(dt)))))
+
+
+def lane_steps(p: LaneParams, workers: int = 1) -> LaneSteps:
+    """The LaneSteps of one lane's (scalar) parameters, checked against what the int32 counters
+    of `LaneState` hold; ValueError naming the keys (as a sweep file writes them) and the bound.
+
+    trial.walk_time must be at least one learning step (learner.dt); the trial counts must keep
+    the engine's int32 sums (success trial + trials_after_success) in range; and a lane's longest
+    possible run, `trials` trials of `trial_max` steps each, must fit MAX_LANE_STEPS (else the
+    step counter wraps, the trial lengths turn negative or zero and the stop rules misfire).
+    workers: lanes per team sharing one learner (`step_batch`), 1 = the paper's.
+    """
+    t, r = p.trial, p.env.robot
+    dt = float(p.learner.dt)
+    wt = float(t.walk_time)
+    checks.require(wt >= dt, f"trial.walk_time: must be at least one learning step (learner.dt = {dt} s), "
+                   f"got {t.walk_time!r}")
+    walk = _engine_steps((wt,), dt)
+    pre = (float(r.settle_time), float(r.ramp_time))
+    lo = _engine_steps((float(t.switch_min),) + pre, dt)
+    hi = _engine_steps((float(t.switch_max),) + pre, dt)
+    mt, mtws, tas = int(t.max_trials), int(t.max_trials_without_success), int(t.trials_after_success)
+    over = workers - 1
+    checks.require(min(mt, mtws) + over + tas <= INT32_MAX,
+                   f"trial.max_trials, trial.max_trials_without_success, trial.trials_after_success: the "
+                   f"engine adds the success trial (up to min(max_trials, max_trials_without_success)"
+                   f"{' + workers - 1' if over else ''} = {min(mt, mtws) + over}) and trials_after_success "
+                   f"({tas}) in int32: the sum must be at most {INT32_MAX}")
+    trials = min(mt, mtws + tas) + over
+    trial_max = hi + walk
+    longest = trials * trial_max
+    if longest > MAX_LANE_STEPS:
+        room = MAX_LANE_STEPS // trials - hi
+        hint = (f"walk_time of about {room * dt:.4g} s at most with these trial counts, or fewer trials"
+                if room >= 1 else "fewer trials or a shorter start-up")
+        n = lambda x: f"{x}" if x < 10**12 else f"{x:.3g}"  # noqa: E731
+        raise ValueError(
+            "trial.walk_time, trial.switch_max, env.robot.settle_time, env.robot.ramp_time, "
+            "trial.max_trials, trial.max_trials_without_success, trial.trials_after_success: a lane's "
+            f"longest run, {n(trials)} trials (min(max_trials, max_trials_without_success + "
+            f"trials_after_success){' + workers - 1' if over else ''}) of up to {n(hi)} + {n(walk)} learning "
+            f"steps (to the switch, then walk_time; learner.dt = {dt} s), is {n(longest)} steps, more than "
+            f"the int32 lane step counter holds ({MAX_LANE_STEPS}): {hint}")
+    return LaneSteps(walk, lo, hi, trial_max, trials, longest)
 
 
 class PolicyWeights(NamedTuple):

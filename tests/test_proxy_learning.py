@@ -116,8 +116,8 @@ def test_init_policy_weights_reach_the_sweep_and_its_identity(files, online, mon
         for k in ("w_mu", "w_c", "w_sigma"):
             np.testing.assert_array_equal(getattr(ln.init, k), getattr(w, k))
     res = sweep.resolved(online)
-    assert res["lanes"][0]["init_policy"]["path"] == str((files / "policy.npz").resolve())
-    assert res["lanes"][1]["init_policy"]["source"] == {"lane": 7, "trial": 150}
+    assert sweep.lane_entries(res)[0]["init_policy"]["path"] == str((files / "policy.npz").resolve())
+    assert sweep.lane_entries(res)[1]["init_policy"]["source"] == {"lane": 7, "trial": 150}
     assert res["proxy"] == proxy.proxy_params()._asdict()
     # the same weights in a re-written file (another created_utc): the same sweep
     d2 = files / "same"
@@ -201,9 +201,10 @@ def test_sweep_ids_without_the_new_keys_are_the_old_formula():
     for f in ("table1_straight", "table2_turning", "tables_gpu"):
         res = sweep.resolved(sweep.load(ROOT / "sweeps" / f"{f}.toml"))
         assert res["physics_dt"] == 0.004  # recorded always, hashed only when not the nominal step
-        old = {k: v for k, v in res.items() if k not in ("sweep_id", "physics_dt")}
+        old = {k: v for k, v in res.items()  # the per-lane form sweep.json had: its keys but the compact ones
+               if k not in ("sweep_id", "physics_dt", "n_lanes", "common", "points")}
         old["lanes"] = [{**e, "params": {k: v for k, v in e["params"].items()
-                                         if not k.startswith("sensor.")}} for e in res["lanes"]]
+                                         if not k.startswith("sensor.")}} for e in sweep.lane_entries(res)]
         assert hashlib.sha256(json.dumps(old, sort_keys=True).encode()).hexdigest()[:16] == res["sweep_id"]
     plain = sweep.parse(PLAIN, "x.toml")
     delayed = sweep.parse(PLAIN + "sensor.obs_delay = 1\n", "x.toml")
@@ -375,9 +376,10 @@ def test_online_sweep_end_to_end_on_the_proxy(online, online_full):
     lanes = json.loads((out / "lanes.json").read_text())
     assert [ln["trials"] for ln in lanes] == [3, 3]  # the max_trials stop rule
     res = json.loads((out / "sweep.json").read_text())
-    assert res["proxy"]["torque_limit"] == 4.8 and res["lanes"][1]["init_policy"]["kind"] == "snapshot"
-    assert res["lanes"][0]["params"]["sensor.obs_delay"] == 1
-    assert res["lanes"][0]["params"]["reward.h_prime"] == 0.275
+    lanes = sweep.lane_entries(res)
+    assert res["proxy"]["torque_limit"] == 4.8 and lanes[1]["init_policy"]["kind"] == "snapshot"
+    assert lanes[0]["params"]["sensor.obs_delay"] == 1
+    assert lanes[0]["params"]["reward.h_prime"] == 0.275
     run = json.loads((out / "run.json").read_text())[-1]
     assert run["proxy"] == proxy.proxy_params()._asdict() and run["model_sha256"]
     rows = (out / "trials.csv").read_text().splitlines()[1:]

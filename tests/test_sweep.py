@@ -50,8 +50,8 @@ def test_seeds_grid_dotted_keys_and_resolution():
     assert float(sw.params[-1].env.robot.slope) == 0.0
     r1, r2 = sweep.resolved(sw), sweep.resolved(sweep.parse(text, "y.toml"))
     assert r1["sweep_id"] == r2["sweep_id"]  # identity is the content, not the file name
-    assert r1["lanes"][0]["params"]["learner.rate_scale"] == 1.0
-    assert r1["lanes"][0]["params"]["trial.success_trials"] == 20
+    assert sweep.lane_entries(r1)[0]["params"]["learner.rate_scale"] == 1.0
+    assert sweep.lane_entries(r1)[0]["params"]["trial.success_trials"] == 20
     r3 = sweep.resolved(sweep.parse(text.replace("k_S = 2", "k_S = 3"), "x.toml"))
     assert r3["sweep_id"] != r1["sweep_id"]
 

@@ -55,7 +55,7 @@ def test_team_lanes_and_identity(sw):
     assert [ln.worker for ln in sw.lanes] == [0, 1, 0, 1]
     assert len({ln.seed for ln in sw.lanes}) == 4  # every worker its own random stream
     res = sweep.resolved(sw)
-    assert res["workers"] == 2 and [e["worker"] for e in res["lanes"]] == [0, 1, 0, 1]
+    assert res["workers"] == 2 and [e["worker"] for e in sweep.lane_entries(res)] == [0, 1, 0, 1]
     one = sweep.parse(SWEEP.replace("workers = 2", "workers = 1"))
     assert "workers" not in sweep.resolved(one) and sweep.resolved(one)["sweep_id"] != res["sweep_id"]
 
