@@ -6,17 +6,32 @@ and rebuilt with the caller's template tree, so custom pytree nodes (mjx.Data) n
 support, and a checkpoint of a different structure is refused by shape/dtype instead of being
 half-restored.
 
-Atomicity and retention are orbax's: a step is written to a temporary directory and renamed when
-complete, so a process killed mid-save leaves the previous checkpoint as the latest;
-`keep` (default 3) newest steps are kept. Saves are synchronous: the host loop continues only once
-the checkpoint is on disk.
+Atomicity and retention are orbax's: a step is written to a temporary directory
+(``DIR/<step>.orbax-checkpoint-tmp``) and renamed when complete, so a process killed mid-save
+leaves the previous checkpoint as the latest; `keep` (default 3) newest steps are kept. Saves are
+synchronous: the host loop continues only once the checkpoint is on disk.
+
+Errors are one line each. A save the filesystem refuses (full or read-only disk, no permission,
+file size limit) is an OSError naming the directory, the step and the errno's message, raised after
+what orbax wrote of that step is removed (its temporary directory is otherwise left, holding disk
+space, until the step is saved again). A checkpoint that cannot be read is a `CheckpointError`
+naming it and the step directory to delete to resume from the one before.
 """
 from __future__ import annotations
 
+import contextlib
+import logging
+import os
+import re
+import shutil
+import sys
+import time
 from pathlib import Path
 
 import jax
 import numpy as np
+
+TMP_SUFFIX = ".orbax-checkpoint-tmp"  # orbax's name for a step being written: DIR/<step><TMP_SUFFIX>
 
 
 class CheckpointError(ValueError):
@@ -37,16 +52,105 @@ def _flat(tree) -> dict[str, np.ndarray]:
             if np.size(x) > 0}
 
 
-def save(directory, step: int, state, meta: dict, keep: int = 3) -> None:
-    """Write `state` (a pytree of arrays) and `meta` (JSON-able dict) as checkpoint `step`."""
-    import orbax.checkpoint as ocp
-    mngr = _manager(directory, keep)
+def _errno(exc: BaseException) -> int | None:
+    """The OS error code behind `exc`: an OSError's, or the one tensorstore writes into its message."""
+    if isinstance(exc, OSError) and exc.errno:
+        return exc.errno
+    m = re.search(r"os_error_code='?(\d+)", str(exc))
+    return int(m.group(1)) if m else None
+
+
+def _one_line(exc: BaseException) -> str:
+    """`exc` as one line of at most 300 characters, without tensorstore's spec dump."""
+    text = str(exc).split(" [tensorstore_spec=")[0]
+    return " ".join(f"{type(exc).__name__}: {text}".split())[:300]
+
+
+def _steps(d: Path) -> list[int]:
+    """The complete steps in `d` (its directories named by a number), by listing; [] if unreadable."""
     try:
-        mngr.save(int(step), args=ocp.args.Composite(state=ocp.args.StandardSave(_flat(state)),
-                                                      meta=ocp.args.JsonSave(meta)), force=True)
-        mngr.wait_until_finished()
+        return sorted(int(p.name) for p in d.iterdir() if p.name.isdigit() and p.is_dir())
+    except OSError:
+        return []
+
+
+class _NoThreadTracebacks(logging.Filter):
+    """Drops orbax's log of an exception raised in one of its worker threads (a traceback of ~100
+    lines per thread): the same exception reaches `save`'s caller, as one line."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not (record.exc_info and record.pathname.endswith(os.path.join("futures", "future.py")))
+
+
+@contextlib.contextmanager
+def _quiet_orbax():
+    """Orbax's worker-thread tracebacks logged, and the "Event loop is closed" RuntimeErrors of
+    writes still in flight when a save failed (their completion callbacks find orbax's event loop
+    closed; Python prints each as an unraisable exception), are silenced for the block."""
+    log, filt, prev = logging.getLogger("absl"), _NoThreadTracebacks(), sys.unraisablehook
+
+    def hook(u):
+        if not (isinstance(u.exc_value, RuntimeError) and str(u.exc_value) == "Event loop is closed"):
+            prev(u)
+
+    log.addFilter(filt)
+    sys.unraisablehook = hook
+    try:
+        yield
     finally:
-        mngr.close()
+        sys.unraisablehook = prev
+        log.removeFilter(filt)
+
+
+def _remove(paths: list[Path], quiet_s: float = 1.0, limit_s: float = 10.0) -> None:
+    """Remove the directory trees `paths`, and again whatever reappears (writes a failed save had in
+    flight land after it returns), until nothing has reappeared for quiet_s seconds or limit_s passed."""
+    now = time.monotonic()
+    deadline, quiet_until = now + limit_s, now
+    while True:
+        if any(p.exists() for p in paths):
+            for p in paths:
+                shutil.rmtree(p, ignore_errors=True)
+            quiet_until = time.monotonic() + quiet_s
+        if time.monotonic() >= min(quiet_until, deadline):
+            return
+        time.sleep(0.1)
+
+
+def save(directory, step: int, state, meta: dict, keep: int = 3) -> None:
+    """Write `state` (a pytree of arrays) and `meta` (JSON-able dict) as checkpoint `step`.
+
+    OSError (errno set) naming the directory, the step and the cause when the filesystem refuses
+    the write (ENOSPC, EROFS, EACCES, EFBIG, ...). Whatever the failure, what orbax wrote of the
+    step is removed first: the previous checkpoint stays the latest, and a rerun resumes from it.
+    """
+    import orbax.checkpoint as ocp
+    d, step = Path(directory).resolve(), int(step)
+    existed = (d / str(step)).exists()
+    with _quiet_orbax():
+        try:
+            mngr = _manager(d, keep)
+            try:
+                mngr.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(_flat(state)),
+                                                         meta=ocp.args.JsonSave(meta)), force=True)
+                mngr.wait_until_finished()
+            finally:
+                mngr.close()
+            return
+        except BaseException as exc:
+            partial = sorted({d / f"{step}{TMP_SUFFIX}", *d.glob(f"{step}{TMP_SUFFIX}*")})
+            partial += [] if existed else [d / str(step)]
+            _remove(partial)
+            code = _errno(exc)
+            if code is None or not isinstance(exc, Exception):
+                raise
+    older = _steps(d)
+    left = [str(p) for p in partial if p.exists()]
+    now = f"the latest checkpoint is still step {older[-1]}" if older else "no checkpoint is saved"
+    err = OSError(f"{d}: cannot save checkpoint {step}: {os.strerror(code)}; {now}"
+                  + (f" (remove {', '.join(left)}, which could not be deleted)" if left else ""))
+    err.errno = code
+    raise err from None
 
 
 def latest_step(directory) -> int | None:
@@ -66,7 +170,8 @@ def restore(directory, template, step: int | None = None):
 
     `template` is a pytree with the expected structure (arrays or jax.ShapeDtypeStruct leaves).
     Raises CheckpointError (a ValueError) naming the directory when there is no checkpoint, when
-    it cannot be read (corrupt or truncated files), or when its leaves do not match the template.
+    it cannot be read (corrupt or truncated files: the message names the step directory to delete
+    and the older step a rerun then resumes from), or when its leaves do not match the template.
     """
     import orbax.checkpoint as ocp
     d = Path(directory)
@@ -80,9 +185,11 @@ def restore(directory, template, step: int | None = None):
                                                           meta=ocp.args.JsonRestore()))
         flat, meta = dict(out["state"]), dict(out["meta"])
     except Exception as exc:  # orbax/tensorstore raise many types for damaged files
-        raise CheckpointError(f"{d}: checkpoint {step} is unreadable or corrupt "
-                              f"({type(exc).__name__}: {str(exc)[:300]}); delete {d / str(step)} "
-                              "to fall back to an older one, or start in a new directory") from exc
+        older = [s for s in _steps(d) if s < step]
+        todo = (f"delete {d / str(step)} to resume from checkpoint {older[-1]}" if older else
+                f"there is no older checkpoint: delete {d / str(step)} to start over")
+        raise CheckpointError(f"{d}: checkpoint {step} is unreadable or corrupt ({_one_line(exc)}); "
+                              f"{todo}, or start in a new directory") from None
     finally:
         mngr.close()
     want = {f"leaf_{i:05d}" for i, ref in enumerate(leaves) if int(np.prod(ref.shape)) > 0}

@@ -62,6 +62,7 @@ OUT/<what>.json and its figure via analysis/evaluations.py (see `add_arguments`)
 """
 from __future__ import annotations
 
+import argparse
 import json
 import math
 import time
@@ -72,7 +73,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cpgjax import ngnet, oscillator as osc, proxy, robot, startup as startup_mod
+from cpgjax import ngnet, oscillator as osc, proxy, robot, rundir, startup as startup_mod
 from cpgjax.feedback import saturate
 
 CHUNK = 64  # learning steps per jitted call (1.024 s); any duration reuses the same program
@@ -164,13 +165,11 @@ def policies_from_run(run_dir, lane: int, which: str = "latest") -> list[Policy]
     """Policies of one lane of a run directory (cpgjax/batch.py's files): which = "latest" (the
     final, else last, else newest snapshot: one policy) or "snapshots" (every trial_*.npz, in
     trial order: the series the transfer evaluation walks through)."""
-    from cpgjax import sweep as sweep_mod
+    from cpgjax import export, sweep as sweep_mod
     d = Path(run_dir)
-    if not (d / "sweep.json").is_file():
-        raise ValueError(f"{d}: not a run directory of `cpgjax sweep` (no sweep.json)")
-    res = json.loads((d / "sweep.json").read_text())
-    if not 0 <= lane < len(res["lanes"]):
-        raise ValueError(f"{d}: lane must be in [0, {len(res['lanes']) - 1}], got {lane}")
+    res, entries = export.read_resolved(d)
+    if not 0 <= lane < len(entries):
+        raise ValueError(f"{d}: lane must be in [0, {len(entries) - 1}], got {lane}")
     lp = sweep_mod.params_from_resolved(res, lane)
     phys = sweep_mod.physics_from_resolved(res)
     ld = d / "snapshots" / f"lane_{lane:03d}"
@@ -184,11 +183,11 @@ def policies_from_run(run_dir, lane: int, which: str = "latest") -> list[Policy]
         raise ValueError(f"which must be 'latest' or 'snapshots', got {which!r}")
     if not files:
         raise ValueError(f"{d}: lane {lane} has no saved policy in {ld}")
-    ln = res["lanes"][lane]
+    ln = entries[lane]
     out = []
     for f in files:
-        with np.load(f, allow_pickle=False) as z:
-            w_mu, w_sigma, n_trial = z["w_mu"].astype(np.float32), float(z["w_sigma"]), int(z["trial"])
+        z = export.read_snapshot(f, lane)
+        w_mu, w_sigma, n_trial = z["w_mu"].astype(np.float32), float(z["w_sigma"]), int(z["trial"])
         meta = {"source": str(f), "run_dir": str(d), "lane": lane, "experiment": ln["experiment"],
                 "group": ln["group"], "trial": n_trial, "k_S": float(np.asarray(lp.reward.k_S)),
                 "R_desired": _radius(lp.env)}
@@ -683,30 +682,73 @@ def evaluate_turning(model, policies: list[Policy], *, seed: int = 0, duration_a
 WHATS = ("velocity", "stability", "slope", "transfer", "turning-paths")
 
 
+def _option(cast, ok, what: str):
+    """An argparse type: cast(text), refused with "must be WHAT, got TEXT" unless ok(value)."""
+    def parse(text: str):
+        try:
+            value = cast(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be {what}, got {text!r}") from None
+        if not ok(value):
+            raise argparse.ArgumentTypeError(f"must be {what}, got {text!r}")
+        return value
+    return parse
+
+
+_COUNT = _option(int, lambda v: v >= 1, "an integer >= 1")
+_LANE = _option(int, lambda v: v >= 0, "a lane index >= 0")
+_SEED = _option(int, lambda v: 0 <= v < 2**63, "an integer in [0, 2**63)")
+_SECONDS = _option(float, lambda v: math.isfinite(v) and v > 0, "a finite number of seconds > 0")
+_FINITE = _option(float, math.isfinite, "a finite number")
+_TURN_RADIUS = _option(float, lambda v: not math.isnan(v) and v != 0,
+                       "a nonzero radius in m (> 0 turns right, inf walks straight)")
+
+
 def add_arguments(parser) -> None:
     parser.description = ("Evaluate policies (paper secs. 4.2-4.5): velocity (Fig. 12), stability (return map,"
                           " Fig. 13), slope range, transfer to the hardware proxy (Tables 1-2 hardware columns),"
                           " turning paths (Fig. 14). Writes OUT/<what>.json and OUT/<what>.png.")
-    parser.add_argument("--what", choices=WHATS, required=True)
+    parser.add_argument("--what", choices=WHATS, required=True,
+                        help="the evaluation: velocity (Fig. 12), stability (return map, Fig. 13), slope"
+                             " (walkable slope range), transfer (to the hardware proxy), turning-paths"
+                             " (Fig. 14)")
     parser.add_argument("--policy", nargs="*", default=[], type=Path, help="cpgjax-policy .npz files (cpgjax export)")
     parser.add_argument("--run", type=Path, help="run directory of `cpgjax sweep` (with --lanes)")
-    parser.add_argument("--lanes", type=int, nargs="*", default=None,
+    parser.add_argument("--lanes", type=_LANE, nargs="*", default=None,
                         help="lanes of --run (default: all); their latest policy, or every snapshot for transfer")
-    parser.add_argument("--reference", type=float, nargs="*", default=None, metavar="K",
+    parser.add_argument("--reference", type=_FINITE, nargs="*", default=None, metavar="K",
                         help="reference policies mu = K * roll rate (hand-set; default when no policy is given:"
                              " velocity 0.25..3, others 2.0)")
     parser.add_argument("--out", type=Path, required=True, help="output directory")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--n-perturb", type=int, default=50, help="stability: perturbations (lanes)")
-    parser.add_argument("--slopes", type=float, nargs=3, default=(-8, 8, 1), metavar=("LO", "HI", "STEP"),
-                        help="slope: grid in degrees (default -8 8 1)")
-    parser.add_argument("--seeds", type=int, default=3, help="slope: lanes per slope")
-    parser.add_argument("--max-walk-time", type=float, default=60.0, help="slope/transfer: s to walk 3 m")
-    parser.add_argument("--radii", type=float, nargs="*", default=[0.3, 0.5, 1.0], help="turning-paths: R_desired")
-    parser.add_argument("--duration", type=float, default=20.0, help="turning-paths: s after the switch")
+    parser.add_argument("--seed", type=_SEED, default=0,
+                        help="seed of the evaluation's random numbers (initial CPG state noise, sensor noise,"
+                             " stability's perturbation times and sizes; default 0)")
+    parser.add_argument("--n-perturb", type=_COUNT, default=50, help="stability: perturbations (lanes)")
+    parser.add_argument("--slopes", type=_FINITE, nargs=3, default=(-8, 8, 1), metavar=("LO", "HI", "STEP"),
+                        help="slope: grid in degrees, LO <= HI, STEP > 0 (default -8 8 1)")
+    parser.add_argument("--seeds", type=_COUNT, default=3, help="slope: lanes per slope")
+    parser.add_argument("--max-walk-time", type=_SECONDS, default=60.0, help="slope/transfer: s to walk 3 m")
+    parser.add_argument("--radii", type=_TURN_RADIUS, nargs="*", default=[0.3, 0.5, 1.0],
+                        help="turning-paths: R_desired, m")
+    parser.add_argument("--duration", type=_SECONDS, default=20.0, help="turning-paths: s after the switch")
     parser.add_argument("--proxy", nargs="*", default=[], metavar="FIELD=VALUE",
                         help="transfer: override hardware-proxy parameters (cpgjax/proxy.py ProxyParams), e.g."
                              " torque_limit=3.5")
+
+
+def _check_args(args) -> None:
+    """What argparse's per-value types cannot check: --slopes as a grid of model slopes, --lanes
+    only with --run. ValueError naming the option."""
+    lo, hi, step = args.slopes
+    if step <= 0 or lo > hi:
+        raise ValueError(f"--slopes takes LO HI STEP with LO <= HI and STEP > 0, got {lo:g} {hi:g} {step:g}")
+    for name, deg in (("LO", lo), ("HI", hi)):
+        try:
+            robot.robot_params(slope=math.radians(deg))
+        except ValueError as exc:
+            raise ValueError(f"--slopes {name} = {deg:g} degrees: {exc} (rad)") from None
+    if args.lanes and args.run is None:
+        raise ValueError("--lanes selects lanes of --run: give --run too")
 
 
 def _policies(args, transfer: bool = False):
@@ -716,11 +758,12 @@ def _policies(args, transfer: bool = False):
         p = policy_from_file(f)
         exps.setdefault(p.meta.get("experiment") or p.label, []).append(p)
     if args.run is not None:
-        res = json.loads((Path(args.run) / "sweep.json").read_text())
-        lanes = args.lanes if args.lanes else list(range(len(res["lanes"])))
+        from cpgjax import export
+        _, entries = export.read_resolved(args.run)
+        lanes = args.lanes if args.lanes else list(range(len(entries)))
         for ln in lanes:
             ps = policies_from_run(args.run, ln, "snapshots" if transfer else "latest")
-            exps[f"lane {ln} ({res['lanes'][ln]['experiment']})"] = ps
+            exps[f"lane {ln} ({entries[ln]['experiment']})"] = ps
     if not exps:
         if args.reference:
             ks = args.reference
@@ -748,6 +791,8 @@ def _proxy_from_args(items: list[str]) -> proxy.ProxyParams:
 
 def run(args) -> int:
     from analysis import evaluations as figs
+    _check_args(args)
+    prox = _proxy_from_args(args.proxy)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
@@ -755,7 +800,7 @@ def run(args) -> int:
     exps = _policies(args, transfer=what == "transfer")
     mj, model = robot.load_model(physics=physics_of([p for ps in exps.values() for p in ps]))
     if what == "transfer":
-        res = evaluate_transfer(mj, exps, _proxy_from_args(args.proxy), seed=args.seed,
+        res = evaluate_transfer(mj, exps, prox, seed=args.seed,
                                 max_walk_time=args.max_walk_time)
     else:
         pols = [p for ps in exps.values() for p in ps]
@@ -780,7 +825,7 @@ def run(args) -> int:
     res["wall_s"] = round(time.time() - t0, 1)
     res["backend"] = jax.default_backend()
     path = out / f"{what}.json"
-    path.write_text(json.dumps(res, indent=1, default=_json_default))
+    rundir.atomic_write(path, json.dumps(res, indent=1, default=_json_default).encode())
     png = figs.figure(res, out / f"{what}.png")
     print(figs.summary(res))
     print(f"wrote {path} and {png} ({res['wall_s']} s)")
@@ -797,7 +842,6 @@ def _json_default(o):
 
 def main(argv=None) -> int:
     """`python -m cpgjax.evaluate ...`: the same as `cpgjax evaluate ...`."""
-    import argparse
     parser = argparse.ArgumentParser(prog="python -m cpgjax.evaluate")
     add_arguments(parser)
     return run(parser.parse_args(argv))

@@ -65,12 +65,19 @@ key            shape    meaning
   ``seed``, ``values`` (the lane's swept values), ``trial`` (trials completed when the policy was
   saved) and ``from`` (the snapshot file or ``checkpoints/<step>``)).
 
-Writing is atomic (a temporary file in the same directory, fsync, ``os.replace``), so a crash
-never leaves a half-written policy. The reader (`read_policy_file`) refuses, with a `PolicyFileError`
-(a ValueError) naming the file and the problem: a missing file, a file that is not an npz archive,
-a wrong format name, a missing, non-integer or newer version, missing metadata keys or arrays,
-wrong shapes or dtypes, NaN or infinite numbers (arrays and parameters), an embedded model whose
-hash does not match, and an a5_max that disagrees with ``params.env.feedback.a5_max``.
+Writing is atomic (a temporary file in the same directory, fsync, ``os.replace``:
+`cpgjax.rundir.atomic_write`), so a crash never leaves a half-written policy. The file gets the mode
+ordinary file creation gives (0666 less the umask: 0644, readable by others, under the usual umask
+022). A write that fails (read-only or full disk, no permission) raises one OSError naming the file
+and the cause, and leaves no temporary file behind.
+
+Every ``.npz`` this module reads (policy files, the engine's snapshots) goes through `read_npz`
+(``allow_pickle=False``): a truncated, corrupt or foreign file is a `PolicyFileError` ``"FILE: not a
+readable .npz (truncated or corrupt: CAUSE)"``. The reader (`read_policy_file`) refuses, with a
+`PolicyFileError` (a ValueError) naming the file and the problem: a missing file, a file that is not
+an npz archive, a wrong format name, a missing, non-integer or newer version, missing metadata keys
+or arrays, wrong shapes or dtypes, NaN or infinite numbers (arrays and parameters), an embedded
+model whose hash does not match, and an a5_max that disagrees with ``params.env.feedback.a5_max``.
 `load_policy` also refuses parameter sets whose fields do not match this cpgjax's NamedTuples.
 
 This module imports only NumPy and the standard library at top level: `read_policy_file` is what
@@ -82,13 +89,13 @@ from __future__ import annotations
 import datetime
 import hashlib
 import importlib
+import io
 import json
 import math
-import os
-import tempfile
 import zipfile
+import zlib
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, Sequence
 
 import numpy as np
 
@@ -293,17 +300,16 @@ def write_policy_file(path, arrays: dict[str, np.ndarray], metadata: dict, model
     if sha256_text(model_xml) != metadata["model"]["sha256"]:
         raise ValueError("metadata['model']['sha256'] does not match the model XML being written")
     text = json.dumps(metadata, indent=1, sort_keys=True, allow_nan=False)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    buf = io.BytesIO()
+    np.savez(buf, metadata=np.array(text), model_xml=np.array(model_xml), **arrays)
+    from cpgjax import rundir  # standard library only: writing needs no JAX either
     try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, metadata=np.array(text), model_xml=np.array(model_xml), **arrays)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+        path.parent.mkdir(parents=True, exist_ok=True)
+        rundir.atomic_write(path, buf.getvalue())
+    except OSError as exc:
+        err = OSError(f"{path}: cannot write the policy file: {exc.strerror or exc}")
+        err.errno = exc.errno
+        raise err from None
     return path
 
 
@@ -341,22 +347,73 @@ class PolicyFile(NamedTuple):
     model_xml: str
 
 
+# what a damaged or foreign .npz raises inside np.load / NpzFile (zipfile, zlib, numpy's .npy reader)
+_NPZ_ERRORS = (zipfile.BadZipFile, zlib.error, ValueError, EOFError, OSError, KeyError, NotImplementedError,
+               RuntimeError)
+
+
+def read_npz(path, what: str = "cpgjax policy file") -> dict[str, np.ndarray]:
+    """Every array of the .npz file `path`, read with ``allow_pickle=False`` (NumPy only).
+
+    PolicyFileError (a ValueError) naming the file: ``"FILE: not a readable .npz (truncated or
+    corrupt: CAUSE)"`` for a file that is not a zip archive or has a damaged entry, ``"FILE: not a
+    WHAT (entry K is not a .npy array)"`` for a zip of other files. The OSError of opening it
+    (missing file, no permission) passes through; it names the file.
+    """
+    fname = str(path)
+    with open(path, "rb") as f:
+        head = f.read(4)
+        f.seek(0)
+        if head not in (b"PK\x03\x04", b"PK\x05\x06"):  # the signatures np.load takes for a zip
+            cause = ("empty file" if not head else "a single .npy array, not an .npz archive"
+                     if head == b"\x93NUM" else "not a zip archive")
+            raise PolicyFileError(f"{fname}: not a readable .npz (truncated or corrupt: {cause})")
+        try:
+            with np.load(f, allow_pickle=False) as z:
+                contents = {k: z[k] for k in z.files}
+        except _NPZ_ERRORS as exc:
+            kind = type(exc).__name__ if type(exc).__module__ == "builtins" else \
+                f"{type(exc).__module__}.{type(exc).__name__}"
+            cause = " ".join(f"{kind}: {exc}".split())[:300]
+            raise PolicyFileError(f"{fname}: not a readable .npz (truncated or corrupt: {cause})") from None
+    for k, v in contents.items():
+        if not isinstance(v, np.ndarray):
+            raise PolicyFileError(f"{fname}: not a {what} (entry {k!r} is not a .npy array)")
+    return contents
+
+
+SNAPSHOT_KEYS = ("lane", "trial", "w_mu", "w_c", "w_sigma", "centres", "scales", "x_low", "x_high")
+
+
+def read_snapshot(path, lane: int | None = None) -> dict[str, np.ndarray]:
+    """The arrays of a run directory's policy snapshot (cpgjax/batch.py `_Policy.save`), validated:
+    `SNAPSHOT_KEYS` present, integer scalars ``lane`` and ``trial``, the policy arrays of
+    `ARRAY_SHAPES` well shaped and finite, and (unless None) of lane `lane`. PolicyFileError
+    naming the file otherwise (`read_npz` for unreadable files)."""
+    fname = str(path)
+    snap = read_npz(path, "policy snapshot")
+    missing = [k for k in SNAPSHOT_KEYS if k not in snap]
+    if missing:
+        raise PolicyFileError(f"{fname}: policy snapshot lacks {missing}")
+    for k in ("lane", "trial"):
+        if snap[k].shape != () or snap[k].dtype.kind not in "iu":
+            raise PolicyFileError(f"{fname}: policy snapshot's {k!r} is {snap[k].dtype}{list(snap[k].shape)},"
+                                  " expected an integer")
+    _check_arrays({k: snap[k] for k in ARRAY_SHAPES}, f"{fname} (policy snapshot)")
+    if lane is not None and int(snap["lane"]) != lane:
+        raise PolicyFileError(f"{fname}: snapshot of lane {int(snap['lane'])}, expected lane {lane}")
+    return snap
+
+
 def read_policy_file(path) -> PolicyFile:
     """Read and validate a `cpgjax-policy` file (NumPy only). Raises PolicyFileError on any problem."""
     path = Path(path)
     fname = str(path)
     if not path.is_file():
         raise PolicyFileError(f"{fname}: no such policy file")
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            contents = {k: z[k] for k in z.files}
-    except (zipfile.BadZipFile, OSError, ValueError, EOFError) as exc:
-        raise PolicyFileError(f"{fname}: not a cpgjax policy file (not a readable .npz archive: {exc})") from exc
+    contents = read_npz(path)
     if "metadata" not in contents:
         raise PolicyFileError(f"{fname}: not a cpgjax policy file (no 'metadata' entry)")
-    for k, v in contents.items():
-        if not isinstance(v, np.ndarray):
-            raise PolicyFileError(f"{fname}: not a cpgjax policy file (entry {k!r} is not a .npy array)")
     for k in ("metadata", "model_xml"):
         if k in contents and (contents[k].shape != () or contents[k].dtype.kind != "U"):
             raise PolicyFileError(f"{fname}: {k!r} must be a unicode string, got {contents[k].dtype}"
@@ -591,30 +648,19 @@ def _snapshot(run_dir: Path, lane: int, args) -> tuple[_Weights, int, str, dict]
             have = [int(f.stem.split("_")[1]) for f in files]
             raise ValueError(f"{run_dir}: lane {lane} has no snapshot after {args.trial} trials; saved: "
                              f"{have if have else 'none'}")
+        snap = read_snapshot(path, lane)
     elif args.final:
         path = lane_dir / "final.npz"
         if not path.is_file():
             raise ValueError(f"{run_dir}: lane {lane} has no final policy (it has not stopped yet); use --latest")
+        snap = read_snapshot(path, lane)
     else:
         cands = [p for p in [lane_dir / "last.npz", lane_dir / "final.npz", *files] if p.is_file()]
         if not cands:
             raise ValueError(f"{run_dir}: lane {lane} has no saved policy in {lane_dir}")
-        trials = []
-        for p in cands:
-            with np.load(p, allow_pickle=False) as z:
-                trials.append(int(z["trial"]))
-        path = cands[int(np.argmax(trials))]
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            snap = {k: z[k] for k in z.files}
-    except (zipfile.BadZipFile, OSError, ValueError, EOFError) as exc:
-        raise ValueError(f"{path}: unreadable policy snapshot ({exc})") from exc
-    need = ("lane", "trial", "w_mu", "w_c", "w_sigma", "centres", "scales", "x_low", "x_high")
-    missing = [k for k in need if k not in snap]
-    if missing:
-        raise ValueError(f"{path}: policy snapshot lacks {missing}")
-    if int(snap["lane"]) != lane:
-        raise ValueError(f"{path}: snapshot of lane {int(snap['lane'])}, expected lane {lane}")
+        # every candidate is read: a damaged one could be the newest, so it is an error, not skipped
+        snaps = [(p, read_snapshot(p, lane)) for p in cands]
+        path, snap = max(snaps, key=lambda ps: int(ps[1]["trial"]))  # the first on a tie: last.npz
     net = {k: snap[k] for k in ("centres", "scales", "x_low", "x_high")}
     return _Weights(snap["w_mu"], snap["w_sigma"], snap["w_c"]), int(snap["trial"]), path.name, net
 
@@ -636,7 +682,7 @@ def _from_checkpoint(run_dir: Path, res: dict, lanes: list, lane: int, step_arg:
         raise ValueError(f"{ckdir}: no checkpoint {'found' if step is None else step}; saved steps: {have or 'none'}")
     physics = sweep_mod.physics_from_resolved(res, with_impl=True)  # the checkpoint's layout
     mj, model = robot.load_model(physics=physics)
-    keys = jax.numpy.stack([jax.random.PRNGKey(ln["seed"]) for ln in res["lanes"]])
+    keys = jax.numpy.stack([jax.random.PRNGKey(ln["seed"]) for ln in sweep_mod.lane_entries(res)])
     P = sweep_mod.stacked(lanes)
     template = jax.eval_shape(partial(batch.init_batch, n_delay=batch.delay_slots(P)), model, P, keys,
                               like=robot.lane_data(mj, physics, len(lanes)))
@@ -665,18 +711,34 @@ def _check_model_unchanged(run_dir: Path) -> None:
             raise ValueError(f"{run_dir}: the run used a model with sha256 {rec}, {robot.DEFAULT_XML} is now {now}")
 
 
-def run(args) -> int:
-    from cpgjax import sweep as sweep_mod
+def read_resolved(run_dir) -> tuple[dict, Sequence]:
+    """(resolved sweep, its lanes) of a run directory: ``RUN_DIR/sweep.json`` (cpgjax/sweep.py
+    `resolved`) and its per-lane entries (`sweep.lane_entries`). ValueError naming the directory
+    when it has no sweep.json, naming the file when it is not such JSON."""
+    from cpgjax import sweep
 
-    run_dir = Path(args.run_dir)
+    run_dir = Path(run_dir)
     sj = run_dir / "sweep.json"
     if not sj.is_file():
         raise ValueError(f"{run_dir}: not a run directory of `cpgjax sweep` (no sweep.json)")
     try:
-        res = json.loads(sj.read_text())
-        n_lanes = len(res["lanes"])
-    except (ValueError, KeyError, TypeError) as exc:
-        raise ValueError(f"{sj}: unreadable resolved sweep ({exc})") from exc
+        res = json.loads(sj.read_text())  # UnicodeDecodeError and JSONDecodeError are ValueErrors
+    except ValueError as exc:
+        raise ValueError(f"{sj}: unreadable resolved sweep ({exc})") from None
+    try:
+        lanes = sweep.lane_entries(res)
+        len(lanes)
+    except (KeyError, TypeError, ValueError, AttributeError) as exc:
+        raise ValueError(f"{sj}: unreadable resolved sweep (no lanes: {type(exc).__name__} {exc})") from None
+    return res, lanes
+
+
+def run(args) -> int:
+    from cpgjax import sweep as sweep_mod
+
+    run_dir = Path(args.run_dir)
+    res, entries = read_resolved(run_dir)
+    n_lanes = len(entries)
     if not 0 <= args.lane < n_lanes:
         raise ValueError(f"{run_dir}: --lane must be in [0, {n_lanes - 1}], got {args.lane}")
     # the parameters the run used, as recorded (not today's defaults), validated by their constructors
@@ -688,9 +750,10 @@ def run(args) -> int:
     else:
         weights, n_trial, origin, net = _snapshot(run_dir, args.lane, args)
         for k, v in net.items():
-            if not np.allclose(np.asarray(getattr(lp.net, k)), v, rtol=0, atol=1e-6):
+            mine = np.asarray(getattr(lp.net, k))
+            if mine.shape != v.shape or not np.allclose(mine, v, rtol=0, atol=1e-6):
                 raise ValueError(f"{run_dir}: the snapshot's NGnet {k} differs from the one in sweep.json")
-    ln = res["lanes"][args.lane]
+    ln = entries[args.lane]
     meta = {"run_dir": str(run_dir.resolve()), "sweep": res.get("name"), "sweep_id": res.get("sweep_id"),
             **{k: ln.get(k) for k in ("lane", "experiment", "group", "index", "replicate", "seed", "values")},
             "trial": n_trial, "from": origin}

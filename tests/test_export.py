@@ -10,7 +10,9 @@
 """
 import hashlib
 import json
+import os
 import re
+import shutil
 import subprocess
 import sys
 import zipfile
@@ -22,7 +24,7 @@ import pytest
 
 from cpgjax import batch, cli, feedback, kinematics, learner, mapper, ngnet, numpy_controller as nc
 from cpgjax import oscillator as osc
-from cpgjax import reward, robot, startup, sweep, trial
+from cpgjax import reward, robot, rundir, startup, sweep, trial
 from cpgjax.export import (FORMAT_VERSION, PolicyFileError, export_policy, lane_slice, load_policy,
                            read_policy_file)
 
@@ -407,7 +409,7 @@ def test_missing_and_foreign_files_refused(tmp_path):
         read_policy_file(tmp_path / "nope.npz")
     text = tmp_path / "policy.npz"
     text.write_text("hello")
-    with pytest.raises(PolicyFileError, match=r"not a cpgjax policy file \(not a readable .npz archive"):
+    with pytest.raises(PolicyFileError, match=r"policy.npz: not a readable .npz \(truncated or corrupt: not"):
         read_policy_file(text)
     with zipfile.ZipFile(tmp_path / "broken.npz", "w") as z:
         z.writestr("metadata.npy", b"garbage")
@@ -468,7 +470,7 @@ def run_dir(tmp_path_factory):
     out = tmp_path_factory.mktemp("run")
     sw = sweep.parse(SWEEP, "export_test.toml")
     (out / "sweep.toml").write_text(SWEEP)
-    batch._write_json(out / "sweep.json", sweep.resolved(sw))
+    rundir.write_json(out / "sweep.json", sweep.resolved(sw))
     pol = batch._Policy(sw.params[0].net)
     K = sw.params[0].net.centres.shape[0]
     for lane in range(2):
@@ -557,3 +559,49 @@ def test_cli_refuses_a_run_of_another_model(run_dir, tmp_path, capsys):
 def test_cli_refuses_a_non_run_directory(tmp_path, capsys):
     assert cli.main(["export", str(tmp_path), "--lane", "0", "--latest", "--out", str(tmp_path / "x.npz")]) == 2
     assert "not a run directory of `cpgjax sweep` (no sweep.json)" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("args, damaged, how", [
+    (["--lane", "1", "--latest"], "lane_001/last.npz", "truncated"),  # the newest: what --latest reads
+    (["--lane", "1", "--latest"], "lane_001/trial_000050.npz", "random"),  # any candidate could be newest
+    (["--lane", "0", "--trial", "100"], "lane_000/trial_000100.npz", "truncated"),
+])
+def test_cli_names_a_damaged_snapshot(run_dir, tmp_path, capsys, args, damaged, how):
+    d = tmp_path / "run"
+    shutil.copytree(run_dir, d)
+    snap = d / "snapshots" / damaged
+    data = snap.read_bytes()
+    bad = data[: len(data) // 2] if how == "truncated" else np.random.default_rng(0).bytes(len(data))
+    snap.write_bytes(bad)
+    out = tmp_path / "x.npz"
+    assert cli.main(["export", str(d), *args, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"cpgjax export: error: {snap}: not a readable .npz (truncated or corrupt: ")
+    assert err.count("\n") == 1 and not out.exists()
+
+
+@pytest.fixture()
+def read_only_dir(tmp_path):
+    """An empty directory nobody can write: chmod where that binds, else (root) a read-only tmpfs."""
+    d = tmp_path / "ro"
+    d.mkdir()
+    if os.geteuid() != 0:
+        d.chmod(0o555)
+        yield d
+        d.chmod(0o755)
+        return
+    r = subprocess.run(["mount", "-t", "tmpfs", "-o", "ro,size=64k", "tmpfs", str(d)],
+                       capture_output=True, text=True)
+    if r.returncode != 0:
+        pytest.skip(f"root ignores chmod, and mounting a read-only tmpfs is not permitted: {r.stderr}")
+    yield d
+    subprocess.run(["umount", "-l", str(d)], check=True)
+
+
+def test_cli_out_into_a_read_only_directory(run_dir, read_only_dir, capsys):
+    out = read_only_dir / "x.npz"
+    assert cli.main(["export", str(run_dir), "--lane", "0", "--latest", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"cpgjax export: error: {out}: cannot write the policy file: ")
+    assert err.count("\n") == 1
+    assert list(read_only_dir.iterdir()) == []  # no temporary file either
