@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
+from cpgjax import sweep as sweep_mod
+
 
 def _plt():
     import matplotlib
@@ -52,7 +54,8 @@ def figure(res: dict, path) -> Path:
             ax.plot(xs, f["slope"] * xs + f["intercept"], "-", color="0.4",
                     label=f"fit {f['slope']:.4f} x + {f['intercept']:.3f} (R² {f['r2']:.2f})")
         ax.axhline(0.075, ls=":", color="0.6", label="intrinsic 0.075 m/s (sec. 4.3)")
-        ax.set_xlabel("k_S" if res["x_key"] == "k_S" else "reference gain k (mu = k roll rate)")
+        ax.set_xlabel("k_S (s/m)" if res["x_key"] == "k_S"
+                      else "reference gain k (s/rad; mu = k x roll rate)")
         ax.set_ylabel(f"mean speed over {res['window_s']:g} s (m/s)")
         ax.legend(fontsize=6)
     elif what == "stability":
@@ -89,7 +92,8 @@ def figure(res: dict, path) -> Path:
             for i, q in enumerate(ps):
                 ax.plot(i, j, "o" if q["walked"] else "x", color="tab:green" if q["walked"] else "tab:red", ms=5)
         ax.set_yticks(range(len(names)), names, fontsize=6)
-        ax.set_xlabel("policy in the series (e.g. snapshot every 50 trials)")
+        ax.set_xlabel("policy in the series (index, in trial order)")
+        ax.set_ylabel("experiment")
         ax.set_title(f"walks {res['distance_m']:g} m on the hardware proxy (o) or not (x)", fontsize=8)
     elif what == "turning-paths":
         for i, r in enumerate(res["rows"]):  # every path (a colour each, cycling after 10)
@@ -172,7 +176,7 @@ def transfer_by_group(transfer: dict, sweep: dict, key: str = "reward.k_S", pape
     experiments named "lane N (...)") have a snapshot walking 3 m on the proxy, and the mean trial of
     their first such snapshot. sweep: the run directory's sweep.json. paper: value -> (hardware
     successes, trials) to print beside."""
-    by_lane = {ln["lane"]: ln for ln in sweep["lanes"]}
+    by_lane = {ln["lane"]: ln for ln in sweep_mod.lane_entries(sweep)}
     groups: dict[float, list] = {}
     for name, e in transfer["experiments"].items():
         if not name.startswith("lane "):

@@ -11,6 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
+from cpgjax import export
+
 
 def _plt():
     import matplotlib
@@ -19,7 +21,12 @@ def _plt():
     return plt
 
 
-def _curve(ax, rows, title):
+TRIAL_LABEL = "trial (number)"
+RETURN_LABEL = "accumulated reward (dimensionless)"
+
+
+def _curve(ax, rows, title, label_size=None):
+    """One lane's accumulated reward per trial, its running mean and its falls, axes labelled."""
     from analysis.table1 import RUNNING, running_mean
     tr = np.array([r["trial"] for r in rows])
     ret = np.array([r["return"] for r in rows])
@@ -30,6 +37,8 @@ def _curve(ax, rows, title):
     if len(rows):
         ax.plot(tr, running_mean(ret), "-", color="k", lw=1.2, label=f"{RUNNING}-trial mean")
     ax.set_title(title, fontsize=8)
+    ax.set_xlabel(TRIAL_LABEL, fontsize=label_size)
+    ax.set_ylabel(RETURN_LABEL, fontsize=label_size)
 
 
 def fig9(run: dict, lane: int, path: Path) -> Path:
@@ -38,8 +47,6 @@ def fig9(run: dict, lane: int, path: Path) -> Path:
     fig, ax = plt.subplots(figsize=(6, 3.5))
     ln = run["sweep"]["lanes"][lane]
     _curve(ax, run["trials"][lane], f"lane {lane}: {ln['experiment']} (seed {ln['seed']})")
-    ax.set_xlabel("trial")
-    ax.set_ylabel("accumulated reward")
     ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
@@ -58,7 +65,7 @@ def fig9_lanes(run: dict, path: Path) -> Path:
     for ax in axes.ravel()[n:]:
         ax.axis("off")
     for ln, ax in zip(lanes, axes.ravel()):
-        _curve(ax, run["trials"][ln["lane"]], f"{ln['lane']}: {ln['experiment']}")
+        _curve(ax, run["trials"][ln["lane"]], f"{ln['lane']}: {ln['experiment']}", label_size=5)
         ax.tick_params(labelsize=6)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
@@ -81,12 +88,12 @@ def fig10(run_dir: Path, lane: int, path: Path):
     src, what = latest_snapshot(run_dir, lane)
     if src is None:
         return None
-    with np.load(src) as z:
-        roll, pitch, mu, n_trial = z["grid_roll"], z["grid_pitch"], z["mu_grid"], int(z["trial"])
+    z = export.read_npz(src, "policy snapshot")
+    roll, pitch, mu, n_trial = z["grid_roll"], z["grid_pitch"], z["mu_grid"], int(z["trial"])
     plt = _plt()
     fig, ax = plt.subplots(figsize=(4.6, 3.8))
     im = ax.pcolormesh(roll, pitch, mu.T, cmap="gray", shading="auto")
-    fig.colorbar(im, ax=ax, label="policy mean mu (a5 before eq 15)")
+    fig.colorbar(im, ax=ax, label="policy mean mu (dimensionless; a5 before eq 15)")
     ax.set_xlabel("roll rate (rad/s)")
     ax.set_ylabel("pitch rate (rad/s)")
     ax.set_title(f"lane {lane}, {what} after {n_trial} trials", fontsize=8)

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from analysis.table1 import RUNNING, load_run
+from analysis.table1 import RUNNING, load_run, write_text
 
 
 def lane_rows(run: dict) -> list[dict]:
@@ -50,9 +50,7 @@ def _figure(run: dict, lanes: list[int], title: str, path: Path) -> Path | None:
         ax.axis("off")
     for lane, ax in zip(lanes, axes.ravel()):
         ln = run["sweep"]["lanes"][lane]
-        _curve(ax, run["trials"][lane], f"lane {lane} (seed {ln['seed']})")
-        ax.set_xlabel("trial", fontsize=7)
-    axes[0, 0].set_ylabel("accumulated reward")
+        _curve(ax, run["trials"][lane], f"lane {lane} (seed {ln['seed']})", label_size=6)
     axes[0, 0].legend(fontsize=6)
     fig.suptitle(title, fontsize=9)
     fig.tight_layout()
@@ -82,9 +80,7 @@ def write_report(run_dir) -> Path:
     for name, f in (("Fig. 16 (straight)", f16), ("Fig. 17 (circle)", f17)):
         if f is not None:
             lines += [f"{name}: ![{f.stem}]({f.name})", ""]
-    out = d / "online.md"
-    out.write_text("\n".join(lines))
-    return out
+    return write_text(d / "online.md", "\n".join(lines))
 
 
 def main(argv=None) -> int:

@@ -24,9 +24,13 @@ from __future__ import annotations
 import csv
 import json
 import math
+import os
+import sys
 from pathlib import Path
 
 import numpy as np
+
+from cpgjax import sweep as sweep_mod
 
 # Paper Table 1: k_S -> (experiments, simulation successes, mean trials, hardware successes, trials)
 PAPER_TABLE1 = {
@@ -93,29 +97,72 @@ def _read_csv(path: Path) -> list[dict]:
         text = text[: text.rfind("\n") + 1]
     rows = list(csv.DictReader(text.splitlines()))
     out = []
-    for r in rows:
+    for i, r in enumerate(rows):
         d = {}
-        for k, v in r.items():
-            if k == "phase":
-                d[k] = v
-            elif k in ("lane", "trial", "step", "fell", "nan"):
-                d[k] = int(v)
-            else:
-                d[k] = float(v)
+        try:
+            for k, v in r.items():
+                if k == "phase":
+                    d[k] = v
+                elif k in ("lane", "trial", "step", "fell", "nan"):
+                    d[k] = int(v)
+                else:
+                    d[k] = float(v)
+        except (TypeError, ValueError):
+            raise ValueError(f"{path}: line {i + 2}: {k}={v!r} is not a number (or the row is "
+                             "short)") from None
         out.append(d)
     return out
+
+
+def read_json(path: Path, default=None):
+    """The JSON data of `path` (default if the file does not exist); ValueError naming the file if
+    it is not JSON."""
+    if not path.exists():
+        return default
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{path}: not valid JSON ({e})") from None
+
+
+def write_text(path: Path, text: str) -> Path:
+    """Write a report file whole or not at all (temporary file, fsync, rename over `path`)."""
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w") as f:
+        f.write(text)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+    return path
+
+
+def read_runs(run_dir) -> list[dict]:
+    """run.json's entries (one per invocation of `cpgjax sweep`; [] without run.json)."""
+    path = Path(run_dir) / "run.json"
+    runs = read_json(path, [])
+    if not (isinstance(runs, list) and all(isinstance(e, dict) for e in runs)):
+        raise ValueError(f"{path}: expected a JSON list of objects, one per invocation")
+    return runs
+
+
+def read_sweep(run_dir) -> dict:
+    """A run directory's sweep.json with every lane's entry under "lanes" (`cpgjax.sweep.lane_entries`:
+    compact files list only what differs between lanes). FileNotFoundError without one."""
+    d = Path(run_dir)
+    if not (d / "sweep.json").exists():
+        raise FileNotFoundError(f"{d}: not a run directory of `cpgjax sweep` (no sweep.json)")
+    sweep = read_json(d / "sweep.json")
+    return {**sweep, "lanes": sweep_mod.lane_entries(sweep)}
 
 
 def load_run(run_dir) -> dict:
     """Everything the report needs from a run directory, as plain Python/NumPy data."""
     d = Path(run_dir)
-    if not (d / "sweep.json").exists():
-        raise FileNotFoundError(f"{d}: not a run directory (no sweep.json)")
-    sweep = json.loads((d / "sweep.json").read_text())
+    sweep = read_sweep(d)
     trials = _read_csv(d / "trials.csv")
     evals = _read_csv(d / "eval.csv")
-    lanes_json = json.loads((d / "lanes.json").read_text()) if (d / "lanes.json").exists() else []
-    runs = json.loads((d / "run.json").read_text()) if (d / "run.json").exists() else []
+    lanes_json = read_json(d / "lanes.json", [])
+    runs = read_runs(d)
     by_lane = {ln["lane"]: [] for ln in sweep["lanes"]}
     seen = set()
     for r in trials:  # a crash between log append and checkpoint cannot duplicate rows, but be safe
@@ -289,6 +336,13 @@ def typical_lane(res: list[dict]) -> int:
     return max(res, key=lambda r: (r["trials"], -r["lane"]))["lane"]
 
 
+def warning_lines(run: dict) -> list[str]:
+    """The run's provenance warnings (analysis/progress.py `provenance_warnings`), as marked lines."""
+    from analysis import progress
+    ws = progress.provenance_warnings(progress.invocations(run["dir"], run["runs"]))
+    return [line for w in ws for line in (f"> **Warning**: {w}", "")]
+
+
 def write_report(run_dir) -> Path:
     """Write run_dir/report.md, fig9.png, fig9_lanes.png and fig10.png; return the report path."""
     from analysis import figures, progress
@@ -309,7 +363,7 @@ def write_report(run_dir) -> Path:
              sw.get("description", ""), "",
              f"{len(res)} lanes, {n_stopped} stopped, {sum(r['diverged'] for r in res)} with a diverged "
              f"learner; {sum(r['trials'] for r in res)} trials logged.",
-             ""]
+             ""] + warning_lines(run)
     if res and res[0]["team"]:
         st = [r["success_step"] for r in res if r["success_step"] is not None]
         lines += [f"Every experiment is a team of {sw['workers']} workers sharing one learner "
@@ -344,24 +398,8 @@ def write_report(run_dir) -> Path:
     if fig10 is not None:
         lines += [f"Fig. 10 (lane {lane}, {fig10[1]}): policy mean mu(x) over (roll rate, pitch "
                   f"rate): ![fig10]({fig10[0].name})", ""]
-    if run["runs"]:
-        lines += ["## How it ran", ""] + progress.markdown(d, len(sw["lanes"])) + ["| started (UTC) | wall s | compile s | steps | device | "
-                  "bit-repeatable | commit | command |", "|---|---|---|---|---|---|---|---|"]
-        repeat = {True: "yes", False: "no", None: "not recorded"}
-        for r in run["runs"]:
-            lines.append(f"| {r.get('started_utc', '')[:19]} | {r.get('wall_s')} | "
-                         f"{r.get('compile_s')} | {r.get('steps_from')}-{r.get('steps_to')} | "
-                         f"{r.get('backend')} {r.get('device')} x{r.get('n_devices')} | "
-                         f"{repeat[r.get('bit_repeatable')]} | "
-                         f"{r.get('commit', '?')} | `{' '.join(r.get('argv', []))}` |")
-        lines.append("")
-        why = sorted({r["not_repeatable_because"] for r in run["runs"] if r.get("bit_repeatable") is False})
-        if why:
-            lines += [f"Not bit-repeatable ({'; '.join(why)}): this run is one sample of its experiments; "
-                      "run again, or resumed, it gives other trials with the same statistics.", ""]
-    out = d / "report.md"
-    out.write_text("\n".join(lines))
-    return out
+    lines += progress.how_it_ran(d, len(sw["lanes"]), run["runs"])
+    return write_text(d / "report.md", "\n".join(lines))
 
 
 # `cpgjax report DIR` (cpgjax/cli.py dispatches here)
@@ -371,11 +409,10 @@ def add_arguments(parser) -> None:
 
 def run(args) -> int:
     """Table 1 for the straight lanes and Table 2 (analysis/table2.py) for the turning lanes."""
-    from analysis import table2
-    sw = json.loads((Path(args.run_dir) / "sweep.json").read_text()) \
-        if (Path(args.run_dir) / "sweep.json").exists() else None
-    if sw is None:
-        raise FileNotFoundError(f"{args.run_dir}: no sweep.json (not a run directory of `cpgjax sweep`)")
+    from analysis import progress, table2
+    sw = read_sweep(args.run_dir)
+    for w in progress.provenance_warnings(progress.invocations(args.run_dir)):
+        print(f"cpgjax report: warning: {args.run_dir}: {w}", file=sys.stderr)
     radii = [float(ln["params"].get("env.mapper.R_desired", math.inf)) for ln in sw["lanes"]]
     if any(math.isinf(R) for R in radii):
         print(f"wrote {write_report(args.run_dir)}")

@@ -25,7 +25,10 @@ from pathlib import Path
 
 import numpy as np
 
-from analysis.table1 import _ci, _f, lane_results, load_run, mean_ci, typical_lane, wilson
+from analysis import progress
+from cpgjax import export
+from analysis.table1 import (_ci, _f, lane_results, load_run, mean_ci, typical_lane, warning_lines,
+                             wilson, write_text)
 
 # Paper Table 2: R_desired -> (experiments, sim. successes, mean trials, hardware successes, trials)
 PAPER_TABLE2 = {
@@ -97,15 +100,15 @@ def fig15(run: dict, res: list[dict], path) -> Path | None:
         lane = typical_lane(g)
         src, what = latest_snapshot(run["dir"], lane)
         if src is not None:
-            with np.load(src) as z:
-                panels.append((R, lane, what, int(z["trial"]), z["grid_roll"], z["grid_pitch"], z["mu_grid"]))
+            z = export.read_npz(src, "policy snapshot")
+            panels.append((R, lane, what, int(z["trial"]), z["grid_roll"], z["grid_pitch"], z["mu_grid"]))
     if not panels:
         return None
     plt = _plt()
     fig, axes = plt.subplots(1, len(panels), figsize=(3.3 * len(panels), 3.0), squeeze=False)
     for ax, (R, lane, what, n, roll, pitch, mu) in zip(axes[0], panels):
         im = ax.pcolormesh(roll, pitch, mu.T, cmap="gray", shading="auto")
-        fig.colorbar(im, ax=ax)
+        fig.colorbar(im, ax=ax, label="policy mean mu (dimensionless)")
         ax.set_title(f"R_desired {R:g} m: lane {lane}, {what} ({n} trials)", fontsize=7)
         ax.set_xlabel("roll rate (rad/s)")
         ax.set_ylabel("pitch rate (rad/s)")
@@ -128,6 +131,7 @@ def write_report(run_dir, transfer_path=None) -> Path:
     n_stopped = sum(bool(r["stopped"]) for r in res)
     lines = [f"# Table 2 (turning walk): sweep `{run['sweep']['name']}`", "",
              f"{len(res)} turning lanes, {n_stopped} stopped; {sum(r['trials'] for r in res)} trials logged.", ""]
+    lines += warning_lines(run)
     if n_stopped < len(res):
         lines += ["**The run is not complete**: lanes still running count with the trials they have so far.", ""]
     lines += ["## Table 2, ours beside the paper's", "", table2_markdown(res, hw), "",
@@ -145,9 +149,8 @@ def write_report(run_dir, transfer_path=None) -> Path:
     lines.append("")
     if f15 is not None:
         lines += ["## Fig. 15", "", f"Learned policy mean per radius (typical lane): ![fig15]({f15.name})", ""]
-    out = d / "table2.md"
-    out.write_text("\n".join(lines))
-    return out
+    lines += progress.how_it_ran(d, len(run["sweep"]["lanes"]), run["runs"])
+    return write_text(d / "table2.md", "\n".join(lines))
 
 
 def main(argv=None) -> int:

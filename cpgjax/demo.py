@@ -108,7 +108,7 @@ def oscillator_figures(out_dir: Path) -> dict:
     ax.plot(t_in, a1, "--", color="tab:gray", label="$a_1$ (input)")
     ax.plot(t, y, color="tab:blue", label="$q_1 - q_2$ (output)")
     ax.axvspan(FORCE_START, FORCE_START + FORCE_DURATION, color="tab:orange", alpha=0.08)
-    ax.set(xlabel="time (s)", ylabel="signal", xlim=(0, T_RUN),
+    ax.set(xlabel="time (s)", ylabel="signal (dimensionless)", xlim=(0, T_RUN),
            title=(f"Fig. 4: entrainment (tau={osc.PARAM_SETS['fig4'][0]}, tau'={osc.PARAM_SETS['fig4'][1]}, "
                   f"c={osc.PARAM_SETS['fig4'][2]}); free {1 / nums['fig4']['pair_period_s']:.3f} Hz, "
                   f"locked {nums['fig4_entrained']['output_frequency_hz']:.4f} Hz"))
@@ -123,12 +123,12 @@ def oscillator_figures(out_dir: Path) -> dict:
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 3.4), gridspec_kw={"width_ratios": [2.2, 1]})
     ax1.plot(t[show], d34[show], label="$q_3 - q_4$")
     ax1.plot(t[show], d56[show], label="$q_5 - q_6$")
-    ax1.set(xlabel="time (s)", ylabel="output",
+    ax1.set(xlabel="time (s)", ylabel="output (dimensionless)",
             title=f"quad element, walking set, free-running: $q_5-q_6$ lags by "
                   f"{nums['walking']['quad_lag_rad'] / np.pi:.3f} $\\pi$")
     ax1.legend(loc="upper left", bbox_to_anchor=(1.0, 1.0), fontsize=8)
     ax2.plot(d34[settled], d56[settled], color="tab:purple")
-    ax2.set(xlabel="$q_3 - q_4$", ylabel="$q_5 - q_6$", aspect="equal")
+    ax2.set(xlabel="$q_3 - q_4$ (dimensionless)", ylabel="$q_5 - q_6$ (dimensionless)", aspect="equal")
     ax2.set_title("phase portrait\n(runs anticlockwise: $q_5-q_6$ lags)", fontsize=9)
     fig.tight_layout()
     fig.savefig(out_dir / "quad_phase.png", dpi=120)

@@ -94,3 +94,58 @@ def test_bounds_markdown_of_a_run_directory_and_the_cli(tmp_path, capsys):
         with pytest.raises(SystemExit):
             progress.main([str(tmp_path), "--where", bad])
         assert "expected KEY=NUMBER" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------- wall time, killed and resumed
+def _dir(tmp_path, rows: str, runs: list[dict]):
+    import json
+    (tmp_path / "run.json").write_text(json.dumps(runs))
+    return _write(tmp_path, rows)
+
+
+def test_a_killed_invocation_counts_and_an_entry_gives_its_own_wall_time(tmp_path):
+    # invocation 0 was killed (kill -9) at its last progress row, 67 s in: its entry is the one rebuilt
+    # from that row; invocation 1 resumed from the checkpoint at chunk 2 and ended 15 s after its last
+    # chunk (final checkpoint, evaluation), which its run.json wall_s holds
+    rows = "0,1,500,20.0,15.0,4,0,0,10\n0,2,1000,40.0,15.0,4,1,0,20\n0,3,1500,67.0,15.0,4,1,0,30\n" \
+           "1,3,1500,30.0,12.0,4,1,0,30\n1,4,2000,40.0,12.0,3,1,1,40\n"
+    d = _dir(tmp_path, rows, [{"invocation": 0, "killed": True, "wall_s": 67.0, "compile_s": 15.0,
+                               "steps_to": 1500},
+                              {"invocation": 1, "wall_s": 55.0, "compile_s": 12.0, "chunks_run": 2,
+                               "steps_from": 1000, "steps_to": 2000, "complete": False}])
+    assert [r["wall_total_s"] for r in progress.read(d)] == [20, 40, 67, 97, 107]
+    text = "\n".join(progress.markdown(d, 4))
+    assert "Wall time: 122 s, the sum over 2 invocations (1 killed)" in text
+    assert "first success at 40 s" in text and "had met its stop rule at 107 s (step 2000)" in text
+    invs = progress.invocations(d)
+    assert [(i["number"], i["wall_s"], i["killed"]) for i in invs] == [(0, 67.0, True), (1, 55.0, False)]
+
+
+@pytest.mark.parametrize("rows, walls, totals", [
+    # killed at 67 s; the resumed invocation reused number 0 and started its wall clock again at 0
+    ("0,1,500,20.0,15.0,4,0,0,10\n0,2,1000,40.0,15.0,4,1,0,20\n0,3,1500,67.0,15.0,4,1,0,30\n"
+     "0,3,1500,30.0,12.0,4,1,0,30\n0,4,2000,40.0,12.0,3,1,1,40\n", [67.0, 41.0], [20, 40, 67, 97, 107]),
+    # killed after its first chunk (no checkpoint yet): the resumed one's first chunk came later on its
+    # own clock (65 s > 63 s), but its chunk count started again at 1
+    ("0,1,500,63.0,60.0,4,0,0,10\n0,1,500,65.0,62.0,4,0,0,10\n0,2,1000,67.0,62.0,4,1,0,20\n",
+     [63.0, 41.0], [63, 128, 130]),
+])
+def test_an_old_progress_file_with_a_reused_invocation_number(tmp_path, rows, walls, totals):
+    """Before run.json recorded killed invocations, the one resuming a killed one reused its number;
+    its run.json entry (no `invocation` key) holds its own wall time only."""
+    d = _dir(tmp_path, rows, [{"wall_s": 41.0, "compile_s": 12.0, "chunks_run": 2}])
+    assert [r["wall_total_s"] for r in progress.read(d)] == totals
+    assert f"Wall time: {sum(walls):.0f} s, the sum over 2 invocations (1 killed)" in "\n".join(
+        progress.markdown(d, 4))
+    invs = progress.invocations(d)
+    assert [(i["number"], i["wall_s"], i["killed"]) for i in invs] == [(0, walls[0], True),
+                                                                        (0, walls[1], False)]
+
+
+def test_an_invocation_that_ran_no_chunk_adds_its_wall_time(tmp_path):
+    # a second invocation on a run that had stopped at its cap: no progress rows, 5 s (restore, report)
+    d = _dir(tmp_path, "0,1,500,20.0,15.0,4,0,0,10\n0,2,1000,40.0,15.0,4,1,0,20\n",
+             [{"wall_s": 48.0, "chunks_run": 2}, {"wall_s": 5.0, "chunks_run": 0, "resumed_from": 1000}])
+    assert "Wall time: 53 s, the sum over 2 invocations (0 killed)" in "\n".join(progress.markdown(d, 4))
+    invs = progress.invocations(d)
+    assert [(len(i["rows"]), i["wall_s"], i["killed"]) for i in invs] == [(2, 48.0, False), (0, 5.0, False)]
