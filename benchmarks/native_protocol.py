@@ -5,9 +5,9 @@ stop rule, and the wall time of the whole set is the number to put beside the GP
     python benchmarks/native_protocol.py sweeps/table1_straight.toml --workers 16 \\
         --set trial.trials_after_success=20 --set trial.max_trials_without_success=250 --json out.json
 
-Each lane is one 1-lane `native_speed.LaneBatch` (the per-lane float controller, its own lane's
-parameters from the sweep: k_S, rates, ...), run from learner.init's weights with NumPy's
-generator seeded by the lane's seed, to the first of (trial.py `advance`):
+Each lane is one `cpgjax.native.Lane` (the native kernel with its own lane's parameters from the
+sweep: k_S, rates, ...), run from learner.init's weights with its generator seeded by the lane's
+seed (`native.lane_rng`), to the first of (trial.py `advance`):
 success_trial + trials_after_success trials, max_trials_without_success trials without success,
 max_trials, or a non-finite learner update (diverged). Success: `success_trials` successive
 fall-free trials (success_trial = trials completed then, as trial.py counts it). The lanes go to
@@ -33,7 +33,8 @@ policy files are written) to the last lane's end, and includes process start-up.
                                  `cpgjax report DIR` reads (Table 1 and 2, Figs 9 and 15), the
                                  trials in (lane, trial) order; eval.csv holds batch's two phases
                                  (`evaluate_lane`: `[sweep] eval_trials` paired trials of the
-                                 start-up controller and of the learned policy, no noise)
+                                 start-up controller and of the learned policy, no noise, the
+                                 generator `native.lane_rng(seed, native.EVAL_STREAM)`)
     DIR/snapshots/lane_LLL/final.npz   each lane's final policy snapshot (batch.write_snapshot:
                                  the NGnet layout and Fig. 10's policy-mean grid)
     DIR/result.json              the summary (as --json)
@@ -48,8 +49,9 @@ the last invocation's, `wall_s_invocations` every invocation's into DIR (DIR/inv
 and `lanes_resumed` says how many lanes came from files.
 
 What it does not do: no policy snapshots during learning (only each lane's final one), no
-checkpoint within a lane (a cut lane starts again), no run.json or progress.csv; randomness from NumPy, not the JAX keys, so a lane's trials are
-statistically, not sample for sample, those of the JAX engine. Sweeps it refuses (ValueError):
+checkpoint within a lane (a cut lane starts again), no run.json or progress.csv; randomness from
+NumPy, not the JAX keys, so a lane's trials are statistically, not sample for sample, those of the
+JAX engine. Sweeps it refuses (ValueError):
 `[sweep] workers` > 1, a `[proxy]` section, an init_policy, and sensor delay or noise. The turning
 walk (Table 2: the curved mapper, v_x_source = 1) runs.
 """
@@ -74,6 +76,11 @@ if str(HERE) not in sys.path:
 
 import native_speed  # noqa: E402
 
+from cpgjax import native  # noqa: E402
+from cpgjax.native.lane import CTR_DIVERGED, CTR_FALLS, CTR_STEP, CTR_SUCCESS, CTR_TRIAL  # noqa: E402
+
+CHUNK = 64  # learning steps between two looks at the wall-time cap
+
 
 def refusal(sw) -> str | None:
     """Why this sweep cannot run natively here, or None."""
@@ -97,7 +104,8 @@ def write_lane_policies(sw, out_dir: Path) -> list[Path]:
     paths = []
     for ln, p in zip(sw.lanes, sw.params):
         meta = {"benchmark": "benchmarks/native_protocol.py", "sweep": sw.path, "lane": ln.lane}
-        paths.append(export.export_policy(out_dir / f"lane{ln.lane:05d}.npz", learner.init(p.net, p.trial.w_sigma0),
+        paths.append(export.export_policy(out_dir / f"lane{ln.lane:05d}.npz",
+                                          learner.init(p.net, p.trial.w_sigma0),
                                           p, meta, physics=sw.physics))
     return paths
 
@@ -108,7 +116,8 @@ def _fingerprint(policy_path: Path, seed: int) -> str:
 
     pf = export.read_policy_file(policy_path)
     m = pf.metadata
-    key = {"seed": int(seed), "params": m["params"], "controller": m["controller"], "model": m["model"]["sha256"],
+    key = {"seed": int(seed), "params": m["params"], "controller": m["controller"],
+           "model": m["model"]["sha256"],
            "arrays": {k: np.asarray(v).tolist() for k, v in sorted(pf.arrays.items())}}
     return hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()
 
@@ -123,41 +132,40 @@ def _atomic_text(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
-def _save_learned(pf, b, out: Path, lane: int, success_trial: int) -> None:
+def _save_learned(pf, ln: native.Lane, out: Path, lane: int, success_trial: int) -> None:
     """The lane's learned weights as a cpgjax-policy file, with the starting file's parameters."""
     from cpgjax import export
 
-    L = b.learner
-    arrays = dict(pf.arrays, w_mu=L.w_mu[0], w_c=L.w_c[0], w_sigma=L.w_sigma[0])
+    w_mu, w_c, w_sigma = ln.weights
+    arrays = dict(pf.arrays, w_mu=w_mu, w_c=w_c, w_sigma=np.float32(w_sigma))
     meta = json.loads(json.dumps(pf.metadata))
     meta["created_utc"] = time.strftime("%Y-%m-%dT%H:%M:%S+00:00", time.gmtime())
-    meta["policy"]["sigma"] = float(native_speed.policy_sigma(L.w_sigma[0]))
-    meta["source"] = {**meta["source"], "trial": int(b.trial[0]), "step": int(b.step[0]),
-                      "success_trial": success_trial, "learned_by": "native MuJoCo, NumPy (LaneBatch)"}
+    meta["policy"]["sigma"] = float(1.0 / (1.0 + np.exp(-w_sigma)))
+    meta["source"] = {**meta["source"], "trial": int(ln.ctr[CTR_TRIAL]), "step": int(ln.ctr[CTR_STEP]),
+                      "success_trial": success_trial, "learned_by": "native MuJoCo (cpgjax.native.Lane)"}
     export.write_policy_file(out / "policies" / f"lane{lane:05d}.npz", arrays, meta, pf.model_xml)
 
 
-def evaluate_lane(pf, learned, lane: int, seed: int, eval_trials: int) -> list[tuple]:
+def evaluate_lane(pf, learned: tuple, lane: int, seed: int, eval_trials: int) -> list[tuple]:
     """cpgjax.batch's two evaluation phases for one lane, rows (phase, *TRIAL_COLUMNS): `reference`
-    (the start-up controller alone) and `final` (the learned weights `learned`, a 1-lane
-    LearnerArrays), eval_trials trials each with learning and exploration noise off. Both phases
-    draw from one generator seeded (seed, 2): their first trials have the same switch time, and so
-    do later ones while the two phases' trials end at the same steps (as in batch, whose draws are
-    keyed by the lane's step)."""
+    (the start-up controller alone) and `final` (the learned weights `learned` = (w_mu, w_c,
+    w_sigma)), eval_trials trials each with learning and exploration noise off. Both phases draw
+    from a generator seeded (seed, EVAL_STREAM): their first trials have the same switch time, and
+    so do later ones while the two phases' trials end at the same steps (as in batch, whose draws
+    are keyed by the lane's step)."""
     from cpgjax import export
-    from cpgjax import numpy_controller as nc
 
     rows = []
     for phase, use_policy in (("reference", 0.0), ("final", 1.0)):
         meta = json.loads(json.dumps(pf.metadata))
-        meta["params"]["trial"]["fields"].update(use_policy=use_policy, learn=0.0, noise_scale=0.0)
-        pol = nc.Policy(export.PolicyFile(pf.path, pf.arrays, meta, pf.model_xml))
-        b = native_speed.LaneBatch(pol, 1, np.random.default_rng([seed, 2]), record_trials=True)
-        b.learner = b.learner._replace(w_mu=learned.w_mu.copy(), w_c=learned.w_c.copy(),
-                                       w_sigma=learned.w_sigma.copy())
-        while int(b.trial[0]) < eval_trials:
-            b.learning_step()
-        rows += [(phase, lane) + r[1:] for r in b.trial_rows]
+        meta["params"]["trial"]["fields"].update(  # no learning, no noise, stop after eval_trials
+            use_policy=use_policy, learn=0.0, noise_scale=0.0, max_trials=eval_trials,
+            max_trials_without_success=eval_trials, trials_after_success=eval_trials)
+        ln = native.Lane(native.Policy(export.PolicyFile(pf.path, pf.arrays, meta, pf.model_xml)), seed, lane,
+                         stream=native.EVAL_STREAM)
+        ln.set_weights(*learned)
+        while not ln.stopped:
+            rows += [(phase,) + r for r in ln.run(CHUNK).records]
     return rows
 
 
@@ -168,36 +176,27 @@ def run_lane(task: tuple) -> dict:
     (`evaluate_lane`, if eval_trials > 0) and its learned policy."""
     lane, path, seed, deadline, out, eval_trials = task
     from cpgjax import export
-    from cpgjax import numpy_controller as nc
 
     if deadline is not None and time.time() >= deadline:
         return {"lane": lane, "started": False, "cut": True, "trials": 0, "success_trial": -1, "steps": 0,
                 "falls": 0, "diverged": False, "seconds": 0.0}
     t0 = time.perf_counter()
     pf = export.read_policy_file(path)
-    b = native_speed.LaneBatch(nc.Policy(pf), 1, np.random.default_rng(seed), record_trials=out is not None)
-    tp = b.P.trial
-    success_trial, cut = -1, False
-    while True:
-        if b.learning_step()[0]:
-            trial = int(b.trial[0])
-            if success_trial < 0 and int(b.streak[0]) >= tp.success_trials:
-                success_trial = trial
-            if (b.diverged[0] or trial >= tp.max_trials
-                    or (success_trial >= 0 and trial >= success_trial + tp.trials_after_success)
-                    or (success_trial < 0 and trial >= tp.max_trials_without_success)):
-                break
-        if deadline is not None and int(b.step[0]) % 64 == 0 and time.time() >= deadline:
+    ln = native.Lane(native.Policy(pf), seed, lane)
+    trials, cut = [], False
+    while not ln.stopped:
+        trials += ln.run(CHUNK).records
+        if deadline is not None and not ln.stopped and time.time() >= deadline:
             cut = True
             break
-    row = {"lane": lane, "started": True, "cut": cut, "trials": int(b.trial[0]), "success_trial": success_trial,
-           "steps": int(b.step[0]), "falls": int(b.n_falls[0]), "diverged": bool(b.diverged[0]),
-           "seconds": time.perf_counter() - t0}
+    success_trial = int(ln.ctr[CTR_SUCCESS])
+    row = {"lane": lane, "started": True, "cut": cut, "trials": int(ln.ctr[CTR_TRIAL]),
+           "success_trial": success_trial, "steps": int(ln.ctr[CTR_STEP]), "falls": int(ln.ctr[CTR_FALLS]),
+           "diverged": bool(ln.ctr[CTR_DIVERGED]), "seconds": time.perf_counter() - t0}
     if out is not None and not cut:
         out = Path(out)
-        _save_learned(pf, b, out, lane, success_trial)
-        trials = [(lane,) + r[1:] for r in b.trial_rows]
-        evals = evaluate_lane(pf, b.learner, lane, seed, eval_trials) if eval_trials > 0 else []
+        _save_learned(pf, ln, out, lane, success_trial)
+        evals = evaluate_lane(pf, ln.weights, lane, seed, eval_trials) if eval_trials > 0 else []
         _atomic_text(out / "lanes" / f"lane{lane:05d}.json",
                      json.dumps({"row": row, "trials": trials, "eval": evals}))
     return row
@@ -222,7 +221,8 @@ def replay(out: Path, workers: int) -> list[dict]:
     with mp.get_context("spawn").Pool(min(workers, len(paths)), initializer=_init_worker) as pool:
         got = pool.map(replay_lane, paths)
     rows = [dict(zip(REPLAY_COLUMNS, (r["lane"], r["success_trial"]) + g)) for r, g in zip(res["lanes"], got)]
-    lines = [",".join(REPLAY_COLUMNS)] + [",".join(str(int(v)) if isinstance(v, bool) else str(v) for v in row.values())
+    lines = [",".join(REPLAY_COLUMNS)] + [",".join(str(int(v)) if isinstance(v, bool) else str(v)
+                                                   for v in row.values())
                                           for row in rows]
     _atomic_text(out / "replay.csv", "\n".join(lines) + "\n")
     return rows
@@ -259,10 +259,10 @@ def _prepare_out(sw, out: Path, overrides: list[str]) -> tuple[list[Path], dict[
                 os.replace(tmp_dst, dst)
             paths.append(dst)
     if not meta_file.exists():
+        lanes = [{"lane": ln.lane, "experiment": ln.experiment, "group": ln.group, "seed": ln.seed}
+                 for ln in sw.lanes]
         _atomic_text(meta_file, json.dumps({"sweep": sw.path, "overrides": overrides, "fingerprints": prints,
-                                           "lanes": [{"lane": ln.lane, "experiment": ln.experiment,
-                                                      "group": ln.group, "seed": ln.seed} for ln in sw.lanes]},
-                                          indent=1))
+                                           "lanes": lanes}, indent=1))
     return paths, _finished(sw, out)
 
 
@@ -301,7 +301,8 @@ def _write_results(sw, out: Path, res: dict, done: dict[int, dict]) -> None:
     _atomic_text(out / "lanes.json", json.dumps(summary, indent=1))
     for ln, p in zip(sw.lanes, sw.params):
         a = export.read_policy_file(out / "policies" / f"lane{ln.lane:05d}.npz").arrays
-        batch.write_snapshot(out, p.net, ln.lane, done[ln.lane]["row"]["trials"], a["w_mu"], a["w_c"], a["w_sigma"])
+        batch.write_snapshot(out, p.net, ln.lane, done[ln.lane]["row"]["trials"], a["w_mu"], a["w_c"],
+                             a["w_sigma"])
     _atomic_text(out / "result.json", json.dumps(res, indent=1))
 
 
@@ -368,7 +369,8 @@ def markdown(res: dict) -> str:
              "| --- | ---: | ---: | ---: | ---: | ---: |"]
     for e in res["experiments"]:
         m = "—" if e["mean_trials_to_success"] is None else f"{e['mean_trials_to_success']:.1f}"
-        lines.append(f"| {e['group']} | {e['lanes']} | {e['successes']} | {m} | {e['diverged']} | {e['cut']} |")
+        lines.append(f"| {e['group']} | {e['lanes']} | {e['successes']} | {m} | {e['diverged']} |"
+                     f" {e['cut']} |")
     return "\n".join(lines)
 
 
@@ -379,7 +381,8 @@ def main(argv=None) -> int:
     ap.add_argument("sweep_file", type=Path)
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="override a sweep value, as `cpgjax sweep --set` (repeatable)")
-    ap.add_argument("--workers", type=int, default=os.cpu_count(), help="worker processes (default: all cores)")
+    ap.add_argument("--workers", type=int, default=os.cpu_count(),
+                    help="worker processes (default: all cores)")
     ap.add_argument("--max-seconds", type=float, default=None, help="wall-time cap; running lanes stop there")
     ap.add_argument("--json", type=Path, default=None, help="write the result here (atomically)")
     ap.add_argument("--out", type=Path, default=None,
@@ -404,7 +407,8 @@ def main(argv=None) -> int:
         walks = sum(not r["fell"] for r in rows)
         won = [r for r in rows if r["success_trial"] >= 0]
         print(f"replay: {walks} of {len(rows)} learned policies walk without a fall"
-              f" ({sum(not r['fell'] for r in won)} of the {len(won)} that succeeded); {args.out / 'replay.csv'}")
+              f" ({sum(not r['fell'] for r in won)} of the {len(won)} that succeeded);"
+              f" {args.out / 'replay.csv'}")
     elif args.replay:
         print("replay: not run, some lanes were cut (rerun to finish them)")
     if args.json:
