@@ -207,11 +207,11 @@ def test_lane_follows_the_mjx_lane(tmp_path):
     assert int(lane.ctr[native.lane.CTR_SWITCH]) == int(s_j.switch_step) == round(1.7 / 0.016)
     qpos_j, qpos_n = np.asarray(qpos_j, np.float64), np.array(qpos_n)
     err = np.abs(qpos_n[:, :3] - qpos_j[:, :3])
-    # measured (float64 native vs float32 MJX): pelvis position within 0.27 mm over the 2 s (z, at
-    # the first contacts; x, y within 0.03 mm), the CPG z within 3e-4, the critic within 0.1 % of
-    # its largest weight. Past 2 s the two drift apart: 0.3 mm at 3 s, 1.6 mm at 4 s, 3.2 mm at 6 s
-    # (CPG z 0.06). A wrong reflex sign, ramp or IK is centimetres.
-    assert err.max() < 5e-4, err.max()
+    # measured (float64 native vs float32 MJX): pelvis position within 0.58 mm over the 2 s at
+    # requirements.lock's mujoco 4.0.1 / mujoco-mjx 3.17.0 (0.27 mm at 4.1.0), the CPG z within
+    # 3e-4, the critic within 0.1 % of its largest weight. Past 2 s the two drift apart (4.1.0: 0.3 mm
+    # at 3 s, 1.6 mm at 4 s, 3.2 mm at 6 s). A wrong reflex sign, ramp or IK is centimetres.
+    assert err.max() < 1e-3, err.max()
     assert np.abs(np.array(z_n) - np.asarray(z_j)).max() < 2e-3
     assert np.ptp(qpos_j[:, 1]) > 3e-3  # it really steps sideways (the comparison is not of a standing robot)
     # the learner ran after the switch and learned the same
