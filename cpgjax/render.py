@@ -334,7 +334,7 @@ def write_figure(tr, path: Path, switch_time: float | None = None, label: str = 
     fig, ax = plt.subplots(4, 1, figsize=(10, 9), sharex=True)
     ax[0].plot(t, tr["dqz"], label="q1 - q2 (leg length, eqs 4-5)")
     ax[0].plot(t, tr["dqx"], label="q5 - q6 (fore-aft, eqs 6-10)")
-    ax[0].set_ylabel("CPG output")
+    ax[0].set_ylabel("CPG output\n(dimensionless)")
     ax[0].legend(loc="upper right")
     ax[1].plot(t, np.degrees(tr["roll"]), color="k")
     ax[1].set_ylabel("pelvis roll (deg)\n> 0 leaning right")
@@ -344,7 +344,7 @@ def write_figure(tr, path: Path, switch_time: float | None = None, label: str = 
     ax[2].legend(loc="upper right")
     ax[3].plot(t, tr["a5"], color="C3", label="a5")
     ax[3].plot(t, tr["qpos"][:, 0], color="C2", label="pelvis x (m)")
-    ax[3].set_ylabel("a5 / x")
+    ax[3].set_ylabel("a5 (dimensionless),\npelvis x (m)")
     ax[3].legend(loc="upper left")
     ax[3].set_xlabel("t (s)")
     for a in ax:
