@@ -18,6 +18,7 @@ import pytest
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
+from conftest import SHORT_TRIALS
 from cpgjax import batch, checkpoint, cli, robot, sweep, trial
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -129,15 +130,7 @@ def test_every_sweep_option_has_a_help_text_and_numbers_their_range():
 BASE = """[sweep]
 name = "p"
 eval_trials = 0
-[defaults]
-learner.rate_scale = 0.1
-env.robot.settle_time = 0.1
-env.robot.ramp_time = 0.3
-trial.switch_min = 0.2
-trial.switch_max = 0.5
-trial.walk_time = 1.2
-trial.snapshot_every = 2
-[[experiment]]
+[defaults]""" + SHORT_TRIALS + """[[experiment]]
 name = "a"
 {extra}
 """
