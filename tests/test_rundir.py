@@ -10,7 +10,9 @@ import signal
 import subprocess
 import sys
 import time
+from types import SimpleNamespace as NS
 
+import numpy as np
 import pytest
 
 from conftest import MINI_SWEEP
@@ -109,3 +111,20 @@ def test_two_runs_one_directory_kill_and_resume(tmp_path):
     assert runs[0]["wall_s"] == float(prog.read_text().splitlines()[killed_rows].split(",")[3])
     assert runs[1]["versions"]["mujoco"] and runs[1]["cpu"]
     assert "running" not in runs[1]
+
+
+def test_remaining_steps_follows_the_stop_rules():
+    # lane 0: 10 trials in 1,000 steps, no success, gives up at 20; lane 1: success at trial 5,
+    # stops 3 trials later, 6 trials in 600 steps; lane 2 stopped (ignored)
+    H = NS(trial=np.array([10, 6, 4]), step=np.array([1000, 600, 50]),
+           stopped=np.array([False, False, True]), success_trial=np.array([-1, 5, -1]))
+    stop = NS(trials_after_success=np.array([3, 3, 3]), max_trials_without_success=np.array([20, 20, 20]),
+              max_trials=np.array([100, 100, 100]))
+    assert batch.remaining_steps(H, stop, None) == 1000  # lane 0: 10 trials x 100 steps
+    assert batch.remaining_steps(H, stop, 1500) == 500  # within the step cap
+    stop.max_trials = np.array([12, 100, 100])
+    assert batch.remaining_steps(H, stop, None) == 200  # lane 0 capped at 12 trials; lane 1: 2 x 100
+    H.trial[1] = 0
+    assert batch.remaining_steps(H, stop, None) is None  # no trial yet: no estimate
+    H.stopped[:] = True
+    assert batch.remaining_steps(H, stop, None) == 0
