@@ -180,6 +180,7 @@ def test_startup_a5_of_the_kernel_drives_before_the_switch(policy):
 # ----------------------------------------------------------------------------------------------
 
 E2E_STEPS = 125  # 2 s: settle, ramp, 0.4 s start-up walking, then 0.3 s of the learner (with updates)
+TRACK_STEPS = 94  # 1.5 s over which the two trajectories are held together (float32 vs float64)
 
 
 def test_lane_follows_the_mjx_lane(tmp_path):
@@ -206,18 +207,20 @@ def test_lane_follows_the_mjx_lane(tmp_path):
     assert not np.asarray(ended_j).any()
     assert int(lane.ctr[native.lane.CTR_SWITCH]) == int(s_j.switch_step) == round(1.7 / 0.016)
     qpos_j, qpos_n = np.asarray(qpos_j, np.float64), np.array(qpos_n)
-    err = np.abs(qpos_n[:, :3] - qpos_j[:, :3])
-    # measured (float64 native vs float32 MJX): pelvis position within 0.58 mm over the 2 s at
-    # requirements.lock's mujoco 4.0.1 / mujoco-mjx 3.17.0 (0.27 mm at 4.1.0), the CPG z within
-    # 3e-4, the critic within 0.1 % of its largest weight. Past 2 s the two drift apart (4.1.0: 0.3 mm
-    # at 3 s, 1.6 mm at 4 s, 3.2 mm at 6 s). A wrong reflex sign, ramp or IK is centimetres.
-    assert err.max() < 1e-3, err.max()
-    assert np.abs(np.array(z_n) - np.asarray(z_j)).max() < 2e-3
+    err = np.abs(qpos_n[:, :3] - qpos_j[:, :3])[:TRACK_STEPS]
+    # measured at requirements.lock's mujoco 4.0.1 / mujoco-mjx 3.17.0 (float64 native vs float32
+    # MJX) over the first 1.5 s: pelvis position within 0.27 mm (at the first contacts), CPG z within
+    # 1.9e-3. The two then drift apart (1.9 s: 0.58 mm, z 5.6e-3; 2 s: z 1.7e-2). A wrong reflex
+    # sign, ramp or IK is centimetres.
+    assert err.max() < 5e-4, err.max()
+    assert np.abs(np.array(z_n) - np.asarray(z_j))[:TRACK_STEPS].max() < 3e-3
     assert np.ptp(qpos_j[:, 1]) > 3e-3  # it really steps sideways (the comparison is not of a standing robot)
-    # the learner ran after the switch and learned the same
+    # the learner ran after the switch and learned the same: the critic within 1.8 % of its largest
+    # weight at 2 s (at the pinned versions; 0.1 % at mujoco 4.1.0), where the trajectories have begun
+    # to drift; the learner's equations are held to JAX exactly in test_learner_follows_jax_with_terminals
     w_c_j, w_mu_j = np.asarray(s_j.learner.w_c), np.asarray(s_j.learner.w_mu)
     assert np.abs(w_c_j).max() > 1e-4
-    np.testing.assert_allclose(lane.lw[kn.L_W_C], w_c_j, rtol=0, atol=0.01 * np.abs(w_c_j).max())
+    np.testing.assert_allclose(lane.lw[kn.L_W_C], w_c_j, rtol=0, atol=0.025 * np.abs(w_c_j).max())
     # without noise v = mu: the mean's gradient (v - mu) b / sigma^2 is 0 on both sides
     np.testing.assert_array_equal(lane.lw[kn.L_W_MU], 0.0)
     assert not np.asarray(w_mu_j).any()
