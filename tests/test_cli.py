@@ -124,4 +124,4 @@ def test_warp_is_explained_when_asked_for():
     msg = str(e.value)
     assert msg.startswith("physics_impl 'warp' cannot run here: the warp-lang package is not importable (")
     assert "pip install 'mujoco-mjx[warp]'" in msg and msg.count("No module named") <= 1
-    assert not any(word in msg.lower() for word in ("lent", "session", "budget", "gpu_setup"))
+    assert msg.endswith(": pip install 'mujoco-mjx[warp]' (the warp-lang this mujoco-mjx pins)")  # and nothing else
