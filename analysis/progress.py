@@ -30,9 +30,10 @@ from analysis import table1
 # run.json "versions" keys and how the report names them
 VERSIONS = (("jax", "jax"), ("jaxlib", "jaxlib"), ("mujoco", "mujoco"), ("mujoco_mjx", "mujoco-mjx"),
             ("numpy", "numpy"), ("optax", "optax"), ("orbax_checkpoint", "orbax-checkpoint"),
-            ("python", "python"), ("cpgjax", "cpgjax"))
+            ("python", "python"), ("cpgjax", "cpgjax"), ("numba", "numba"))
 # what must be the same in every invocation for the run to be a single-version result
-PROVENANCE = tuple(k for k, _ in VERSIONS) + ("commit", "cpu", "gpu", "backend", "device", "n_devices")
+PROVENANCE = tuple(k for k, _ in VERSIONS) + ("commit", "cpu", "gpu", "sweep_backend", "backend", "device",
+                                              "n_devices")
 _NAMES = dict(VERSIONS)
 _INT_COLUMNS = ("invocation", "chunk", "step", "running", "succeeded", "succeeded_stopped", "trials")
 
@@ -232,8 +233,12 @@ def how_it_ran(run_dir, n_lanes: int, runs: list[dict] | None = None) -> list[st
                  else "complete" if e.get("complete") else "at its cap")
         steps = (f"{e.get('steps_from', '?')}-{e.get('steps_to', '?')}" if e
                  else f"?-{rows[-1]['step']}")
-        device = (f"{e.get('backend')} {e.get('device')} x{e.get('n_devices')}"
-                  if e.get("device") is not None else "—")
+        if e.get("device") is None:
+            device = "—"
+        elif e.get("sweep_backend") == "native":
+            device = f"native, {e.get('processes')} processes on {e.get('device')}"
+        else:
+            device = f"{e.get('backend')} {e.get('device')} x{e.get('n_devices')}"
         comp = "—" if inv["compile_s"] is None else inv["compile_s"]
         lines.append(f"| {inv['number']} | {str(e.get('started_utc') or '—')[:19]} | {inv['wall_s']:.3f} | "
                      f"{comp} | {steps} | {device} | {repeat[e.get('bit_repeatable')]} | "

@@ -360,17 +360,17 @@ def record_rows(rec: trial.TrialRecord) -> list[tuple]:
              r.sigma[s, l]) for s, l in zip(steps, lanes)]
 
 
-def _rows_text(rows, prefix: str = "") -> str:
+def rows_text(rows, prefix: str = "") -> str:
     return "".join(prefix + ",".join(_fmt(v) for v in row) + "\n" for row in rows)
 
 
 def csv_text(columns, rows) -> str:
     """A whole CSV file of the run directory (trials.csv, eval.csv): the header, then the rows as
     run_sweep formats them (bools 0/1, ints as is, floats to 9 significant digits)."""
-    return ",".join(columns) + "\n" + _rows_text(rows)
+    return ",".join(columns) + "\n" + rows_text(rows)
 
 
-class _Policy:
+class SnapshotWriter:
     """Writes policy snapshots (npz) with the NGnet layout and the policy-mean grid."""
 
     def __init__(self, net):
@@ -392,11 +392,11 @@ class _Policy:
                   **self.net)
 
 
-def _lane_dir(out: Path, lane: int) -> Path:
+def lane_dir(out: Path, lane: int) -> Path:
     return out / "snapshots" / f"lane_{lane:03d}"
 
 
-def _write_snapshots(out: Path, pol: _Policy, S, written: np.ndarray) -> np.ndarray:
+def _write_snapshots(out: Path, pol: SnapshotWriter, S, written: np.ndarray) -> np.ndarray:
     """Write the snapshots taken since `written` (per real lane); S may hold phantom lanes after
     the len(written) real ones."""
     count = np.asarray(S.snap_count)[: len(written)]
@@ -411,7 +411,7 @@ def _write_snapshots(out: Path, pol: _Policy, S, written: np.ndarray) -> np.ndar
         for lane in np.nonzero(count > written)[0]:
             for c in range(int(written[lane]), int(count[lane])):
                 k = c % trial.SNAPSHOT_SLOTS
-                pol.save(_lane_dir(out, lane) / f"trial_{int(tr[lane, k]):06d}.npz", int(lane),
+                pol.save(lane_dir(out, lane) / f"trial_{int(tr[lane, k]):06d}.npz", int(lane),
                          int(tr[lane, k]), w_mu[lane, k], w_c[lane, k], w_sig[lane, k])
     return count.copy()
 
@@ -420,18 +420,18 @@ def write_snapshot(out, net, lane: int, n_trial: int, w_mu, w_c, w_sigma, name: 
     """One policy snapshot as run_sweep writes them, out/snapshots/lane_LLL/NAME.npz (the weights,
     the NGnet layout and Fig. 10's policy-mean grid), for a run made elsewhere
     (benchmarks/native_protocol.py). net: the lane's ngnet.NGnet; w_mu, w_c (K,), w_sigma ()."""
-    path = _lane_dir(Path(out), lane) / f"{name}.npz"
-    _Policy(net).save(path, lane, n_trial, w_mu, w_c, w_sigma)
+    path = lane_dir(Path(out), lane) / f"{name}.npz"
+    SnapshotWriter(net).save(path, lane, n_trial, w_mu, w_c, w_sigma)
     return path
 
 
-def _write_policies(out: Path, pol: _Policy, S, lanes, name: str) -> None:
+def _write_policies(out: Path, pol: SnapshotWriter, S, lanes, name: str) -> None:
     if len(lanes) == 0:
         return
     L = jax.tree.map(np.asarray, S.learner)
     tr = np.asarray(S.trial)
     for lane in lanes:
-        pol.save(_lane_dir(out, lane) / f"{name}.npz", int(lane), int(tr[lane]), L.w_mu[lane],
+        pol.save(lane_dir(out, lane) / f"{name}.npz", int(lane), int(tr[lane]), L.w_mu[lane],
                  L.w_c[lane], L.w_sigma[lane])
 
 
@@ -535,7 +535,7 @@ PROGRESS_COLUMNS = ("invocation", "chunk", "step", "wall_s", "compile_s", "runni
                     "succeeded_stopped", "trials")
 
 
-def _progress_row(invocation: int, chunks: int, wall: float, compile_s: float, H) -> str:
+def progress_row(invocation: int, chunks: int, wall: float, compile_s: float, H) -> str:
     ok = H.success_trial >= 0
     return (f"{invocation},{chunks},{int(H.step.max())},{wall:.3f},{compile_s:.3f},"
             f"{int(np.sum(~H.stopped))},{int(np.sum(ok))},{int(np.sum(ok & H.stopped))},"
@@ -565,7 +565,7 @@ def remaining_steps(H, stop: trial.TrialParams, max_steps: int | None, workers: 
     return out if max_steps is None else min(out, max(max_steps - int(H.step.max()), 0))
 
 
-def _duration(s: float) -> str:
+def duration(s: float) -> str:
     s = int(round(s))
     return f"{s // 3600}h{s % 3600 // 60:02d}m" if s >= 3600 else f"{s // 60}m{s % 60:02d}s"
 
@@ -580,7 +580,7 @@ def _progress(name, dt, trials, steps_run, wall, H, L, left, max_seconds, elapse
         t_left = left / max(rate, 1e-9)
         if max_seconds is not None:
             t_left = min(t_left, max(max_seconds - elapsed, 0.0))
-        eta = f" | {100 * step / max(step + left, 1):.0f} % (est.), {_duration(t_left)} left"
+        eta = f" | {100 * step / max(step + left, 1):.0f} % (est.), {duration(t_left)} left"
     print(f"[{name}] step {step} ({step * dt:.0f} s/lane) | trials {int(H.trial.sum())} "
           f"({trials / max(wall, 1e-9):.1f}/s) | successes {succ}/{L} | running "
           f"{L - int(H.stopped.sum())}/{L} | {rate * L:.0f} lane-steps/s{eta}", file=sys.stderr, flush=True)
@@ -620,7 +620,8 @@ def _evaluate(lay: LaneLayout, model, model_d, compiled, P, keys, lm, eval_trial
 
 def run_sweep(sw: sweep_mod.Sweep, out, chunk_steps: int = 500, max_steps: int | None = None,
               max_seconds: float | None = None, checkpoint_every: int = 20, keep: int = 3,
-              progress: bool = True, model=None, devices=None, finish: bool = False) -> RunResult:
+              progress: bool = True, model=None, devices=None, finish: bool = False,
+              choice: str = "") -> RunResult:
     """Run (or resume) sweep `sw` in directory `out` until every lane stops, or a cap is hit.
 
     chunk_steps: learning steps per jitted chunk (16 ms each). max_steps: stop once the lanes'
@@ -633,7 +634,8 @@ def run_sweep(sw: sweep_mod.Sweep, out, chunk_steps: int = 500, max_steps: int |
     are split over (default: every visible one; see "Several devices" in the module docstring;
     `[sweep] physics_impl = "warp"` runs on one device: its lanes share one contact pool).
     finish: run the evaluation phases at the cap even if some lanes are still running (module
-    docstring). Raises ValueError if `out` holds another sweep.
+    docstring). choice: why this backend was chosen (cpgjax/backend.py; recorded in run.json).
+    Raises ValueError if `out` holds another sweep.
     """
     from cpgjax import robot
     t_start = time.time()
@@ -662,14 +664,12 @@ def run_sweep(sw: sweep_mod.Sweep, out, chunk_steps: int = 500, max_steps: int |
     out.mkdir(parents=True, exist_ok=True)
     with rundir.RunLock(out):
         return _run_locked(sw, out, model, mj, model_info, t_start, commit, chunk_steps, max_steps,
-                           max_seconds, checkpoint_every, keep, progress, devices, finish)
+                           max_seconds, checkpoint_every, keep, progress, devices, finish, choice)
 
 
-def _run_locked(sw, out: Path, model, mj, model_info: dict, t_start: float, commit: str, chunk_steps: int,
-                max_steps, max_seconds, checkpoint_every: int, keep: int, progress: bool, devices,
-                finish: bool) -> RunResult:
-    """run_sweep's work once it holds the run directory's lock."""
-    from cpgjax import robot
+def open_run_dir(sw: sweep_mod.Sweep, out: Path) -> dict:
+    """The resolved sweep of run directory `out` (held under its lock): sweep.toml and sweep.json
+    written on the first run, checked on a resume. ValueError if `out` holds another sweep."""
     res = sweep_mod.resolved(sw)
     sj = out / "sweep.json"
     if sj.exists():
@@ -681,13 +681,22 @@ def _run_locked(sw, out: Path, model, mj, model_info: dict, t_start: float, comm
     else:
         rundir.atomic_write(out / "sweep.toml", sw.source.encode())
         rundir.write_json(sj, res)
+    return res
+
+
+def _run_locked(sw, out: Path, model, mj, model_info: dict, t_start: float, commit: str, chunk_steps: int,
+                max_steps, max_seconds, checkpoint_every: int, keep: int, progress: bool, devices,
+                finish: bool, choice: str = "") -> RunResult:
+    """run_sweep's work once it holds the run directory's lock."""
+    from cpgjax import robot
+    res = open_run_dir(sw, out)
 
     L = sw.n_lanes
     dt = float(sw.params[0].learner.dt)
     P = sweep_mod.stacked(sw.params)
     keys = sweep_mod.lane_keys(sw)
     n_delay = delay_slots(P)
-    pol = _Policy(sw.params[0].net)
+    pol = SnapshotWriter(sw.params[0].net)
     log = out / "trials.csv"
     ckdir = out / "checkpoints"
 
@@ -747,9 +756,9 @@ def _run_locked(sw, out: Path, model, mj, model_info: dict, t_start: float, comm
     runs = invocations(out)
     invocation = max((r["invocation"] for r in runs), default=-1) + 1
     step0 = int(H.step.max())
-    started = {"invocation": invocation, "running": True, "started_utc": _utc(t_start),
+    started = {"invocation": invocation, "running": True, "started_utc": utc(t_start),
                "steps_from": step0, "resumed_from": resumed_from, "argv": sys.argv, **model_info,
-               **_device_info(lay, commit, sw.physics.impl)}
+               "sweep_backend": "mjx", "backend_choice": choice, **_device_info(lay, commit, sw.physics.impl)}
     rundir.write_json(out / "run.json", runs + [started])  # a killed invocation stays on record
     written = H.snap_count.copy()
     was_stopped = H.stopped.copy()
@@ -768,13 +777,13 @@ def _run_locked(sw, out: Path, model, mj, model_info: dict, t_start: float, comm
             (out / "eval.csv").unlink()  # an earlier --finish evaluation: learning moves on now
         S, rec = call(model_d, P_d, S)
         H = _counters(lay, S)
-        rundir.append(log, _rows_text(record_rows(rec)))  # phantom lanes report no trial ends
+        rundir.append(log, rows_text(record_rows(rec)))  # phantom lanes report no trial ends
         written = _write_snapshots(out, pol, S, written)
         _write_policies(out, pol, S, np.nonzero(H.stopped & ~was_stopped)[0], "final")
         rundir.write_json(out / "lanes.json", lane_summary(H))  # current, so a killed run is reportable
         was_stopped = H.stopped.copy()
         chunks += 1
-        rundir.append(prog, _progress_row(invocation, chunks, time.time() - t_start, compile_s, H))
+        rundir.append(prog, progress_row(invocation, chunks, time.time() - t_start, compile_s, H))
         ran += 1
         if ran % checkpoint_every == 0:
             _checkpoint(ckdir, real_lanes(lay, S), res, log, chunks, keep)
@@ -806,7 +815,7 @@ def _run_locked(sw, out: Path, model, mj, model_info: dict, t_start: float, comm
                      wall, compile_s)
 
 
-def _utc(t: float) -> str:
+def utc(t: float) -> str:
     return datetime.datetime.fromtimestamp(t, datetime.UTC).isoformat()
 
 

@@ -165,6 +165,25 @@ def latest_step(directory) -> int | None:
         mngr.close()
 
 
+def read_meta(directory, step: int | None = None) -> tuple[dict, int]:
+    """(meta, step) of checkpoint `step` (default: latest), without its arrays. CheckpointError
+    as `restore`."""
+    import orbax.checkpoint as ocp
+    d = Path(directory)
+    step = latest_step(d) if step is None else int(step)
+    if step is None:
+        raise CheckpointError(f"{d}: no checkpoint found")
+    mngr = _manager(d, create=False)
+    try:
+        out = mngr.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))
+        return dict(out["meta"]), step
+    except Exception as exc:  # orbax/tensorstore raise many types for damaged files
+        raise CheckpointError(f"{d}: checkpoint {step} is unreadable or corrupt ({_one_line(exc)}); delete "
+                              f"{d / str(step)} to resume from an older one, or start in a new directory") from None
+    finally:
+        mngr.close()
+
+
 def restore(directory, template, step: int | None = None):
     """(state, meta, step) of checkpoint `step` (default: latest), shaped like `template`.
 

@@ -386,7 +386,7 @@ SNAPSHOT_KEYS = ("lane", "trial", "w_mu", "w_c", "w_sigma", "centres", "scales",
 
 
 def read_snapshot(path, lane: int | None = None) -> dict[str, np.ndarray]:
-    """The arrays of a run directory's policy snapshot (cpgjax/batch.py `_Policy.save`), validated:
+    """The arrays of a run directory's policy snapshot (cpgjax/batch.py `SnapshotWriter.save`), validated:
     `SNAPSHOT_KEYS` present, integer scalars ``lane`` and ``trial``, the policy arrays of
     `ARRAY_SHAPES` well shaped and finite, and (unless None) of lane `lane`. PolicyFileError
     naming the file otherwise (`read_npz` for unreadable files)."""
@@ -680,6 +680,12 @@ def _from_checkpoint(run_dir: Path, res: dict, lanes: list, lane: int, step_arg:
     have = sorted(int(p.name) for p in ckdir.glob("*") if p.name.isdigit()) if ckdir.is_dir() else []
     if not have or (step is not None and step not in have):
         raise ValueError(f"{ckdir}: no checkpoint {'found' if step is None else step}; saved steps: {have or 'none'}")
+    if checkpoint.read_meta(ckdir, step)[0].get("backend") == "native":  # cpgjax/native/engine.py's layout
+        from cpgjax.native import engine, kernel as kn
+        states, _, step = engine.restore_states(ckdir, step)
+        s = states[lane]
+        w = _Weights(s["lw"][kn.L_W_MU], np.float64(s["st"][kn.S_W_SIGMA]), s["lw"][kn.L_W_C])
+        return w, int(s["ctr"][kn.CTR_TRIAL]), f"checkpoints/{step}"
     physics = sweep_mod.physics_from_resolved(res, with_impl=True)  # the checkpoint's layout
     mj, model = robot.load_model(physics=physics)
     keys = jax.numpy.stack([jax.random.PRNGKey(ln["seed"]) for ln in sweep_mod.lane_entries(res)])

@@ -21,6 +21,10 @@ File format (see sweeps/table1_straight.toml for a commented example)::
     physics_impl = "jax"         # MJX's implementation: "jax" (default) or "warp" (MuJoCo Warp,
                                  # needs warp-lang; one device; faster on a GPU,
                                  # benchmarks/warp_speed.py; cpgjax/robot.py "Implementation")
+    backend = "auto"             # the engine: "mjx" (cpgjax/batch.py), "native" (native MuJoCo on
+                                 # the CPU's cores, cpgjax/native/engine.py) or "auto" (default:
+                                 # cpgjax/backend.py); `cpgjax sweep --backend` overrides it. Not
+                                 # part of the sweep's identity: it decides how, not what, to run
 
     [proxy]                      # optional: learn on the hardware proxy (below); alone = defaults
     torque_limit = 4.8           # any cpgjax.proxy.ProxyParams field
@@ -124,7 +128,10 @@ from typing import Any, NamedTuple
 import numpy as np
 
 SWEEP_KEYS = {"name", "description", "seed", "seeds", "eval_trials", "init_policy", "workers",
-              "worker_update", "physics_dt", "physics_impl"}
+              "worker_update", "physics_dt", "physics_impl", "backend"}
+BACKENDS = ("auto", "mjx", "native")  # `[sweep] backend` / `cpgjax sweep --backend`
+CHUNK_STEPS = {"mjx": 500, "native": 2000}  # default --chunk-steps per backend (add_arguments)
+MAX_PROCESSES = 4096  # native worker processes, --processes
 EXPERIMENT_KEYS = {"name", "count", "grid", "init_policy"}
 SECTIONS = ("sweep", "proxy", "defaults", "experiment")
 _NAME = re.compile(r"^[A-Za-z0-9_.\-]+$")
@@ -191,7 +198,8 @@ class Sweep(NamedTuple):
     workers, worker_update: lanes per experiment sharing one learner and how their increments
     combine (`[sweep] workers`, cpgjax/trial.py share_weights); 1 = the paper's protocol.
     physics: the robot.Physics of `[sweep] physics_dt` and `physics_impl` (`parse` always sets
-    it; robot.NOMINAL when both keys are absent)."""
+    it; robot.NOMINAL when both keys are absent). backend: `[sweep] backend` (BACKENDS; not part of
+    the identity)."""
 
     name: str
     description: str
@@ -204,6 +212,7 @@ class Sweep(NamedTuple):
     workers: int = 1
     worker_update: str = "sum"
     physics: Any = None
+    backend: str = "auto"
 
     @property
     def n_lanes(self) -> int:
@@ -454,7 +463,7 @@ def read_init_policy(path, net) -> InitPolicy:
         arrays, kind = pf.arrays, "cpgjax-policy"
         source = {"format": export.FORMAT_NAME, "created_utc": pf.metadata["created_utc"],
                   "source": pf.metadata["source"]}
-    else:  # a snapshot of a run directory (cpgjax/batch.py _Policy.save)
+    else:  # a snapshot of a run directory (cpgjax/batch.py SnapshotWriter.save)
         arrays = {k: snap[k] for k in export.ARRAY_SHAPES if k in snap}
         export._check_arrays(arrays, f"{fname} (policy snapshot)", exc=ValueError)
         arrays, kind = {k: v.astype(np.float32) for k, v in arrays.items()}, "snapshot"
@@ -534,6 +543,10 @@ def parse(text: str, path: str = "<string>", overrides: dict[str, Any] | None = 
     worker_update = head.get("worker_update", "sum")
     if worker_update not in ("sum", "mean"):
         raise ValueError(f"{path}: [sweep] worker_update must be \"sum\" or \"mean\", got {worker_update!r}")
+    backend = head.get("backend", "auto")
+    if backend not in BACKENDS:
+        raise ValueError(f"{path}: [sweep] backend must be one of {', '.join(map(repr, BACKENDS))}, "
+                         f"got {backend!r}")
     from cpgjax import robot
     try:
         phys = robot.physics(head.get("physics_dt", robot.PHYSICS_DT), impl=head.get("physics_impl", "jax"))
@@ -648,7 +661,7 @@ def parse(text: str, path: str = "<string>", overrides: dict[str, Any] | None = 
                     raise ValueError(f"{where_of[i]}: init_policy: {exc}{hint}") from None
             lanes[i] = ln._replace(init=read[ln.init])
     return Sweep(name, description, str(path), text, ints["eval_trials"], lanes, params, proxy_p,
-                 ints["workers"], worker_update, phys)
+                 ints["workers"], worker_update, phys, backend)
 
 
 def load(path, overrides: dict[str, Any] | None = None) -> Sweep:
@@ -1010,7 +1023,7 @@ RECORD_BYTES = 31  # trial.TrialRecord per lane per step: 3 bools + 7 four-byte 
 ROW_BYTES = 80  # a trials.csv row: 72 on reports/table1_gpu/trials.csv (3,076,297 bytes, 42,680 rows,
 #                 270 lanes), + 8 for lane and trial numbers of 7 digits
 ROW_HOST_BYTES = 620  # host memory per row while a chunk's rows are written: 543 at peak (tracemalloc
-#                       of batch.record_rows and _rows_text, 1,947 rows) + 80 for the encoded copy
+#                       of batch.record_rows and rows_text, 1,947 rows) + 80 for the encoded copy
 WORKSPACE_FACTOR = 1.9  # XLA's temporary buffers of one chunk per lane, in LaneStates: 59,344 bytes
 #                         per lane (the 32 KB state of K = 225) from compiled.memory_analysis() of
 #                         batch.sharded_chunk at 4 and 16 lanes, 25 and 100 steps, CPU (jax 0.10.2):
@@ -1124,9 +1137,16 @@ def add_arguments(parser) -> None:
     parser.add_argument("file", help="sweep file (TOML), e.g. sweeps/table1_straight.toml")
     parser.add_argument("--out", required=True, help="run directory; resumed if it holds a "
                         "checkpoint of the same sweep, refused if it holds another sweep")
-    parser.add_argument("--chunk-steps", type=int, default=500,
-                        help="16 ms learning steps per jitted chunk, 1 to 2147483647 (default 500 = "
-                        "8 s)")
+    parser.add_argument("--backend", choices=BACKENDS, default=None,
+                        help="the engine: mjx (one XLA program for all lanes, on the accelerator), native "
+                        "(native MuJoCo, one lane per CPU core) or auto (default: the sweep's [sweep] "
+                        "backend, else auto: cpgjax/backend.py)")
+    parser.add_argument("--processes", type=int, default=None,
+                        help="native backend: worker processes, 1 to 4096 (default: the usable CPU cores, "
+                        "at most the lanes)")
+    parser.add_argument("--chunk-steps", type=int, default=None,
+                        help="16 ms learning steps per chunk, 1 to 2147483647 (default: 500 = 8 s per "
+                        "jitted chunk on mjx, 2000 per lane and task on native)")
     parser.add_argument("--max-steps", type=int, default=None,
                         help="stop when the lanes reach this many learning steps (whole chunks), "
                         "1 to 2147483647 (default: run until every lane stops)")
@@ -1155,6 +1175,8 @@ def check_arguments(args) -> None:
                    ("--checkpoint-every", args.checkpoint_every), ("--keep", args.keep)):
         if v is not None and not 1 <= v <= INT32_MAX:
             raise ValueError(f"{opt} must be an integer in [1, {INT32_MAX}], got {v}")
+    if args.processes is not None and not 1 <= args.processes <= MAX_PROCESSES:
+        raise ValueError(f"--processes must be an integer in [1, {MAX_PROCESSES}], got {args.processes}")
     s = args.max_seconds
     if s is not None and not (math.isfinite(s) and s > 0):
         raise ValueError(f"--max-seconds must be a finite number > 0 (s), got {s}")
@@ -1240,17 +1262,29 @@ def check_footprint(sw: Sweep, fp: Footprint, out: Path, backend: str, device_li
 def run(args) -> int:
     check_arguments(args)
     sw = load(args.file, parse_overrides(args.set))  # validated before the engine runs or compiles
-    check_chunk(sw, args.chunk_steps)
-    import jax
+    from cpgjax import backend as backend_mod
+    choice = backend_mod.choose(sw, args.backend, Path(args.out))
+    chunk = args.chunk_steps or CHUNK_STEPS[choice.backend]
+    print(f"[{sw.name}] backend {choice.backend}: {choice.reason}", file=sys.stderr, flush=True)
+    if choice.backend == "native":
+        from cpgjax.native import engine
+        r = engine.run_native(sw, args.out, chunk_steps=chunk, max_steps=args.max_steps,
+                              max_seconds=args.max_seconds, checkpoint_every=args.checkpoint_every,
+                              keep=args.keep, progress=not args.quiet, finish=args.finish,
+                              processes=args.processes, choice=choice.reason)
+    else:
+        check_chunk(sw, chunk)
+        import jax
 
-    from cpgjax import batch
-    devices, backend = jax.devices(), jax.default_backend()  # those batch.run_sweep splits the lanes over
-    fp = footprint(sw, args.chunk_steps, len(devices), args.keep, args.max_steps, backend)
-    limit = (devices[0].memory_stats() or {}).get("bytes_limit")  # None where JAX does not say (CPU)
-    print(check_footprint(sw, fp, Path(args.out), backend, limit), file=sys.stderr, flush=True)
-    r = batch.run_sweep(sw, args.out, chunk_steps=args.chunk_steps, max_steps=args.max_steps,
-                        max_seconds=args.max_seconds, checkpoint_every=args.checkpoint_every,
-                        keep=args.keep, progress=not args.quiet, finish=args.finish)
+        from cpgjax import batch
+        devices, backend = jax.devices(), jax.default_backend()  # those batch.run_sweep splits the lanes over
+        fp = footprint(sw, chunk, len(devices), args.keep, args.max_steps, backend)
+        limit = (devices[0].memory_stats() or {}).get("bytes_limit")  # None where JAX does not say (CPU)
+        print(check_footprint(sw, fp, Path(args.out), backend, limit), file=sys.stderr, flush=True)
+        r = batch.run_sweep(sw, args.out, chunk_steps=chunk, max_steps=args.max_steps,
+                            max_seconds=args.max_seconds, checkpoint_every=args.checkpoint_every,
+                            keep=args.keep, progress=not args.quiet, finish=args.finish,
+                            choice=choice.reason)
     state = "complete" if r.complete else "stopped early (rerun the same command to resume)"
     print(f"{sw.name}: {r.trials} trials, {r.steps} steps, {r.wall_s:.1f} s wall "
           f"(compile {r.compile_s:.1f} s): {state}; results in {r.out}")

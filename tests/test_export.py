@@ -471,14 +471,14 @@ def run_dir(tmp_path_factory):
     sw = sweep.parse(SWEEP, "export_test.toml")
     (out / "sweep.toml").write_text(SWEEP)
     rundir.write_json(out / "sweep.json", sweep.resolved(sw))
-    pol = batch._Policy(sw.params[0].net)
+    pol = batch.SnapshotWriter(sw.params[0].net)
     K = sw.params[0].net.centres.shape[0]
     for lane in range(2):
         for n_trial in (50, 100):
             w = np.full(K, 0.01 * n_trial + lane, np.float32)
-            pol.save(batch._lane_dir(out, lane) / f"trial_{n_trial:06d}.npz", lane, n_trial, w, -w, np.float32(-1.0))
+            pol.save(batch.lane_dir(out, lane) / f"trial_{n_trial:06d}.npz", lane, n_trial, w, -w, np.float32(-1.0))
     w = np.full(K, 9.0, np.float32)
-    pol.save(batch._lane_dir(out, 1) / "last.npz", 1, 120, w, -w, np.float32(-2.0))
+    pol.save(batch.lane_dir(out, 1) / "last.npz", 1, 120, w, -w, np.float32(-2.0))
     return out
 
 

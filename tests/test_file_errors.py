@@ -131,10 +131,10 @@ def run_dir(tmp_path):
     out.mkdir()
     rundir.write_json(out / "sweep.json", sweep.resolved(sw))
     from cpgjax import batch
-    pol = batch._Policy(sw.params[0].net)
+    pol = batch.SnapshotWriter(sw.params[0].net)
     w = np.zeros(sw.params[0].net.centres.shape[0], np.float32)
     for n in (50, 100):
-        pol.save(batch._lane_dir(out, 0) / f"trial_{n:06d}.npz", 0, n, w, w, np.float32(-1.0))
+        pol.save(batch.lane_dir(out, 0) / f"trial_{n:06d}.npz", 0, n, w, w, np.float32(-1.0))
     return out
 
 

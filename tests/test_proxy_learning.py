@@ -88,7 +88,7 @@ def files(tmp_path_factory):
     with different weights, next to the tiny sweep files."""
     d = tmp_path_factory.mktemp("online")
     export.export_policy(d / "policy.npz", weights(1), lane_params(), {"test": "policy"})
-    batch._Policy(ngnet.ngnet_grid()).save(d / "snapshot.npz", 7, 150, *weights(2))
+    batch.SnapshotWriter(ngnet.ngnet_grid()).save(d / "snapshot.npz", 7, 150, *weights(2))
     (d / "online.toml").write_text(ONLINE)
     return d
 

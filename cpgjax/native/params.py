@@ -214,14 +214,16 @@ def constants(policy: Policy, model: mujoco.MjModel, mg: float) -> np.ndarray:
 
 
 def policy_from_lane_params(path, lane_params, meta: dict | None = None, physics=None,
-                            learner_state=None) -> Policy:
+                            learner_state=None, proxy=None) -> Policy:
     """A sweep lane's parameters (cpgjax.trial.LaneParams, e.g. `Sweep.params[i]`) as the policy
     file the native backend reads: written to `path` by cpgjax.export.export_policy with the
-    learner's initial weights (or `learner_state`'s) and the sweep's physics. Imports JAX."""
+    learner's initial weights (or `learner_state`'s), the sweep's physics and its [proxy]
+    (cpgjax.proxy.ProxyParams or None: the model is then the proxy's). Imports JAX."""
     from cpgjax import export, learner
 
     state = learner_state
     if state is None:
         state = learner.init(lane_params.net, lane_params.trial.w_sigma0)
     return Policy.from_file(export.export_policy(Path(path), state, lane_params,
-                                                 json.loads(json.dumps(meta or {})), physics=physics))
+                                                 json.loads(json.dumps(meta or {})), physics=physics,
+                                                 proxy=proxy))

@@ -1,0 +1,95 @@
+"""Which engine runs a sweep: "mjx" (cpgjax/batch.py: every lane in one XLA program, on the
+accelerator) or "native" (cpgjax/native/engine.py: one native MuJoCo lane per CPU core).
+
+    choose(sw, requested, out) -> Choice(backend, reason)
+
+`requested` is `cpgjax sweep --backend`, else the sweep file's `[sweep] backend`; "auto" (the
+default) decides, in this order:
+
+1. a run directory that already holds a checkpoint resumes on the backend that wrote it (run.json's
+   `sweep_backend`; run directories written before the native engine: "mjx");
+2. a sweep the native engine refuses (cpgjax.native.engine.refusal: teams, sensor delay or noise,
+   Warp) runs on mjx;
+3. without an accelerator (JAX's default backend is the CPU) native: on a CPU the native lane runs
+   at about 0.8 x its bare MuJoCo physics (reports/performance.md), the MJX program at a small
+   fraction of it;
+4. on an accelerator, native while the lanes are at most `CROSSOVER_LANES_PER_CORE` per usable core,
+   mjx beyond: the lane count where the GPU's batch passes the cores' aggregate rate.
+
+An explicit backend that conflicts with the run directory's, or "native" for a sweep the engine
+refuses, is a ValueError naming both.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import NamedTuple
+
+from cpgjax import sweep as sweep_mod
+from cpgjax.native.engine import default_processes, refusal
+
+# Lanes per CPU core up to which "auto" picks native on an accelerator. The native lane runs about
+# 13,000 learning steps/s on one core (73-77 us per step, 2-core development machine, 1 lane per
+# core); MJX-JAX on an H100 runs about 330 learning steps/s per lane up to about 256 lanes and
+# 260,000 lane-steps/s in all at 1,024 (reports/performance.md). N cores of native lanes give
+# about 13,000 N lane-steps/s whatever the lane count beyond N; the GPU batch reaches that at about
+# 13,000 N / 330 = 40 N lanes.
+CROSSOVER_LANES_PER_CORE = 40
+
+
+class Choice(NamedTuple):
+    """The engine chosen ("mjx" or "native") and why, as printed at start and kept in run.json."""
+
+    backend: str
+    reason: str
+
+
+def run_dir_backend(out) -> str | None:
+    """The backend that wrote the checkpoints of run directory `out`, or None where it has none."""
+    out = Path(out)
+    ck = out / "checkpoints"
+    if not ck.is_dir() or not any(p.name.isdigit() for p in ck.iterdir()):
+        return None
+    try:
+        runs = json.loads((out / "run.json").read_text())
+    except (OSError, ValueError):
+        runs = []
+    for r in reversed(runs if isinstance(runs, list) else []):
+        if isinstance(r, dict) and r.get("sweep_backend"):
+            return str(r["sweep_backend"])
+    return "mjx"
+
+
+def choose(sw: sweep_mod.Sweep, requested: str | None, out, accelerator: str | None = None,
+           cores: int | None = None) -> Choice:
+    """The engine for sweep `sw` into run directory `out` (module docstring). requested: "auto",
+    "mjx", "native" or None (the sweep's `[sweep] backend`); accelerator: JAX's default backend
+    (None: ask JAX); cores: usable CPU cores (None: this process's)."""
+    want = sw.backend if requested is None else requested
+    if want not in sweep_mod.BACKENDS:
+        raise ValueError(f"--backend must be one of {', '.join(sweep_mod.BACKENDS)}, got {want!r}")
+    have = run_dir_backend(out)
+    why_not = refusal(sw)
+    if want != "auto":
+        if have is not None and have != want:
+            raise ValueError(f"{out} was learned on the {have} backend (its checkpoints): resume it with "
+                             f"--backend {have}, or start in another --out directory")
+        if want == "native" and why_not:
+            raise ValueError(f"{sw.path}: the native backend cannot run this sweep: {why_not}")
+        return Choice(want, f"asked for ({'--backend' if requested is not None else '[sweep] backend'})")
+    if have is not None:
+        return Choice(have, f"the run directory's checkpoints are of the {have} backend")
+    if why_not:
+        return Choice("mjx", why_not)
+    if accelerator is None:
+        import jax
+        accelerator = jax.default_backend()
+    if accelerator == "cpu":
+        return Choice("native", "no accelerator: native lanes on the CPU cores")
+    cores = default_processes(1 << 30) if cores is None else cores
+    limit = CROSSOVER_LANES_PER_CORE * cores
+    if sw.n_lanes <= limit:
+        return Choice("native", f"{sw.n_lanes} lanes <= {CROSSOVER_LANES_PER_CORE} per core x {cores} cores "
+                      f"on a {accelerator} host")
+    return Choice("mjx", f"{sw.n_lanes} lanes > {CROSSOVER_LANES_PER_CORE} per core x {cores} cores: the "
+                  f"{accelerator} batch is faster")

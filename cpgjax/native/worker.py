@@ -1,0 +1,106 @@
+"""What a native worker runs: chunks of learning steps and the evaluation phases of one lane.
+
+The native engine (cpgjax/native/engine.py) hands lanes to worker processes task by task. A task
+carries the lane's whole state (`Lane.get_state`), so any worker can take any lane at any chunk,
+and the result carries the state back: the engine holds every lane's latest state, which is what
+its checkpoints save. A worker keeps the lanes it has built (their MjModel and MjData) for its next
+tasks, least recently used dropped beyond `MAX_CACHED`, and rebuilds one it dropped from its
+policy file; a lane's numbers never depend on which worker ran it.
+
+Module state, set once per process by `init`: each lane's policy file and seed. Never imports JAX:
+a spawned worker starts with NumPy, MuJoCo and numba's cached kernel only.
+"""
+from __future__ import annotations
+
+import json
+from collections import OrderedDict
+from typing import NamedTuple, Sequence
+
+from cpgjax.export import PolicyFile, read_policy_file
+from cpgjax.native.lane import EVAL_STREAM, Lane, Snapshot
+from cpgjax.native.params import Policy
+
+MAX_CACHED = 64  # lanes a worker keeps built (one MjModel + MjData each, about 100 kB)
+EVAL_PHASES = (("reference", 0.0), ("final", 1.0))  # cpgjax.batch's phases: (name, use_policy)
+
+_files: list[str] = []
+_seeds: list[int] = []
+_policies: dict[str, PolicyFile] = {}
+_lanes: OrderedDict[int, Lane] = OrderedDict()
+
+
+class ChunkResult(NamedTuple):
+    """One lane's chunk: its ended trials' records (TRIAL_COLUMNS tuples) and snapshots, the
+    learning steps run, whether it has stopped by its rule, and its state after the chunk."""
+
+    lane: int
+    records: list
+    snapshots: list[Snapshot]
+    steps: int
+    stopped: bool
+    state: dict
+
+
+def init(files: Sequence[str], seeds: Sequence[int]) -> None:
+    """Set this process's lanes: lane i reads policy file files[i] and has seed seeds[i]."""
+    global _files, _seeds
+    _files, _seeds = list(files), [int(s) for s in seeds]
+    _policies.clear()
+    _lanes.clear()
+
+
+def _policy_file(lane: int) -> PolicyFile:
+    path = _files[lane]
+    if path not in _policies:
+        _policies[path] = read_policy_file(path)
+    return _policies[path]
+
+
+def _lane(lane: int) -> Lane:
+    """This process's Lane object of `lane` (built on first use); its state is the caller's to set."""
+    ln = _lanes.pop(lane, None)
+    if ln is None:
+        ln = Lane(Policy(_policy_file(lane)), _seeds[lane], lane)
+    _lanes[lane] = ln
+    while len(_lanes) > MAX_CACHED:
+        _lanes.popitem(last=False)
+    return ln
+
+
+def learn(lane: int, n_steps: int, state: dict | None) -> ChunkResult:
+    """Up to n_steps learning steps of `lane` from `state` (None: the lane's start, a new Lane)."""
+    if state is None:
+        _lanes.pop(lane, None)
+    ln = _lane(lane)
+    if state is not None:
+        ln.set_state(state)
+    r = ln.run(n_steps)
+    return ChunkResult(lane, r.records, r.snapshots, r.steps, r.stopped, ln.get_state())
+
+
+def evaluation_policy(pf: PolicyFile, use_policy: float, eval_trials: int) -> Policy:
+    """The policy of `pf` with cpgjax.batch's evaluation protocol: learning and exploration noise
+    off, the learned policy on (use_policy 1) or the start-up controller alone (0), eval_trials
+    trials whatever their outcome, no snapshots."""
+    meta = json.loads(json.dumps(pf.metadata))
+    meta["params"]["trial"]["fields"].update(
+        use_policy=use_policy, learn=0.0, noise_scale=0.0, max_trials=eval_trials,
+        max_trials_without_success=eval_trials, success_trials=eval_trials + 1,
+        snapshot_every=2**30)
+    return Policy(PolicyFile(pf.path, pf.arrays, meta, pf.model_xml))
+
+
+def evaluate(lane: int, eval_trials: int, weights: tuple, chunk_steps: int = 4096) -> list[tuple]:
+    """Rows (phase, *TRIAL_COLUMNS) of both evaluation phases (EVAL_PHASES) of `lane` with the
+    learned weights (w_mu, w_c, w_sigma). Both phases draw from `lane_rng(seed, EVAL_STREAM)`
+    afresh: their first trials have the same switch time and reset, and so do later ones while
+    the two phases' trials end at the same steps (as in cpgjax.batch, whose draws are keyed by
+    the lane's step)."""
+    rows = []
+    for phase, use_policy in EVAL_PHASES:
+        ln = Lane(evaluation_policy(_policy_file(lane), use_policy, eval_trials), _seeds[lane], lane,
+                  stream=EVAL_STREAM)
+        ln.set_weights(*weights)
+        while not ln.stopped:
+            rows += [(phase,) + r for r in ln.run(chunk_steps).records]
+    return rows
