@@ -1265,9 +1265,14 @@ def run(args) -> int:
     from cpgjax import backend as backend_mod
     choice = backend_mod.choose(sw, args.backend, Path(args.out))
     chunk = args.chunk_steps or CHUNK_STEPS[choice.backend]
-    print(f"[{sw.name}] backend {choice.backend}: {choice.reason}", file=sys.stderr, flush=True)
+    if not args.quiet:
+        print(f"[{sw.name}] backend {choice.backend}: {choice.reason}", file=sys.stderr, flush=True)
     if choice.backend == "native":
         from cpgjax.native import engine
+        need, have = engine.host_bytes(sw), _host_available()
+        if have is not None and need > have:
+            raise ValueError(f"{sw.path}: the sweep does not fit: its {sw.n_lanes} lanes need an estimated "
+                             f"{_size(need)} of host memory, {_size(have)} available: fewer lanes")
         r = engine.run_native(sw, args.out, chunk_steps=chunk, max_steps=args.max_steps,
                               max_seconds=args.max_seconds, checkpoint_every=args.checkpoint_every,
                               keep=args.keep, progress=not args.quiet, finish=args.finish,

@@ -164,6 +164,48 @@ def test_learner_follows_jax_with_terminals(policy):
     assert moved > 1e-3  # the updates did something
 
 
+def test_max_delay_is_the_proxys():
+    from cpgjax import proxy
+    assert kn.MAX_DELAY == proxy.MAX_DELAY
+
+
+@pytest.mark.parametrize("delay", [0, 1, 3, kn.MAX_DELAY])
+def test_policy_input_and_its_ring_follow_jax(delay):
+    """x_k = obs_{k - delay} (+ the step's noise) and the ring's push, against trial.policy_input
+    and trial._push over 10 steps of a ring longer than the delay (as a batch's ring is)."""
+    cst, st = np.zeros(kn.N_CONST), np.zeros(kn.N_STATE)
+    cst[kn.C_OBS_DELAY] = delay
+    sp = trial.sensor_params(obs_delay=delay)
+    buf = jnp.zeros((kn.MAX_DELAY, 2), jnp.float32)
+    rng = np.random.default_rng(5)
+    for _ in range(10):
+        obs = rng.normal(size=2).astype(np.float32)
+        x_j = np.asarray(trial.policy_input(sp, buf, jnp.asarray(obs), jax.random.PRNGKey(0)))
+        np.testing.assert_array_equal(kn.policy_input(cst, st, float(obs[0]), float(obs[1])), x_j)
+        buf = trial._push(buf, jnp.asarray(obs))
+        kn.push_input(cst, st, float(obs[0]), float(obs[1]))
+        ring = st[kn.S_RING:kn.S_RING + 2 * delay].reshape(-1, 2)
+        np.testing.assert_array_equal(ring, np.asarray(buf)[:delay])
+    st[kn.S_XN], st[kn.S_XN + 1] = 0.25, -0.5  # the drawn noise is added as it is
+    x0, x1 = kn.policy_input(cst, st, 1.0, 2.0)
+    base = (1.0, 2.0) if delay == 0 else tuple(st[kn.S_RING + 2 * (delay - 1):kn.S_RING + 2 * delay])
+    assert (x0, x1) == (base[0] + 0.25, base[1] - 0.5)
+
+
+def test_input_noise_draws_two_normals_per_step_only_where_asked(short_policy):
+    """The lane's input noise: obs_noise n_k with n_k from the lane's generator; at obs_noise 0 the
+    generator's stream is that of a lane without a sensor (the nominal lanes' numbers stay)."""
+    quiet, plain = native.Lane(short_policy, seed=3, sensor=(0, 0.0)), native.Lane(short_policy, seed=3)
+    assert quiet.run(150).records == plain.run(150).records
+    noisy = native.Lane(short_policy, seed=3, sensor=(0, 0.03))
+    g = native.lane_rng(3)
+    g.uniform()  # the first trial's switch time
+    n0 = 0.03 * g.standard_normal(2)
+    assert np.array_equal(noisy.st[kn.S_XN:kn.S_XN + 2], n0)
+    with pytest.raises(ValueError, match="sensor"):
+        native.Lane(short_policy, seed=3, sensor=(kn.MAX_DELAY + 1, 0.0))
+
+
 def test_startup_a5_of_the_kernel_drives_before_the_switch(policy):
     lane = native.Lane(policy, 0)
     lane.st[kn.S_NOISE] = 0.7
@@ -183,13 +225,15 @@ E2E_STEPS = 125  # 2 s: settle, ramp, 0.4 s start-up walking, then 0.3 s of the 
 TRACK_STEPS = 94  # 1.5 s over which the two trajectories are held together (float32 vs float64)
 
 
-def test_lane_follows_the_mjx_lane(tmp_path):
-    lp = lane_params(dict(switch_min=0.4, switch_max=0.4, noise_scale=0.0))
+@pytest.mark.parametrize("delay", [0, 2])
+def test_lane_follows_the_mjx_lane(tmp_path, delay):
+    lp = lane_params(dict(switch_min=0.4, switch_max=0.4, noise_scale=0.0))._replace(
+        sensor=trial.sensor_params(obs_delay=delay))
     pol = native.policy_from_lane_params(tmp_path / "e2e.npz", lp)
     _, mx = robot.load_model()
 
     def go(key):
-        s = trial.init_lane(mx, lp, key)
+        s = trial.init_lane(mx, lp, key, n_delay=delay)
 
         def body(s, _):
             s2, rec, _ = trial.advance(mx, lp, s)
@@ -198,7 +242,7 @@ def test_lane_follows_the_mjx_lane(tmp_path):
         return jax.lax.scan(body, s, None, length=E2E_STEPS)
 
     s_j, (qpos_j, z_j, ended_j) = jax.jit(go)(jax.random.PRNGKey(0))
-    lane = native.Lane(pol, seed=0)
+    lane = native.Lane(pol, seed=0, sensor=(delay, 0.0))
     qpos_n, z_n = [], []
     for _ in range(E2E_STEPS):
         assert not lane.run(1).records
@@ -212,15 +256,19 @@ def test_lane_follows_the_mjx_lane(tmp_path):
     # MJX) over the first 1.5 s: pelvis position within 0.27 mm (at the first contacts), CPG z within
     # 1.9e-3. The two then drift apart (1.9 s: 0.58 mm, z 5.6e-3; 2 s: z 1.7e-2). A wrong reflex
     # sign, ramp or IK is centimetres.
+    # With a 2-step input delay (the delayed roll rate drives the start-up feedback) the rounding
+    # grows faster: measured at mujoco 4.1.0, pelvis 0.28 mm, CPG z 4.2e-3, critic 2.2 %; the JAX
+    # delay against a native one a step shorter or longer: pelvis 3.7 mm, z 0.14-0.15, critic 17-31 %.
+    z_tol, wc_tol = (3e-3, 0.025) if delay == 0 else (1.5e-2, 0.08)
     assert err.max() < 5e-4, err.max()
-    assert np.abs(np.array(z_n) - np.asarray(z_j))[:TRACK_STEPS].max() < 3e-3
+    assert np.abs(np.array(z_n) - np.asarray(z_j))[:TRACK_STEPS].max() < z_tol
     assert np.ptp(qpos_j[:, 1]) > 3e-3  # it really steps sideways (the comparison is not of a standing robot)
     # the learner ran after the switch and learned the same: the critic within 1.8 % of its largest
     # weight at 2 s (at the pinned versions; 0.1 % at mujoco 4.1.0), where the trajectories have begun
     # to drift; the learner's equations are held to JAX exactly in test_learner_follows_jax_with_terminals
     w_c_j, w_mu_j = np.asarray(s_j.learner.w_c), np.asarray(s_j.learner.w_mu)
     assert np.abs(w_c_j).max() > 1e-4
-    np.testing.assert_allclose(lane.lw[kn.L_W_C], w_c_j, rtol=0, atol=0.025 * np.abs(w_c_j).max())
+    np.testing.assert_allclose(lane.lw[kn.L_W_C], w_c_j, rtol=0, atol=wc_tol * np.abs(w_c_j).max())
     # without noise v = mu: the mean's gradient (v - mu) b / sigma^2 is 0 on both sides
     np.testing.assert_array_equal(lane.lw[kn.L_W_MU], 0.0)
     assert not np.asarray(w_mu_j).any()

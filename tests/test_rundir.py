@@ -1,8 +1,10 @@
 """One writer per run directory (cpgjax/rundir.py), and every invocation on record (batch.invocations).
 
-The end-to-end test runs real `cpgjax sweep` processes on the tiny sweep of tests/test_batch.py: a
-first run is refused company by a second one started while it learns, is killed with SIGKILL, and a
-third run finishes the sweep; nothing is lost or doubled and all three invocations are accounted for.
+The end-to-end test runs real `cpgjax sweep` processes on the tiny sweep of tests/test_batch.py, on
+each backend: a first run is refused company by a second one started while it learns, is killed
+with SIGKILL, and a third run finishes the sweep; nothing is lost or doubled and all three
+invocations are accounted for. On the native backend the killed run's worker processes end with it,
+and the resumed directory holds the bytes of an uninterrupted run.
 """
 import json
 import os
@@ -10,6 +12,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 from types import SimpleNamespace as NS
 
 import numpy as np
@@ -69,20 +72,51 @@ def _wait(pred, timeout, what):
         time.sleep(0.2)
 
 
-def test_two_runs_one_directory_kill_and_resume(tmp_path):
+def _children(pid: int) -> list[int]:
+    """Processes whose parent is `pid` (Linux /proc)."""
+    out = []
+    for st in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = st.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            out.append(int(st.parent.name))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+def _files(out: Path) -> dict[str, bytes]:
+    """The result files of a run directory (not its logs of wall times): name -> bytes."""
+    names = ["trials.csv", "lanes.json"] + sorted(str(p.relative_to(out)) for p in out.glob("snapshots/*/*.npz"))
+    return {n: (out / n).read_bytes() for n in names}
+
+
+@pytest.mark.parametrize("backend", ["native", "mjx"])
+def test_two_runs_one_directory_kill_and_resume(tmp_path, backend):
     _cli.cache = tmp_path / "xla"  # the third run loads the first one's compiled chunk
     sweep_file = tmp_path / "mini.toml"
     sweep_file.write_text(MINI_SWEEP)
     out = tmp_path / "run"
-    args = ["sweep", str(sweep_file), "--out", str(out), "--chunk-steps", "25", "--checkpoint-every", "2",
-            "--set", "trial.max_trials_without_success=1000",  # no lane stops before it is killed
+    sets = ["--set", "trial.max_trials_without_success=1000",  # no lane stops before it is killed
             "--set", "trial.success_trials=1000"]
+    args = ["sweep", str(sweep_file), "--out", str(out), "--chunk-steps", "25", "--checkpoint-every", "2",
+            "--backend", backend, *sets] + (["--processes", "2"] if backend == "native" else [])
     cmd, env = _cli(*args)
     first = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    workers = []
     try:
         prog = out / "progress.csv"
         _wait(lambda: prog.exists() and len(prog.read_text().splitlines()) >= 4, 600,
               "the first run's third chunk")
+        workers = _children(first.pid)
         second = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
         assert second.returncode == 2, second.stderr
         assert f"in use by another run (pid {first.pid}" in second.stderr
@@ -90,6 +124,9 @@ def test_two_runs_one_directory_kill_and_resume(tmp_path):
     finally:
         first.send_signal(signal.SIGKILL)
         first.wait()
+    if backend == "native":
+        assert len(workers) >= 2  # the two worker processes (and multiprocessing's tracker)
+        _wait(lambda: not any(_alive(w) for w in workers), 60, "the killed run's workers to end")
     killed_rows = len(prog.read_text().splitlines()) - 1
     cap = checkpoint.latest_step(out / "checkpoints") + 100  # resumed, then 4 more chunks
     cmd, env = _cli(*args, "--max-steps", str(cap))
@@ -111,6 +148,14 @@ def test_two_runs_one_directory_kill_and_resume(tmp_path):
     assert runs[0]["wall_s"] == float(prog.read_text().splitlines()[killed_rows].split(",")[3])
     assert runs[1]["versions"]["mujoco"] and runs[1]["cpu"]
     assert "running" not in runs[1]
+    assert runs[1]["sweep_backend"] == backend
+    if backend == "native":  # bit for bit the files of one uninterrupted run to the same cap
+        from cpgjax import sweep
+        from cpgjax.native import engine
+        ref = tmp_path / "uninterrupted"
+        sw = sweep.load(sweep_file, sweep.parse_overrides(sets[1::2]))
+        engine.run_native(sw, ref, chunk_steps=25, max_steps=cap, processes=1, progress=False)
+        assert _files(out) == _files(ref)
 
 
 def test_remaining_steps_follows_the_stop_rules():

@@ -108,7 +108,7 @@ def test_cli_refuses_chunks_that_overflow_the_snapshot_ring(tmp_path, capsys):
     sets = ["trial.walk_time=0.016", "trial.switch_min=0.0", "trial.switch_max=0.0", "trial.snapshot_every=1",
             "env.robot.settle_time=0.0", "env.robot.ramp_time=0.0"]
     rc, cap = _run_cli(["sweep", str(DEMO), "--out", str(out), "--chunk-steps", "25", "--max-steps", "25",
-                        "--quiet"] + [x for s in sets for x in ("--set", s)], capsys)
+                        "--quiet", "--backend", "mjx"] + [x for s in sets for x in ("--set", s)], capsys)
     assert rc == 2 and not out.exists()
     lines = cap.err.strip().splitlines()
     assert len(lines) == 1 and "--chunk-steps 25" in lines[0] and "--chunk-steps <= 4" in lines[0], lines
@@ -385,11 +385,12 @@ def test_footprint_grows_with_lanes_and_chunks_and_refuses_what_does_not_fit(tmp
         assert what in str(exc.value) and "estimated" in str(exc.value)
 
 
-def test_a_million_lane_sweep_is_refused_quickly_with_its_estimate(tmp_path, capsys):
+@pytest.mark.parametrize("backend", ["mjx", "native"])
+def test_a_million_lane_sweep_is_refused_quickly_with_its_estimate(tmp_path, capsys, backend):
     out = tmp_path / "run"
     t0 = time.time()
     rc, cap = _run_cli(["sweep", str(ROOT / "sweeps" / "table1_straight.toml"), "--out", str(out),
-                        "--set", "sweep.seeds=37037", "--quiet"], capsys)
+                        "--set", "sweep.seeds=37037", "--quiet", "--backend", backend], capsys)
     assert rc == 2 and not out.exists() and time.time() - t0 < 120
     lines = cap.err.strip().splitlines()
     assert lines[-1].startswith("cpgjax sweep: error: ") and "999999 lanes need an estimated" in lines[-1]
@@ -397,9 +398,10 @@ def test_a_million_lane_sweep_is_refused_quickly_with_its_estimate(tmp_path, cap
 
 def test_the_sweep_command_prints_its_footprint_before_compiling(tmp_path, capsys):
     out = tmp_path / "run"
-    rc, cap = _run_cli(["sweep", str(DEMO), "--out", str(out), "--chunk-steps", "25", "--max-steps", "25"],
-                       capsys)
+    rc, cap = _run_cli(["sweep", str(DEMO), "--out", str(out), "--chunk-steps", "25", "--max-steps", "25",
+                        "--backend", "mjx"], capsys)
     assert rc == 0
     err = cap.err.strip().splitlines()
-    assert err[0].startswith("[demo] 3 lanes on 1 cpu device(s), 3 per device; estimated: "), err
+    assert err[0] == "[demo] backend mjx: asked for (--backend)", err
+    assert err[1].startswith("[demo] 3 lanes on 1 cpu device(s), 3 per device; estimated: "), err
     assert "demo: " in cap.out and "stopped early" in cap.out  # the summary as before

@@ -40,9 +40,11 @@ processes that never import JAX; with 1 the lanes run in this process. The kerne
 (or loaded from numba's cache) once in this process before the workers start, so they only load
 it. run.json records sweep_backend "native", the processes, and numba's version.
 
+Each lane's policy input has the lane's sensor.obs_delay and obs_noise (a [proxy]'s gyro_delay and
+gyro_noise; native.Lane's sensor), in learning and in the evaluation phases.
+
 What the native engine does not run (`refusal`, ValueError before anything is written): teams of
-workers sharing one learner (`[sweep] workers` > 1), sensor delay or noise (sensor.obs_delay,
-sensor.obs_noise, a [proxy]'s gyro_delay and gyro_noise), physics_impl "warp". The MJX engine
+workers sharing one learner (`[sweep] workers` > 1) and physics_impl "warp". The MJX engine
 (cpgjax.batch) runs those.
 """
 from __future__ import annotations
@@ -75,10 +77,6 @@ def refusal(sw: sweep_mod.Sweep) -> str | None:
         return f"[sweep] workers = {sw.workers}: teams sharing one learner run on the mjx backend only"
     if sw.physics.impl != "jax":
         return f"[sweep] physics_impl = {sw.physics.impl!r} is an MJX implementation"
-    for ln, p in zip(sw.lanes, sw.params):
-        if int(p.sensor.obs_delay) != 0 or float(p.sensor.obs_noise) != 0.0:
-            return (f"lane {ln.lane} ({ln.experiment}) has sensor delay or noise (sensor.obs_delay, "
-                    "sensor.obs_noise): the mjx backend runs those")
     return None
 
 
@@ -89,6 +87,23 @@ def default_processes(n_lanes: int) -> int:
     except AttributeError:
         cores = os.cpu_count() or 1
     return max(1, min(cores, n_lanes))
+
+
+STATE_OVERHEAD = 2000  # bytes of Python objects per lane state beyond its arrays (14.8 kB measured by
+# tracemalloc for a Table 1 lane state, K = 225, whose arrays hold 12.7 kB)
+
+
+def host_bytes(sw: sweep_mod.Sweep) -> int:
+    """Estimated host memory of the engine's process for sweep `sw`: every lane's state up to
+    1 + AHEAD times (written, and results of rounds ahead), beside about 1 GB for JAX and the
+    snapshot writer."""
+    import mujoco
+
+    mj, _ = batch.sweep_mj_model(sw)
+    K = int(sw.params[0].net.centres.shape[0])
+    arrays = 8 * (mujoco.mj_stateSize(mj, mujoco.mjtState.mjSTATE_INTEGRATION) + kn.N_STATE + kn.N_LW * K
+                  + kn.N_CTR + RNG_WORDS)
+    return sw.n_lanes * (1 + AHEAD) * (arrays + STATE_OVERHEAD) + (1 << 30)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -198,12 +213,12 @@ class _InProcess(cf.Executor):
         return f
 
 
-def _pool(processes: int, files: list[str], seeds: list[int]) -> cf.Executor:
+def _pool(processes: int, files: list[str], seeds: list[int], sensors: list) -> cf.Executor:
     if processes == 1:
-        worker.init(files, seeds)
+        worker.init(files, seeds, sensors)
         return _InProcess()
     return cf.ProcessPoolExecutor(processes, mp_context=multiprocessing.get_context("spawn"),
-                                  initializer=worker.init, initargs=(files, seeds))
+                                  initializer=worker.init, initargs=(files, seeds, sensors, True))
 
 
 def _result(fut: cf.Future, what: str):
@@ -297,6 +312,7 @@ def _run_locked(sw, out: Path, tmp: Path, t_start: float, commit: str, chunk_ste
     del mj  # the lanes build their own models from their policy files
     files = write_lane_files(sw, tmp)
     seeds = [ln.seed for ln in sw.lanes]
+    sensors = [(int(p.sensor.obs_delay), float(p.sensor.obs_noise)) for p in sw.params]
     compile_s = _compile(files[0], seeds[0])
 
     resumed_from = checkpoint.latest_step(ckdir)
@@ -359,7 +375,7 @@ def _run_locked(sw, out: Path, tmp: Path, t_start: float, commit: str, chunk_ste
     def capped(steps) -> bool:
         return max_steps is not None and int(steps) >= max_steps
 
-    with _pool(processes, files, seeds) as pool:
+    with _pool(processes, files, seeds, sensors) as pool:
         while True:
             if stop_after is None and max_seconds is not None and time.time() - t_start > max_seconds:
                 stop_after = ran  # the oldest incomplete round is the last

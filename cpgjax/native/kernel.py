@@ -86,17 +86,22 @@ _mj_step, _mj_rne_post = _mujoco_functions("mj_step", "mj_rnePostConstraint")
  C_L_TAU, C_L_ALPHA, C_KAPPA_C, C_BETA_MU, C_BETA_SIGMA, C_KAPPA_MU, C_KAPPA_SIGMA, C_RATE, C_TERMINAL,
  C_USE_POLICY, C_LEARN, C_NOISE_SCALE,
  C_X_LO0, C_X_LO1, C_X_HI0, C_X_HI1,
- C_PELVIS, C_SOLE_L, C_SOLE_R, C_FOOT_L, C_FOOT_R) = range(61)
-N_CONST = 61
+ C_PELVIS, C_SOLE_L, C_SOLE_R, C_FOOT_L, C_FOOT_R,
+ C_OBS_DELAY, C_OBS_NOISE) = range(63)
+N_CONST = 63
+MAX_DELAY = 7  # most learning steps of input delay (cpgjax.proxy.MAX_DELAY; tests hold them equal)
 
 # st slots: CPG z, z' (eqs 1-2), gyro filter, sole forces [left, right] (N), pelvis roll (rad) after
 # the last physics step, time since reset (s), sticky fall / non-finite flags, the step's v_x and
 # v_x_stance (m/s), pelvis x and the soles' x in the pelvis frame at the step's start (m), trial
-# return and speed sum, learner scalars (w_sigma, e_sigma, has_prev, delta), the step's a5, v, noise.
+# return and speed sum, learner scalars (w_sigma, e_sigma, has_prev, delta), the step's a5, v, noise;
+# the policy input's noise obs_noise n_k of this step (2) and its delay ring (trial.py "Policy input":
+# obs_{k-1}, ..., obs_{k-MAX_DELAY}, newest first, (roll, pitch) pairs).
 S_Z, S_ZP, S_FILT = 0, 6, 12
 (S_F_L, S_F_R, S_ROLL, S_T, S_FELL, S_NAN, S_V_X, S_V_X_ST, S_X0, S_SOLE0_L, S_SOLE0_R,
- S_RET, S_SPEED, S_W_SIGMA, S_E_SIGMA, S_HAS_PREV, S_DELTA, S_A5, S_V, S_NOISE) = range(15, 35)
-N_STATE = 35
+ S_RET, S_SPEED, S_W_SIGMA, S_E_SIGMA, S_HAS_PREV, S_DELTA, S_A5, S_V, S_NOISE, S_XN) = range(15, 36)
+S_RING = 37
+N_STATE = S_RING + 2 * MAX_DELAY
 
 # lw rows: critic and policy-mean weights (eqs 30, 32), their traces (eqs 23, 27), the previous
 # step's basis, and this step's basis b(x_k) (scratch between `act` and `learn`).
@@ -371,6 +376,38 @@ def sigmoid(w):
 
 
 @jit
+def finite_or_zero(v):
+    return v if math.isfinite(v) else 0.0
+
+
+@jit
+def policy_input(cst, st, obs0, obs1):
+    """x_k = obs_{k - obs_delay} + obs_noise n_k (trial.policy_input) for obs_k = (obs0, obs1): the
+    ring's entry obs_delay - 1 where obs_delay > 0, plus the step's drawn noise st[S_XN:S_XN + 2]."""
+    d = int(cst[C_OBS_DELAY])
+    if d > 0:
+        obs0, obs1 = st[S_RING + 2 * (d - 1)], st[S_RING + 2 * (d - 1) + 1]
+    return obs0 + st[S_XN], obs1 + st[S_XN + 1]
+
+
+@jit
+def push_input(cst, st, obs0, obs1):
+    """The ring after step k (trial._push): obs_k in front, the oldest of the lane's obs_delay dropped."""
+    for j in range(int(cst[C_OBS_DELAY]) - 1, 0, -1):
+        st[S_RING + 2 * j], st[S_RING + 2 * j + 1] = st[S_RING + 2 * (j - 1)], st[S_RING + 2 * (j - 1) + 1]
+    if cst[C_OBS_DELAY] > 0:
+        st[S_RING], st[S_RING + 1] = obs0, obs1
+
+
+@jit
+def draw_input_noise(cst, st, rng):
+    """obs_noise n_k (n_k ~ N(0, I_2) from rng) into st[S_XN:S_XN + 2]; nothing drawn at obs_noise 0."""
+    if cst[C_OBS_NOISE] > 0:
+        st[S_XN] = cst[C_OBS_NOISE] * rng.standard_normal()
+        st[S_XN + 1] = cst[C_OBS_NOISE] * rng.standard_normal()
+
+
+@jit
 def act(cst, st, lw, net, obs0, obs1, walking):
     """Before the physics of learning step k: b(x_k) into lw[L_B], v = mu + sigma n (eq 17, n =
     st[S_NOISE] already scaled by noise_scale), and the applied a5 (eq 15 of v where the learner
@@ -471,7 +508,8 @@ def begin_trial(st, lw):
 def learn(cst, st, lw, net, scratch, qpos, walking, timeout_at, trial_step):
     """After the physics of learning step k (trial.advance from the reward on): the non-finite
     test, reward r_{k+1} (eq 29), and where the learner drives and learns, its act (traces of step
-    k) and update with b(x_{k+1}) (terminal on a fall), discarded if it would leave a weight or v
+    k) and update with b(x_{k+1}) (terminal on a fall; x_{k+1} of the ring after `push_input` and
+    the noise n_{k+1} already drawn), discarded if it would leave a weight or v
     non-finite; the trial's return and speed sums. Returns STEP_GOES_ON, STEP_ENDS (fall or
     timeout_at reached by trial_step + 1) or STEP_ENDS_DIVERGED (the update was discarded)."""
     obs0, obs1 = st[S_FILT], st[S_FILT + 1]
@@ -485,8 +523,8 @@ def learn(cst, st, lw, net, scratch, qpos, walking, timeout_at, trial_step):
     diverged = False
     if walking and cst[C_USE_POLICY] > 0 and cst[C_LEARN] > 0:
         b2 = scratch
-        basis(net, cst[C_X_LO0], cst[C_X_LO1], cst[C_X_HI0], cst[C_X_HI1],
-              obs0 if math.isfinite(obs0) else 0.0, obs1 if math.isfinite(obs1) else 0.0, b2)
+        x0, x1 = policy_input(cst, st, finite_or_zero(obs0), finite_or_zero(obs1))  # x_{k+1}
+        basis(net, cst[C_X_LO0], cst[C_X_LO1], cst[C_X_HI0], cst[C_X_HI1], x0, x1, b2)
         # act's traces into a copy first: a discarded update leaves the learner as it was
         saved_e_c, saved_e_mu, saved_b = lw[L_E_C].copy(), lw[L_E_MU].copy(), lw[L_B_PREV].copy()
         saved = st[S_E_SIGMA], st[S_HAS_PREV]
@@ -533,16 +571,21 @@ def env_physics(ma, da, n_substeps, cst, W, st, ctrl, qpos, qvel, xmat, site_xpo
 def run_steps(ma, da, n_substeps, cst, W, st, lw, net, scratch, ctr, walk_steps, rng, n,
               ctrl, qpos, qvel, xmat, site_xpos, xpos, cfrc_ext):
     """Up to n learning steps of trial.advance (before the environment reset): per step the
-    exploration noise noise_scale N(0, 1) from rng, `act` on x_k, `env_physics`, `learn`; stops
-    early at a trial end. Returns (steps taken, the last step's code: STEP_GOES_ON, STEP_ENDS or
+    exploration noise noise_scale N(0, 1) from rng, `act` on x_k (`policy_input`), `env_physics`,
+    the ring's push and the next step's input noise (`push_input`, `draw_input_noise`), `learn`;
+    stops early at a trial end. Returns (steps taken, the last step's code: STEP_GOES_ON, STEP_ENDS or
     STEP_ENDS_DIVERGED); ctr's step and trial_step counters advance (trial_step not past a trial end)."""
     done, code = 0, STEP_GOES_ON
     while done < n:
         trial_step, switch = ctr[CTR_TRIAL_STEP], ctr[CTR_SWITCH]
         walking = trial_step >= switch
         st[S_NOISE] = cst[C_NOISE_SCALE] * rng.standard_normal()
-        act(cst, st, lw, net, st[S_FILT], st[S_FILT + 1], walking)
+        o0, o1 = finite_or_zero(st[S_FILT]), finite_or_zero(st[S_FILT + 1])
+        x0, x1 = policy_input(cst, st, o0, o1)
+        act(cst, st, lw, net, x0, x1, walking)
         env_physics(ma, da, n_substeps, cst, W, st, ctrl, qpos, qvel, xmat, site_xpos, xpos, cfrc_ext)
+        push_input(cst, st, o0, o1)
+        draw_input_noise(cst, st, rng)
         code = learn(cst, st, lw, net, scratch, qpos, walking, switch + walk_steps, trial_step)
         ctr[CTR_STEP] += 1
         done += 1

@@ -20,8 +20,10 @@ next mj_step or mj_forward recomputes them.
 Randomness: each lane owns one numpy Generator, `lane_rng(seed)` = PCG64 seeded by
 SeedSequence([seed, LEARN_STREAM]) (the evaluation phases use EVAL_STREAM), so its draws follow
 from the lane's seed alone, whichever process runs it. Per learning step one standard normal (the
-exploration noise n_k, drawn every step, before the switch too, as the JAX engine keys it); at each
-trial start one uniform (the switch time) and, where reset_noise > 0, 6 normals (the CPG's z).
+exploration noise n_k, drawn every step, before the switch too, as the JAX engine keys it), then
+where obs_noise > 0 two (the next step's input noise; two more when the lane is built, for its
+first step); at each trial start one uniform (the switch time) and, where reset_noise > 0, 6
+normals (the CPG's z).
 Statistically, not sample for sample, the JAX engine's per-lane keys.
 
 Differences from the JAX engine, on purpose: float64 physics and controller (MJX: float32),
@@ -31,7 +33,7 @@ cfrc_ext): the soles collide with the floor only (the model's contype/conaffinit
 sum of their contacts' normal forces that MJX adds up (to rounding); the switch step is
 round((U(switch_min, switch_max) + settle + ramp) / dt) and the walk round(walk_time / dt) in
 float64 (JAX: float32, the same except within float32 rounding of a half step); no pushes, no
-sensor delay or noise, no teams of workers sharing a learner; where the physics turns non-finite,
+teams of workers sharing a learner; where the physics turns non-finite,
 MuJoCo may reset the MjData itself (with a warning) before the non-finite test sees it: the trial
 then ends as a fall (MJX substitutes placeholder data and flags it non-finite).
 """
@@ -140,14 +142,18 @@ class Lane:
     """One learning experiment (trial.advance + the batch's reset) on native MuJoCo.
 
     policy: its parameters and starting weights (w_mu, w_c, w_sigma of the file). seed: the lane's
-    seed (`lane_rng(seed, stream)`). lane: the index written in its records. Protocol (trial.py):
+    seed (`lane_rng(seed, stream)`). lane: the index written in its records. sensor: (obs_delay,
+    obs_noise) of the policy input (trial.SensorParams: learning steps, rad/s; the hardware proxy's
+    gyro_delay and gyro_noise), n_k drawn after each step's physics for the next step (two normals
+    per step where obs_noise > 0, none otherwise). Protocol (trial.py):
     learner after the switch (settle + ramp + U(switch_min, switch_max) s), a trial ends by a fall
     or walk_time after the switch; success = success_trials fall-free trials in a row; stop at
     max_trials, success + trials_after_success or max_trials_without_success without success, or
     a non-finite update (diverged: the update is discarded, the trial ends as a non-finite fall).
     """
 
-    def __init__(self, policy: Policy, seed: int, lane: int = 0, stream: int = LEARN_STREAM):
+    def __init__(self, policy: Policy, seed: int, lane: int = 0, stream: int = LEARN_STREAM,
+                 sensor: tuple[int, float] = (0, 0.0)):
         P = policy.params
         self.policy, self.lane = policy, int(lane)
         self.st = np.zeros(kn.N_STATE)
@@ -170,7 +176,13 @@ class Lane:
                                                             "max_trials_without_success", "max_trials",
                                                             "snapshot_every"))
         self.noise_scale, self.reset_noise = float(tp.noise_scale), float(rp.reset_noise)
+        delay, noise = sensor
+        if not (isinstance(delay, (int, np.integer)) and 0 <= delay <= kn.MAX_DELAY) or not 0.0 <= noise < np.inf:
+            raise ValueError(f"sensor (obs_delay, obs_noise) must be an integer in [0, {kn.MAX_DELAY}] and a "
+                             f"finite number >= 0, got {sensor!r}")
+        self.cst[kn.C_OBS_DELAY], self.cst[kn.C_OBS_NOISE] = int(delay), float(noise)
         self._start_trial()
+        kn.draw_input_noise(self.cst, self.st, self.rng)  # n_0 of the first step's input
 
     # state ------------------------------------------------------------------------------------
     def get_state(self) -> dict:
@@ -202,6 +214,7 @@ class Lane:
 
     # protocol ---------------------------------------------------------------------------------
     def _start_trial(self) -> None:
+        self.st[kn.S_RING:] = 0.0  # obs_j = 0 before the trial's first step
         lo, hi, pre = self._switch
         self.ctr[CTR_SWITCH] = int(round((self.rng.uniform(lo, hi) + pre) / self.dt))
         noise = self.reset_noise * self.rng.standard_normal(6) if self.reset_noise > 0 else None

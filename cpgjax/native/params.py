@@ -203,6 +203,7 @@ def constants(policy: Policy, model: mujoco.MjModel, mg: float) -> np.ndarray:
         kn.C_X_HI1: policy.x_high[1],
         kn.C_PELVIS: c["pelvis_body"], kn.C_SOLE_L: sites[0], kn.C_SOLE_R: sites[1],
         kn.C_FOOT_L: c["foot_bodies"][0], kn.C_FOOT_R: c["foot_bodies"][1],
+        kn.C_OBS_DELAY: 0, kn.C_OBS_NOISE: 0.0,  # the sensor is the lane's, not the file's (native.Lane)
     }
     if abs(float(lp.dt) - float(c["learn_dt"])) > 1e-9:
         raise ValueError(f"{policy.path}: learner.dt = {lp.dt} differs from the controller's learn_dt"

@@ -13,8 +13,12 @@ a spawned worker starts with NumPy, MuJoCo and numba's cached kernel only.
 from __future__ import annotations
 
 import json
+import os
+import threading
+import time
 from collections import OrderedDict
-from typing import NamedTuple, Sequence
+from collections.abc import Sequence
+from typing import NamedTuple
 
 from cpgjax.export import PolicyFile, read_policy_file
 from cpgjax.native.lane import EVAL_STREAM, Lane, Snapshot
@@ -25,6 +29,7 @@ EVAL_PHASES = (("reference", 0.0), ("final", 1.0))  # cpgjax.batch's phases: (na
 
 _files: list[str] = []
 _seeds: list[int] = []
+_sensors: list[tuple[int, float]] = []
 _policies: dict[str, PolicyFile] = {}
 _lanes: OrderedDict[int, Lane] = OrderedDict()
 
@@ -41,12 +46,25 @@ class ChunkResult(NamedTuple):
     state: dict
 
 
-def init(files: Sequence[str], seeds: Sequence[int]) -> None:
-    """Set this process's lanes: lane i reads policy file files[i] and has seed seeds[i]."""
-    global _files, _seeds
+def init(files: Sequence[str], seeds: Sequence[int], sensors: Sequence[tuple[int, float]],
+         watch_parent: bool = False) -> None:
+    """Set this process's lanes: lane i reads policy file files[i] and has seed seeds[i] and the
+    policy input's (obs_delay, obs_noise) sensors[i] (native.Lane's sensor). watch_parent (worker
+    processes): end this process once its parent is gone (a killed engine's workers would
+    otherwise wait for tasks forever)."""
+    global _files, _seeds, _sensors
     _files, _seeds = list(files), [int(s) for s in seeds]
+    _sensors = [(int(d), float(n)) for d, n in sensors]
     _policies.clear()
     _lanes.clear()
+    if watch_parent:
+        threading.Thread(target=_watch, args=(os.getppid(),), daemon=True).start()
+
+
+def _watch(parent: int, every_s: float = 0.5) -> None:
+    while os.getppid() == parent:
+        time.sleep(every_s)
+    os._exit(1)  # the parent died (we were re-parented): no one will read a result
 
 
 def _policy_file(lane: int) -> PolicyFile:
@@ -60,7 +78,7 @@ def _lane(lane: int) -> Lane:
     """This process's Lane object of `lane` (built on first use); its state is the caller's to set."""
     ln = _lanes.pop(lane, None)
     if ln is None:
-        ln = Lane(Policy(_policy_file(lane)), _seeds[lane], lane)
+        ln = Lane(Policy(_policy_file(lane)), _seeds[lane], lane, sensor=_sensors[lane])
     _lanes[lane] = ln
     while len(_lanes) > MAX_CACHED:
         _lanes.popitem(last=False)
@@ -92,14 +110,14 @@ def evaluation_policy(pf: PolicyFile, use_policy: float, eval_trials: int) -> Po
 
 def evaluate(lane: int, eval_trials: int, weights: tuple, chunk_steps: int = 4096) -> list[tuple]:
     """Rows (phase, *TRIAL_COLUMNS) of both evaluation phases (EVAL_PHASES) of `lane` with the
-    learned weights (w_mu, w_c, w_sigma). Both phases draw from `lane_rng(seed, EVAL_STREAM)`
+    learned weights (w_mu, w_c, w_sigma), with the input delay and noise the lane learned with. Both phases draw from `lane_rng(seed, EVAL_STREAM)`
     afresh: their first trials have the same switch time and reset, and so do later ones while
     the two phases' trials end at the same steps (as in cpgjax.batch, whose draws are keyed by
     the lane's step)."""
     rows = []
     for phase, use_policy in EVAL_PHASES:
         ln = Lane(evaluation_policy(_policy_file(lane), use_policy, eval_trials), _seeds[lane], lane,
-                  stream=EVAL_STREAM)
+                  stream=EVAL_STREAM, sensor=_sensors[lane])
         ln.set_weights(*weights)
         while not ln.stopped:
             rows += [(phase,) + r for r in ln.run(chunk_steps).records]
