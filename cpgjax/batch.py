@@ -416,15 +416,6 @@ def _write_snapshots(out: Path, pol: SnapshotWriter, S, written: np.ndarray) -> 
     return count.copy()
 
 
-def write_snapshot(out, net, lane: int, n_trial: int, w_mu, w_c, w_sigma, name: str = "final") -> Path:
-    """One policy snapshot as run_sweep writes them, out/snapshots/lane_LLL/NAME.npz (the weights,
-    the NGnet layout and Fig. 10's policy-mean grid), for a run made elsewhere
-    (benchmarks/native_protocol.py). net: the lane's ngnet.NGnet; w_mu, w_c (K,), w_sigma ()."""
-    path = lane_dir(Path(out), lane) / f"{name}.npz"
-    SnapshotWriter(net).save(path, lane, n_trial, w_mu, w_c, w_sigma)
-    return path
-
-
 def _write_policies(out: Path, pol: SnapshotWriter, S, lanes, name: str) -> None:
     if len(lanes) == 0:
         return

@@ -1035,7 +1035,7 @@ COMPILE_HOST_BYTES = 2 << 30  # host memory of compiling the chunk program: the 
 
 
 def snapshot_bytes(K: int) -> int:
-    """Bytes of one policy snapshot .npz (batch.write_snapshot) for K basis functions: 24 K + 10,278,
+    """Bytes of one policy snapshot .npz (batch.SnapshotWriter.save) for K basis functions: 24 K + 10,278,
     measured exactly for K = 25, 225 and 900 (w_mu, w_c, centres, scales, the 41 x 41 policy-mean
     grid and 13 arrays' npz headers)."""
     return 24 * K + 10_278

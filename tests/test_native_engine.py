@@ -115,7 +115,8 @@ def test_lane_states_round_trip_through_the_checkpoint_arrays(tmp_path):
 
 def test_export_reads_a_native_checkpoint(full, tmp_path, capsys):
     out = full[0]
-    assert cli.main(["export", str(out), "--lane", "1", "--checkpoint", "latest", "--out", str(tmp_path / "c.npz")]) == 0
+    assert cli.main(["export", str(out), "--lane", "1", "--checkpoint", "latest",
+                     "--out", str(tmp_path / "c.npz")]) == 0
     assert cli.main(["export", str(out), "--lane", "1", "--final", "--out", str(tmp_path / "f.npz")]) == 0
     a, b = export.read_policy_file(tmp_path / "c.npz").arrays, export.read_policy_file(tmp_path / "f.npz").arrays
     for k in ("w_mu", "w_c", "w_sigma"):
@@ -129,14 +130,15 @@ def test_a_proxy_sweep_with_input_delay_and_noise(tmp_path):
     sw = sweep.parse(PROXY_SWEEP)
     assert {(int(p.sensor.obs_delay), round(float(p.sensor.obs_noise), 6)) for p in sw.params} == {(1, 0.03)}
     r1 = engine.run_native(sw, tmp_path / "a", chunk_steps=40, max_steps=200, processes=1, progress=False)
-    r2 = engine.run_native(sw, tmp_path / "b", chunk_steps=50, max_steps=200, processes=2, progress=False)
+    engine.run_native(sw, tmp_path / "b", chunk_steps=50, max_steps=200, processes=2, progress=False)
     assert r1.trials > 0 and _files(tmp_path / "a") == _files(tmp_path / "b")
     assert json.loads((tmp_path / "a" / "run.json").read_text())[0]["proxy"] == sw.proxy._asdict()
     pf = export.read_policy_file(engine.write_lane_files(sw, tmp_path / "files")[0])
     assert pf.metadata["model"]["proxy"] == pytest.approx(sw.proxy._asdict())
     nominal = engine.run_native(sweep.parse(MINI_SWEEP), tmp_path / "c", chunk_steps=40, max_steps=200,
                                 processes=1, progress=False)
-    assert nominal.trials > 0 and (tmp_path / "c" / "trials.csv").read_bytes() != (tmp_path / "a" / "trials.csv").read_bytes()
+    assert nominal.trials > 0
+    assert (tmp_path / "c" / "trials.csv").read_bytes() != (tmp_path / "a" / "trials.csv").read_bytes()
 
 
 def test_the_lanes_start_from_their_init_policy(tmp_path):
@@ -164,7 +166,8 @@ def test_the_native_engine_refuses_teams_and_warp(tmp_path):
 def test_auto_chooses_by_accelerator_lanes_and_run_directory(tmp_path):
     sw = sweep.parse(MINI_SWEEP)  # 3 lanes
     out = tmp_path / "run"
-    assert backend.choose(sw, None, out, accelerator="cpu") == ("native", "no accelerator: native lanes on the CPU cores")
+    assert backend.choose(sw, None, out, accelerator="cpu") == ("native",
+                                                                "no accelerator: native lanes on the CPU cores")
     assert backend.choose(sw, "auto", out, accelerator="gpu", cores=1).backend == "native"  # 3 <= 40
     many = sw._replace(lanes=sw.lanes * 14, params=sw.params * 14)  # 42 lanes
     assert backend.choose(many, None, out, accelerator="gpu", cores=1).backend == "mjx"

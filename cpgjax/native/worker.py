@@ -110,10 +110,10 @@ def evaluation_policy(pf: PolicyFile, use_policy: float, eval_trials: int) -> Po
 
 def evaluate(lane: int, eval_trials: int, weights: tuple, chunk_steps: int = 4096) -> list[tuple]:
     """Rows (phase, *TRIAL_COLUMNS) of both evaluation phases (EVAL_PHASES) of `lane` with the
-    learned weights (w_mu, w_c, w_sigma), with the input delay and noise the lane learned with. Both phases draw from `lane_rng(seed, EVAL_STREAM)`
-    afresh: their first trials have the same switch time and reset, and so do later ones while
-    the two phases' trials end at the same steps (as in cpgjax.batch, whose draws are keyed by
-    the lane's step)."""
+    learned weights (w_mu, w_c, w_sigma), with the input delay and noise the lane learned with. Both
+    phases draw from `lane_rng(seed, EVAL_STREAM)` afresh: their first trials have the same switch
+    time and reset, and so do later ones while the two phases' trials end at the same steps (as in
+    cpgjax.batch, whose draws are keyed by the lane's step)."""
     rows = []
     for phase, use_policy in EVAL_PHASES:
         ln = Lane(evaluation_policy(_policy_file(lane), use_policy, eval_trials), _seeds[lane], lane,
