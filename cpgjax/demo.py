@@ -1,10 +1,10 @@
-"""`cpgjax demo`: the small CPU demo (a few minutes on a laptop, most of it compiling).
+"""`cpgjax demo`: the small CPU demo (a minute or two on a laptop).
 
 1. The oscillator alone (`oscillator_figures`): the Fig. 4 entrainment of the pair and the pi/2
    phase of the quad element, as PNG figures plus the measured period, amplitude, entrainment
    frequency and phase lag (explicit Euler at 1 ms).
-2. A tiny learning sweep on the MJX robot (`sweeps/demo.toml`: 3 lanes, short trials) into
-   OUT/sweep, and its report (OUT/sweep/report.md with Table 1 beside the paper's, Figs 9-10).
+2. A tiny learning sweep on the robot (`sweeps/demo.toml`: 3 lanes, short trials) into OUT/sweep,
+   on the backend `cpgjax sweep` would choose (cpgjax/backend.py: native on a CPU), and its report (OUT/sweep/report.md with Table 1 beside the paper's, Figs 9-10).
    Rerunning resumes (or, once complete, only rewrites the report). `--no-sweep` skips it.
 """
 from __future__ import annotations
@@ -154,10 +154,17 @@ def run(args: argparse.Namespace) -> int:
     if args.no_sweep:
         return 0
     from analysis import table1
-    from cpgjax import batch, sweep
+    from cpgjax import backend, batch, sweep
+    from cpgjax.native import engine
 
     sw = sweep.load(DEMO_SWEEP)
-    r = batch.run_sweep(sw, args.out / "sweep")
+    out = args.out / "sweep"
+    choice = backend.choose(sw, None, out)
+    print(f"demo sweep on the {choice.backend} backend ({choice.reason})")
+    if choice.backend == "native":
+        r = engine.run_native(sw, out, choice=choice.reason)
+    else:
+        r = batch.run_sweep(sw, out, choice=choice.reason)
     print(f"demo sweep: {r.trials} trials in {r.wall_s:.0f} s (compile {r.compile_s:.0f} s)")
     print(f"report: {table1.write_report(args.out / 'sweep')}")
     return 0

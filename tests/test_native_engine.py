@@ -204,3 +204,18 @@ def test_a_worker_evaluates_both_phases_with_the_lanes_sensor(tmp_path):
     assert [r[0] for r in rows] == ["reference"] * 2 + ["final"] * 2
     assert rows[0][6] == rows[2][6]  # paired: the phases' first trials have the same switch time
     assert kn.N_STATE == kn.S_RING + 2 * kn.MAX_DELAY
+
+
+def test_compare_puts_two_runs_side_by_side(full, tmp_path):
+    from analysis import compare
+    out = full[0]
+    same = compare.compare_markdown(out, out)
+    rows = [r for r in same.splitlines() if r.startswith("| ")][1:]
+    assert [r.split(" | ")[0] for r in rows] == ["| 0", "| 1", "| **all**"]
+    assert all(r.endswith("| yes | —") or r.endswith("| yes | yes |") or r.endswith("| yes | — |")
+               for r in rows), rows
+    # censored at step 1: no lane had succeeded yet
+    none = compare.compare_markdown(out, out, at_step=1)
+    assert "| **all** | 0/3 [0.00, 0.56] | — | 0/3 [0.00, 0.56] | — |" in none
+    ks1 = compare.groups(out, {"reward.k_S": 1.0}, None)
+    assert list(ks1) == [1.0] and len(ks1[1.0]) == 2

@@ -1,0 +1,40 @@
+#!/usr/bin/env bash
+# On a GPU host without internet (../shared/gpu/README.md): the native backend on all host cores.
+# numba and the MuJoCo wheels do not fit one call's 64 MiB carry: carry [".numba"] in a first call
+# (`source benchmarks/gpu_setup.sh` installs it into /tmp/site), then [".whl"] in the next one on the
+# warm machine (released about 30 s after a call), which runs this:
+#   bash benchmarks/gpu_native.sh PART...
+# PART: speed   benchmarks/native_speed.py at one lane per core on every core, and on one core
+#       table1  the Table 1 protocol (27 experiments, success + 20 trials or give up at 250) natively,
+#               timed; its run directory (snapshots but the final ones left out) as table1.tgz
+#       agree   the same 27 experiments x 10 seeds with the stop rules of reports/tables_gpu
+#               (50 after success, 250 without), capped at that run's 150,500 learning steps per
+#               lane: the native side of the backend agreement study; agree.tgz
+set -uo pipefail
+source benchmarks/gpu_setup.sh
+cores=$(nproc)
+T1="sweeps/table1_straight.toml --backend native --quiet"
+pack() {  # run directory $1 -> $OUT/$2.tgz, without the every-50-trials snapshots
+  tar -czf "$OUT/$2.tgz" -C runs --exclude "$1/snapshots/*/trial_*" --exclude "$1/checkpoints" "$1"
+}
+for part in "$@"; do
+  echo "== $part $(date -u +%FT%TZ) $(git describe --always --dirty 2>/dev/null)"
+  case $part in
+    speed)
+      python3 benchmarks/native_speed.py --workers "$cores" --lanes-per-worker 1 --steps 500 \
+        --json "$OUT/native_speed_${cores}.json" 2>&1 | quiet | tail -8
+      python3 benchmarks/native_speed.py --steps 500 --json "$OUT/native_speed_1.json" 2>&1 | quiet | tail -4 ;;
+    table1)
+      rm -rf runs/t1native
+      /usr/bin/time -f "wall %e s, max RSS %M kB" python3 -m cpgjax.cli sweep $T1 --out runs/t1native \
+        --set trial.trials_after_success=20 --set trial.max_trials_without_success=250 2>&1 | quiet | tail -3
+      pack t1native table1 ;;
+    agree)
+      /usr/bin/time -f "wall %e s, max RSS %M kB" python3 -m cpgjax.cli sweep $T1 --out runs/t1native_x10 \
+        --set sweep.seeds=10 --set trial.trials_after_success=50 --set trial.max_trials_without_success=250 \
+        --max-steps 150500 --chunk-steps 500 --finish 2>&1 | quiet | tail -3
+      pack t1native_x10 agree ;;
+    *) echo "unknown part $part" >&2; exit 2 ;;
+  esac
+done
+ls -la "$OUT"
