@@ -31,6 +31,7 @@ from analysis import table1
 VERSIONS = (("jax", "jax"), ("jaxlib", "jaxlib"), ("mujoco", "mujoco"), ("mujoco_mjx", "mujoco-mjx"),
             ("numpy", "numpy"), ("optax", "optax"), ("orbax_checkpoint", "orbax-checkpoint"),
             ("python", "python"), ("cpgjax", "cpgjax"), ("numba", "numba"))
+NATIVE_ONLY = ("numba",)  # versions only the native backend records: listed where recorded
 # what must be the same in every invocation for the run to be a single-version result
 PROVENANCE = tuple(k for k, _ in VERSIONS) + ("commit", "cpu", "gpu", "sweep_backend", "backend", "device",
                                               "n_devices")
@@ -180,7 +181,8 @@ def provenance_lines(invs: list[dict]) -> list[str]:
     if not entries:
         return ["Versions, CPU and GPU: not recorded (no run.json entry).", ""]
     val = lambda k: " / ".join(_values(entries, k)) or "not recorded"  # noqa: E731
-    return ["Versions: " + ", ".join(f"{name} {val(k)}" for k, name in VERSIONS) + f". CPU: {val('cpu')}; "
+    shown = [(k, name) for k, name in VERSIONS if k not in NATIVE_ONLY or _values(entries, k)]
+    return ["Versions: " + ", ".join(f"{name} {val(k)}" for k, name in shown) + f". CPU: {val('cpu')}; "
             f"GPU: {val('gpu')}.", ""]
 
 
