@@ -49,6 +49,7 @@ workers sharing one learner (`[sweep] workers` > 1) and physics_impl "warp". The
 """
 from __future__ import annotations
 
+import collections
 import concurrent.futures as cf
 import multiprocessing
 import os
@@ -362,18 +363,21 @@ def _run_locked(sw, out: Path, tmp: Path, t_start: float, commit: str, chunk_ste
         return lw[kn.L_W_MU].copy(), lw[kn.L_W_C].copy(), float(st[kn.S_W_SIGMA])
 
     stopped = H.stopped.copy()
-    steps_of = H.step.copy()  # each lane's step count after its latest returned chunk
     trials0, ran, lane_steps = int(H.trial.sum()), 0, 0
     pending: dict[int, dict[int, worker.ChunkResult]] = {}  # round -> lane -> result
-    latest: dict[int, dict | None] = {i: states[i] for i in range(L)}  # state after the lane's latest result
-    next_round = {i: 0 for i in range(L)}  # rounds of this invocation, 0-based
-    done_after = {i: bool(stopped[i]) for i in range(L)}  # stopped in its latest result
-    inflight: dict[cf.Future, tuple[int, int]] = {}
+    latest: list[dict | None] = list(states)  # each lane's state after its latest returned chunk
+    inflight: dict[cf.Future, tuple[int, int]] = {}  # -> (lane, round)
     t_loop = time.time()
     stop_after = None  # set at the max_seconds cap: the last round to run
 
     def capped(steps) -> bool:
         return max_steps is not None and int(steps) >= max_steps
+
+    # lanes ready for their next round: `queue` (round, lane) within the run-ahead limit, `later`
+    # round -> lanes beyond it; a lane that stopped or reached max_steps leaves both
+    queue = collections.deque((0, i) for i in range(L) if not stopped[i] and not capped(ctr[i, kn.CTR_STEP]))
+    later: dict[int, list[int]] = {}
+    members = len(queue)  # lanes that run round `ran`
 
     with _pool(processes, files, seeds, sensors) as pool:
         while True:
@@ -382,11 +386,10 @@ def _run_locked(sw, out: Path, tmp: Path, t_start: float, commit: str, chunk_ste
             if stop_after is not None and ran > stop_after:
                 break
             limit = ran + AHEAD if stop_after is None else stop_after + 1  # rounds [ran, limit) may start
-            busy = set(inflight.values())
-            ready = sorted((next_round[i], i) for i in range(L)
-                           if not done_after[i] and next_round[i] < limit and not capped(steps_of[i])
-                           and (i, next_round[i]) not in busy)
-            for r, i in ready[:max(2 * processes - len(inflight), 0)]:
+            while queue and len(inflight) < 2 * processes:
+                r, i = queue.popleft()
+                if r >= limit:  # beyond the max_seconds cap's last round: not run in this invocation
+                    continue
                 if ran == 0 and r == 0 and (out / "eval.csv").exists():
                     (out / "eval.csv").unlink()  # an earlier --finish evaluation: learning moves on now
                 inflight[pool.submit(worker.learn, i, chunk_steps, latest[i])] = (i, r)
@@ -397,13 +400,15 @@ def _run_locked(sw, out: Path, tmp: Path, t_start: float, commit: str, chunk_ste
                 i, r = inflight.pop(fut)
                 cr = _result(fut, f"lane {i}")
                 pending.setdefault(r, {})[i] = cr
-                latest[i], steps_of[i], done_after[i] = cr.state, cr.state["ctr"][kn.CTR_STEP], cr.stopped
-                next_round[i] = r + 1
+                latest[i] = cr.state
                 lane_steps += cr.steps
-            while ran in pending:  # write every complete round, in order
+                if not cr.stopped and not capped(cr.state["ctr"][kn.CTR_STEP]):
+                    if r + 1 < ran + AHEAD:
+                        queue.append((r + 1, i))
+                    else:
+                        later.setdefault(r + 1, []).append(i)
+            while ran in pending and len(pending[ran]) == members:  # write every complete round, in order
                 got = pending[ran]
-                if any(i not in got for i in range(L) if not stopped[i] and not capped(ctr[i, kn.CTR_STEP])):
-                    break
                 rows, newly = [], []
                 for i in sorted(got):
                     cr = got[i]
@@ -425,6 +430,8 @@ def _run_locked(sw, out: Path, tmp: Path, t_start: float, commit: str, chunk_ste
                 del pending[ran]
                 ran += 1
                 chunks += 1
+                members = sum(1 for i in got if not got[i].stopped and not capped(ctr[i, kn.CTR_STEP]))
+                queue.extend((ran + AHEAD - 1, i) for i in later.pop(ran + AHEAD - 1, []))
                 row = batch.progress_row(invocation, chunks, time.time() - t_start, compile_s, H)
                 rundir.append(prog, row)
                 if ran % checkpoint_every == 0:
