@@ -59,7 +59,9 @@ Run directory (all plain files; `analysis/` reads only these):
     run.json          one entry per invocation (`invocations`), numbered as in progress.csv: wall
                       and compile time, steps, device, CPU and GPU model, package versions, commit,
                       argv, model_sha256 (of mjcf/qrio_like.xml; `cpgjax export` refuses a changed
-                      model), proxy (the ProxyParams the model was built with, or null). Written
+                      model), proxy (the ProxyParams the model was built with, or null),
+                      sweep_backend ("mjx"; "native" where cpgjax/native/engine.py wrote the same
+                      directory) and backend_choice (why, cpgjax/backend.py). Written
                       when an invocation starts ("running": true) and when it ends; an invocation
                       killed in between is marked "killed" at the next start, with its wall time
                       from its progress rows
