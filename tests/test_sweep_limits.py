@@ -6,6 +6,7 @@ import gzip
 import hashlib
 import json
 import math
+import re
 import tempfile
 import time
 from functools import partial
@@ -122,8 +123,8 @@ def test_every_sweep_option_has_a_help_text_and_numbers_their_range():
         if isinstance(a, argparse._HelpAction):
             continue
         assert a.help and len(a.help) > 10, a.dest
-        if a.type in (int, float):
-            assert ("2147483647" in a.help) or ("> 0" in a.help), (a.dest, a.help)
+        if a.type in (int, float):  # a range: "1 to 2147483647" (the int32 counters), "1 to 4096", "> 0"
+            assert re.search(r"\b1 to \d+", a.help) or ("> 0" in a.help), (a.dest, a.help)
 
 
 # --- the property: whatever the validator accepts runs without overflow or NaN counters --------------
@@ -307,7 +308,8 @@ def _stored_runs():
 def test_existing_run_directories_keep_their_sweep_id(sj):
     data = json.loads(gzip.decompress(sj.read_bytes()) if sj.suffix == ".gz" else sj.read_bytes())
     assert sweep.sweep_id(data) == data["sweep_id"]
-    assert len(sweep.lane_entries(data)) == len(data["lanes"])
+    n = data["n_lanes"] if "points" in data else len(data["lanes"])  # compact sweep.json, or per lane
+    assert len(sweep.lane_entries(data)) == n
 
 
 def test_a_stored_run_is_recognised_from_its_sweep_file():
