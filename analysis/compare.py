@@ -6,8 +6,9 @@ with its 95 % interval (analysis/table1.py: Wilson; Student-t), and whether the 
 Made for the backend agreement study (the same sweep learned by the mjx and the native backend),
 usable for any two runs of Table 1 lanes (straight walking). `--where learner.rate_scale=0.1` keeps
 only the lanes whose recorded parameter has that value (in both runs); `--at-step N` counts a
-success only when it came within the lanes' first N learning steps, so that a run cut by a device
-budget and a run capped with `--max-steps N` are censored alike. Reads only the run directories.
+success only when it came within the lanes' first N learning steps, so that a run cut by
+`--max-seconds` at N steps and a run capped with `--max-steps N` are censored alike. Reads only
+the run directories.
 """
 from __future__ import annotations
 

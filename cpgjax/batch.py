@@ -563,11 +563,17 @@ def duration(s: float) -> str:
     return f"{s // 3600}h{s % 3600 // 60:02d}m" if s >= 3600 else f"{s // 60}m{s % 60:02d}s"
 
 
-def _progress(name, dt, trials, steps_run, wall, H, L, left, max_seconds, elapsed):
-    """The progress line: trials, successes, lanes running, speed, share done and time left."""
+def progress_line(name, dt, trials, steps_run, wall, H, L, left, max_seconds, elapsed,
+                  lane_steps: float | None = None, where: str = ""):
+    """The progress line: trials, successes, lanes running, speed, share done and time left.
+
+    steps_run: learning steps one running lane advanced in `wall` s (the ETA's rate); lane_steps:
+    the lane-steps run in that time (default steps_run x L: every lane steps, as in the batch);
+    where: text after the speed (" on 16 processes")."""
     step = int(H.step.max())
     succ = int(np.sum(H.success_trial >= 0))
-    rate = steps_run / max(wall, 1e-9)  # learning steps of the batch per second
+    rate = steps_run / max(wall, 1e-9)  # learning steps of a running lane per second
+    total = rate * L if lane_steps is None else lane_steps / max(wall, 1e-9)
     eta = ""
     if left is not None:
         t_left = left / max(rate, 1e-9)
@@ -576,7 +582,7 @@ def _progress(name, dt, trials, steps_run, wall, H, L, left, max_seconds, elapse
         eta = f" | {100 * step / max(step + left, 1):.0f} % (est.), {duration(t_left)} left"
     print(f"[{name}] step {step} ({step * dt:.0f} s/lane) | trials {int(H.trial.sum())} "
           f"({trials / max(wall, 1e-9):.1f}/s) | successes {succ}/{L} | running "
-          f"{L - int(H.stopped.sum())}/{L} | {rate * L:.0f} lane-steps/s{eta}", file=sys.stderr, flush=True)
+          f"{L - int(H.stopped.sum())}/{L} | {total:.0f} lane-steps/s{where}{eta}", file=sys.stderr, flush=True)
 
 
 def _eval_params(P, eval_trials: int, use_policy: float):
@@ -782,7 +788,7 @@ def _run_locked(sw, out: Path, model, mj, model_info: dict, t_start: float, comm
             _checkpoint(ckdir, real_lanes(lay, S), res, log, chunks, keep)
         if progress:
             wall = time.time() - t_loop - compile_s
-            _progress(sw.name, dt, int(H.trial.sum()) - trials0, ran * chunk_steps, wall, H, L,
+            progress_line(sw.name, dt, int(H.trial.sum()) - trials0, ran * chunk_steps, wall, H, L,
                       remaining_steps(H, stop, max_steps, sw.workers), max_seconds, time.time() - t_start)
     if ran % checkpoint_every != 0 or (ran == 0 and resumed_from is None):
         _checkpoint(ckdir, real_lanes(lay, S), res, log, chunks, keep)

@@ -286,23 +286,6 @@ def _device_info(commit: str, processes: int, choice: str) -> dict:
             "versions": {**batch.package_versions(), "numba": numba_version}, "cpu": cpu, "gpu": None}
 
 
-def _progress(name: str, dt: float, H: Counters, trials: int, lane_steps: int, lane_rate: float, wall: float,
-              left, max_seconds, elapsed: float, processes: int) -> None:
-    """The progress line (as cpgjax.batch's): lane_rate = learning steps per second of one running lane."""
-    L = len(H.step)
-    step = int(H.step.max())
-    eta = ""
-    if left is not None:
-        t_left = left / max(lane_rate, 1e-9)
-        if max_seconds is not None:
-            t_left = min(t_left, max(max_seconds - elapsed, 0.0))
-        eta = f" | {100 * step / max(step + left, 1):.0f} % (est.), {batch.duration(t_left)} left"
-    print(f"[{name}] step {step} ({step * dt:.0f} s/lane) | trials {int(H.trial.sum())} "
-          f"({trials / max(wall, 1e-9):.1f}/s) | successes {int(np.sum(H.success_trial >= 0))}/{L} | running "
-          f"{L - int(H.stopped.sum())}/{L} | {lane_steps / max(wall, 1e-9):.0f} lane-steps/s on {processes} "
-          f"processes{eta}", file=sys.stderr, flush=True)
-
-
 def _run_locked(sw, out: Path, tmp: Path, t_start: float, commit: str, chunk_steps: int, max_steps,
                 max_seconds, checkpoint_every: int, keep: int, progress: bool, finish: bool, processes: int,
                 choice: str) -> batch.RunResult:
@@ -439,9 +422,9 @@ def _run_locked(sw, out: Path, tmp: Path, t_start: float, commit: str, chunk_ste
                 if progress:
                     wall = time.time() - t_loop
                     left = batch.remaining_steps(H, stop_rules, max_steps)
-                    _progress(sw.name, dt, H, int(H.trial.sum()) - trials0, lane_steps,
-                              ran * chunk_steps / wall, wall, left, max_seconds, time.time() - t_start,
-                              processes)
+                    batch.progress_line(sw.name, dt, int(H.trial.sum()) - trials0, ran * chunk_steps, wall, H, L,
+                                        left, max_seconds, time.time() - t_start, lane_steps=lane_steps,
+                                        where=f" on {processes} processes")
         for fut in list(inflight):  # rounds beyond the last written one: dropped, rerun on resume
             fut.cancel()
         if ran % checkpoint_every != 0 and states[0] is not None:
