@@ -53,6 +53,8 @@ import collections
 import concurrent.futures as cf
 import multiprocessing
 import os
+import platform
+import socket
 import sys
 import tempfile
 import time
@@ -65,7 +67,7 @@ import numpy as np
 from cpgjax import batch, checkpoint, rundir, sweep as sweep_mod
 from cpgjax.native import kernel as kn, worker
 from cpgjax.native.lane import Lane, TRIAL_COLUMNS
-from cpgjax.native.params import policy_from_lane_params
+from cpgjax.native.params import Policy, policy_from_lane_params
 
 AHEAD = 2  # rounds a lane may run beyond the oldest incomplete round (bounds work lost at a cap)
 RNG_WORDS = 6  # a PCG64 state packed as uint64: state (lo, hi), inc (lo, hi), has_uint32, uinteger
@@ -232,8 +234,6 @@ def _result(fut: cf.Future, what: str):
 
 def _compile(policy_file: str, seed: int) -> float:
     """Compile (or load from numba's cache) the kernel in this process: one lane, one step. s."""
-    from cpgjax.native.params import Policy
-
     t0 = time.perf_counter()
     Lane(Policy.from_file(policy_file), seed).run(1)
     return time.perf_counter() - t0
@@ -270,9 +270,6 @@ def run_native(sw: sweep_mod.Sweep, out, chunk_steps: int = 2000, max_steps: int
 
 
 def _device_info(commit: str, processes: int, choice: str) -> dict:
-    import platform
-    import socket
-
     try:
         import numba
         numba_version = numba.__version__
