@@ -18,16 +18,12 @@ venv: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/cpgjax demo --out runs/demo
 
-# tests/test_workers.py runs in its own process: in one process after the rest of the suite, XLA's
-# CPU compiler aborts the interpreter while compiling its chunk (jax 0.10.2), while the file alone
-# passes. Cause (measured 2026-12-13): the process's memory mappings grow with every compiled
-# executable (about 1,100 at start, 64,822 at the abort, after ~370 tests) until they reach the
-# kernel's vm.max_map_count (65,530 here), and the next mapping XLA needs fails. tests/conftest.py now
-# drops jax's caches after each test module: the whole suite then passed in one process (peak 46,287
-# mappings); the split stays as a margin.
+# The suite runs in one pytest worker process per core (pytest-xdist), a test file per worker at a
+# time (module fixtures compile once), sharing one compilation cache (tests/conftest.py). Each
+# process drops its compiled programs after every test file: their memory mappings would otherwise
+# reach the kernel's vm.max_map_count (65,530) after ~370 compiled tests and abort XLA's compiler.
 test: $(STAMP)
-	$(BIN)/python -m pytest -q --ignore=tests/test_workers.py
-	$(BIN)/python -m pytest -q tests/test_workers.py
+	$(BIN)/python -m pytest -q -n auto --dist loadfile
 
 # The fast tier, to run while changing code: the pure JAX core (oscillator, mapper, IK, feedback,
 # reward, NGnet, learner), sweep-file validation, file errors, the CLI's errors and reports from
@@ -36,7 +32,7 @@ test: $(STAMP)
 FAST_TESTS := $(addprefix tests/test_,$(addsuffix .py,oscillator mapper kinematics feedback reward \
 	ngnet learner sweep file_errors cli progress report_provenance paths))
 test-fast: $(STAMP)
-	$(BIN)/python -m pytest -q $(FAST_TESTS) --deselect tests/test_paths.py::test_wheel_carries_the_model_and_sweeps
+	$(BIN)/python -m pytest -q -n auto $(FAST_TESTS) --deselect tests/test_paths.py::test_wheel_carries_the_model_and_sweeps
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache .jax_cache

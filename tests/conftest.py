@@ -1,29 +1,43 @@
-"""Shared pytest set-up: float32 CPU jax; a persistent compilation cache only on request.
+"""Shared pytest set-up: float32 CPU jax; one persistent compilation cache per test run.
 
-CPGJAX_TEST_CACHE=DIR turns on jax's persistent compilation cache in DIR (repeated local runs
-skip most compiles). It is off by default: on 2026-12-12 two full runs on clean clones (jax
-0.10.2, CPU) aborted the interpreter inside jax's cache write (`put_executable_and_time`, while
-tests/test_workers.py compiled its chunk), while the same file alone passed. With the cache off the
-whole suite in one process still aborts there, in XLA's compile: the process's memory mappings reach
-vm.max_map_count (Makefile, `test`). `_release_compiled` below drops the compiled executables after
-each module, which keeps the count well under it; `make test` still runs that file in its own process.
+Every run of the suite (`pytest -n 2` in `make test`: two worker processes) compiles into one
+fresh directory that its processes share, so a program that several tests or modules build with the
+same shapes is compiled once (an MJX chunk takes 40-50 s to compile on the 2-core machine) and
+loaded from disk after that. The controlling process makes the directory and removes it at the end;
+its workers find it in $CPGJAX_TEST_RUN_CACHE. CPGJAX_TEST_CACHE=DIR keeps the cache in DIR
+instead, across runs (repeated local runs skip most compiles); CPGJAX_TEST_CACHE=0 turns it off.
+`_release_compiled` below drops the compiled executables after each module: each holds memory
+mappings, and a process that compiles the whole suite otherwise reaches vm.max_map_count.
 """
 import gc
 import importlib.util
 import os
+import shutil
 import sys
+import tempfile
 from pathlib import Path
 
 import jax
 import pytest
 
-_CACHE = os.environ.get("CPGJAX_TEST_CACHE", "")
-if _CACHE and _CACHE != "0":
+_CACHE = os.environ.get("CPGJAX_TEST_CACHE", "") or os.environ.get("CPGJAX_TEST_RUN_CACHE", "")
+if not _CACHE:  # the controlling (or only) process: a fresh directory for this run
+    _CACHE = os.environ["CPGJAX_TEST_RUN_CACHE"] = tempfile.mkdtemp(prefix="cpgjax-test-xla-")
+    _OWN_CACHE = True
+else:
+    _OWN_CACHE = False
+if _CACHE != "0":
     jax.config.update("jax_compilation_cache_dir", _CACHE)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 # the CLI's own cache (cpgjax/cli.py) follows: tests never write the user's ~/.cache/cpgjax
-os.environ["CPGJAX_COMPILATION_CACHE"] = _CACHE if _CACHE and _CACHE != "0" else "0"
+os.environ["CPGJAX_COMPILATION_CACHE"] = _CACHE
+
+
+def pytest_unconfigure(config):
+    if _OWN_CACHE and not os.environ.get("PYTEST_XDIST_WORKER"):
+        shutil.rmtree(_CACHE, ignore_errors=True)
+
 
 # [defaults] lines of ~2 s trials (short settle, ramp and switch times), shared by the tiny sweeps.
 SHORT_TRIALS = """

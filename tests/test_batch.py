@@ -162,7 +162,7 @@ def test_trial_speed_is_the_rewards_velocity(sw, model):
     to about 0)."""
     P = sweep.stacked(sw.params)
     S = batch.init_batch(model, P, sweep.lane_keys(sw))
-    S, _ = batch.run_chunk(model, P, S, n_steps=CHUNK)
+    S, _ = batch.compiled_chunk(model, P, S, CHUNK, physics=sw.physics)[0](model, P, S)  # run_sweep's
     S = S._replace(switch_step=S.trial_step, speed_sum=jnp.zeros_like(S.speed_sum))  # next: 1st post-switch step
     adv = jax.jit(jax.vmap(trial.advance, in_axes=(None, 0, 0)))
     for src in (0.0, 1.0):
@@ -180,7 +180,7 @@ def test_an_ended_trial_restarts_from_robot_reset(sw, model):
     rp = P.env.robot
     P = P._replace(env=P.env._replace(robot=rp._replace(reset_noise=jnp.full_like(rp.reset_noise, 0.05))))
     S = batch.init_batch(model, P, sweep.lane_keys(sw))
-    S, _ = batch.run_chunk(model, P, S, n_steps=CHUNK)
+    S, _ = batch.compiled_chunk(model, P, S, CHUNK, physics=sw.physics)[0](model, P, S)  # run_sweep's
     walk = np.round(np.asarray(P.trial.walk_time) / np.asarray(P.learner.dt)).astype(np.int32)
     S = S._replace(trial_step=S.trial_step.at[0].set(S.switch_step[0] + walk[0] - 1))  # lane 0 times out now
     standing = jax.jit(trial.standing_batch)(model, P, S)
@@ -204,7 +204,7 @@ def test_nan_lane_is_a_counted_fall_and_leaves_other_lanes_alone(sw, model):
     S0 = batch.init_batch(model, P, keys)
     qvel = S0.env.data.qvel.at[2, 0].set(jnp.nan)
     S_bad = S0._replace(env=S0.env._replace(data=S0.env.data.replace(qvel=qvel)))
-    run, _ = batch.compiled_chunk(model, P, S0, CHUNK)
+    run, _ = batch.compiled_chunk(model, P, S0, CHUNK, physics=sw.physics)
     a, ra = run(model, P, S0)
     b, rb = run(model, P, S_bad)
     for _ in range(3):
@@ -229,7 +229,7 @@ def test_a_diverged_learner_stops_its_lane_and_leaves_other_lanes_alone(sw, mode
     # lane 2's learner already holds a non-finite weight: its first learning update must be refused
     w_mu = S0.learner.w_mu.at[2, 0].set(jnp.inf)
     S_bad = S0._replace(learner=S0.learner._replace(w_mu=w_mu))
-    run, _ = batch.compiled_chunk(model, P, S0, CHUNK)
+    run, _ = batch.compiled_chunk(model, P, S0, CHUNK, physics=sw.physics)
     a, b = S0, S_bad
     recs = []
     for _ in range(4):

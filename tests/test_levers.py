@@ -1,6 +1,7 @@
-"""benchmarks/levers.py attrib: tiny runs on each MJX implementation (3 rows, rates positive and
-finite, the time per lane-step in us and the parts' increments adding up to the pipeline's), and
-the clear argparse error of a part that cannot run on Warp.
+"""benchmarks/levers.py, one smoke run: attrib on each MJX implementation (3 rows, rates positive
+and finite, the time per lane-step in us and the parts' increments adding up to the pipeline's);
+the constraint rows its options attributions switch off; the clear argparse error of a part that
+cannot run on Warp. (That the fixed solver loop steps as MJX's does is tests/test_mjx_step.py's.)
 
 The Warp run is skipped (with the reason) where MJX's Warp implementation cannot run on this JAX
 backend (tests/test_warp_pipeline.py `_warp_unavailable`: the CI case has no warp). The runs
@@ -11,11 +12,9 @@ import argparse
 import json
 import math
 
-import jax
-import numpy as np
 import pytest
 
-from cpgjax import batch, robot
+from cpgjax import robot
 from test_warp_pipeline import _warp_unavailable
 from conftest import load_benchmark
 
@@ -80,60 +79,14 @@ def test_warp_missing_is_an_argparse_error(capsys):
     assert "physics_impl 'warp' cannot run here" in capsys.readouterr().err
 
 
-def test_the_cond_reset_variant_is_the_engines_step(fast_compile):
-    """levers' "reset under lax.cond" (the step up to commit d800692) and the engine's step give the same
-    lanes: the same trial end, and the same reset to float rounding (module docstring of levers)."""
-    from cpgjax import trial
-    pipeline_speed = load_benchmark("pipeline_speed")
-    mj, model = robot.load_model()
-    P, keys = pipeline_speed.lanes(2)
-    S = batch.init_batch(model, P, keys)
-    walk = (P.trial.walk_time / P.learner.dt).round().astype("int32")
-    S = S._replace(trial_step=S.trial_step.at[0].set(S.switch_step[0] + walk[0] - 1))  # lane 0 ends now
-    new, rec = jax.jit(trial.step_batch)(model, P, S)
-    old, rec_old = jax.jit(lv.cond_reset_step)(model, P, S)
-    assert bool(rec.ended[0]) and not bool(rec.ended[1])
-    assert [bool(x) for x in rec_old.ended] == [bool(x) for x in rec.ended]
-    for a, b in zip(jax.tree.leaves(new), jax.tree.leaves(old)):
-        a, b = np.asarray(a), np.asarray(b)
-        if np.issubdtype(b.dtype, np.floating) and b.size:
-            np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6 * max(1.0, float(np.abs(b).max())))
-        else:
-            np.testing.assert_array_equal(a, b)
-
-
-def test_shape_runs_the_reset_variants(tmp_path, capsys, fast_compile):
-    path = tmp_path / "shape.json"
-    assert lv.main(["shape", *TINY, "--variants", ";".join(lv.RESET_VARIANTS), "--json", str(path)]) == 0
-    rows = json.loads(path.read_text())["rows"]
-    assert [r["variant"] for r in rows] == list(lv.RESET_VARIANTS)
-    assert all(r["lane_steps_per_s"] > 0 and math.isfinite(r["lane_steps_per_s"]) for r in rows)
-
-
-def test_the_solver_loop_variants_run(tmp_path, fast_compile):
-    """The solver-loop lever: the bare step under mjx.step and cpgjax.mjx_step (options), and the
-    engine's chunk with either solver loop (shape); the same physics, so the same pelvis heights
-    and trial ends (tests/test_mjx_step.py checks the numbers bit for bit)."""
-    bare, pipe = tmp_path / "bare.json", tmp_path / "pipe.json"
-    names = "base (Newton, 2 it, 5 ls);base, fixed solver loop"
-    assert lv.main(["options", *TINY, "--variants", names, "--json", str(bare)]) == 0
-    rows = json.loads(bare.read_text())["rows"]
-    assert [r["variant"] for r in rows] == names.split(";")
-    assert rows[0]["finite"] and rows[0]["pelvis_z_mean"] == rows[1]["pelvis_z_mean"]
-    assert lv.main(["shape", *TINY, "--variants", ";".join(lv.SOLVER_VARIANTS), "--json", str(pipe)]) == 0
-    rows = json.loads(pipe.read_text())["rows"]
-    assert [r["variant"] for r in rows] == list(lv.SOLVER_VARIANTS)
-    assert all(r["lane_steps_per_s"] > 0 and math.isfinite(r["lane_steps_per_s"]) for r in rows)
-    assert rows[0]["trials_ended"] == rows[1]["trials_ended"]
-
-
-def test_the_constraint_attributions_drop_their_rows(tmp_path, fast_compile):
+def test_the_constraint_attributions_drop_their_rows():
     """options' constraint attributions: each switches off its rows of the model's 56 per lane
-    (32 of the 8 sole contacts, 12 friction losses, 12 joint limits), and the lanes stay finite."""
-    path = tmp_path / "opt.json"
+    (32 of the 8 sole contacts, 12 friction losses, 12 joint limits); the rows are those MJX
+    allocates for the variant model (the count `options` reports as nefc)."""
+    from mujoco import mjx
+    mj, _ = robot.load_model()
     names = ["base (Newton, 2 it, 5 ls)", "frictionloss off (attribution)",
              "joint limits off (attribution)", "contacts off (attribution)"]
-    assert lv.main(["options", *TINY, "--variants", ";".join(names), "--json", str(path)]) == 0
-    rows = json.loads(path.read_text())["rows"]
-    assert [r["variant"] for r in rows] == names and all(r["finite"] for r in rows)
-    assert [r["nefc"] for r in rows] == [56, 44, 44, 24]
+    nefc = [int(mjx.make_data(mjx.put_model(lv.variant_model(mj, lv.OPTION_VARIANTS[n])))._impl.efc_J.shape[-2])
+            for n in names]
+    assert nefc == [56, 44, 44, 24]

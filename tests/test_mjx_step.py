@@ -56,14 +56,15 @@ def test_early_exit_by_tolerance_is_kept(lanes):
         m.opt.iterations, m.opt.tolerance = 6, tolerance
         return mjx.put_model(m)
 
-    def run(step, m):
+    def scan(step):  # the model an argument: both tolerances run one compiled program
         go = jax.vmap(step, in_axes=(None, 0))
-        return jax.jit(lambda d: jax.lax.scan(lambda d, _: (go(m, d), None), d, None, length=20)[0])(S.env.data)
+        return jax.jit(lambda m, d: jax.lax.scan(lambda d, _: (go(m, d), None), d, None, length=20)[0])
 
-    coarse = model(1e-3)
-    fixed = run(mjx_step.step, coarse)
-    assert _differing(fixed, run(mjx.step, coarse)) == []
-    assert _differing(fixed, run(mjx_step.step, model(0.0))) != []
+    coarse, fixed_scan = model(1e-3), scan(mjx_step.step)
+    fixed = fixed_scan(coarse, S.env.data)
+    assert _differing(fixed, scan(mjx.step)(coarse, S.env.data)) == []
+    assert _differing(fixed, fixed_scan(model(0.0), S.env.data)) != []
+    assert fixed_scan._cache_size() == 1
     one = jax.jit(jax.vmap(mjx_step.forward, in_axes=(None, 0)))(coarse, S.env.data)
     assert _differing(one, jax.jit(jax.vmap(mjx.forward, in_axes=(None, 0)))(coarse, S.env.data)) == []
 

@@ -445,7 +445,7 @@ def test_turning_walk_reward_velocity_follows_mjx(tmp_path):
         s2 = robot.step(mx, lp.env, s, a)
         return s2, (s2.v_x_stance, s2.v_x)
 
-    s0 = robot.reset(mx, lp.env, jax.random.PRNGKey(0))
+    s0 = jax.jit(robot.reset)(mx, lp.env, jax.random.PRNGKey(0))  # eagerly: hundreds of op compiles
     scan = jax.jit(lambda s, a: jax.lax.scan(body, s, a)[1])
     v_st_j, v_x_j = (np.asarray(x) for x in scan(s0, jnp.asarray(a5, jnp.float32)))
     # measured: 0.0047 m/s at most over the first 100 steps (float32 MJX vs float64), against an

@@ -27,11 +27,15 @@ def test_limits_rows_summarise_the_run():
 
 
 def test_the_margin_trace_is_each_joints_distance_to_its_range():
+    """On the lanes and horizon of the limits run above (the same compiled rollout, loaded from the
+    test run's compilation cache): the first step's margins against the reset pose."""
     m, mx = robot.load_model()
-    p = robot.env_params()
-    tr, _ = rb.rollout(mx, m, rb.stack([p]), rb.stack([startup.startup_params(k5=1.0)]), 1)
-    q = np.asarray(robot.reset(mx, p, jax.random.PRNGKey(0)).data.qpos)[m.jnt_qposadr[1:]]
+    p = robot.env_params(A_x=0.0, reset_noise=0.0)  # exp_limits' "stepping" lane, seed 0
+    P = rb.stack([p, robot.env_params(reset_noise=0.0)])
+    S = rb.stack([startup.startup_params(k5=0.0), startup.startup_params(k5=1.0)])
+    tr, _ = rb.rollout(mx, m, P, S, round(0.5 / robot.LEARN_DT))
+    q = np.asarray(jax.jit(robot.reset)(mx, p, jax.random.PRNGKey(0)).data.qpos)[m.jnt_qposadr[1:]]
     expected = np.minimum(q - m.jnt_range[1:, 0], m.jnt_range[1:, 1] - q)
-    assert tr["margin"].shape == (1, 1, 12)
+    assert tr["margin"].shape == (2, round(0.5 / robot.LEARN_DT), 12)
     np.testing.assert_allclose(tr["margin"][0, 0], expected, atol=np.radians(1.0))
     assert np.ptp(expected) > np.radians(10.0)  # the joints' margins differ, so the order is checked

@@ -30,6 +30,9 @@ time.sleep(600)
 """
 
 
+CHUNK = 40  # tests/test_batch.py's chunk: the MJX run loads its program from the compilation cache
+
+
 def _holder(out):
     p = subprocess.Popen([sys.executable, "-c", HOLD, str(out)], stdout=subprocess.PIPE, text=True)
     assert p.stdout.readline().strip() == "held"
@@ -61,7 +64,7 @@ def test_atomic_write_leaves_old_file_on_failure(tmp_path):
 
 
 def _cli(*args):
-    env = {**os.environ, "CPGJAX_COMPILATION_CACHE": str(_cli.cache), "PYTHONUNBUFFERED": "1"}
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}  # the test run's compilation cache (conftest.py)
     return [sys.executable, "-m", "cpgjax.cli", *args], env
 
 
@@ -101,13 +104,12 @@ def _files(out: Path) -> dict[str, bytes]:
 
 @pytest.mark.parametrize("backend", ["native", "mjx"])
 def test_two_runs_one_directory_kill_and_resume(tmp_path, backend):
-    _cli.cache = tmp_path / "xla"  # the third run loads the first one's compiled chunk
     sweep_file = tmp_path / "mini.toml"
     sweep_file.write_text(MINI_SWEEP)
     out = tmp_path / "run"
     sets = ["--set", "trial.max_trials_without_success=1000",  # no lane stops before it is killed
             "--set", "trial.success_trials=1000"]
-    args = ["sweep", str(sweep_file), "--out", str(out), "--chunk-steps", "25", "--checkpoint-every", "2",
+    args = ["sweep", str(sweep_file), "--out", str(out), "--chunk-steps", str(CHUNK), "--checkpoint-every", "2",
             "--backend", backend, *sets] + (["--processes", "2"] if backend == "native" else [])
     cmd, env = _cli(*args)
     first = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
@@ -128,7 +130,7 @@ def test_two_runs_one_directory_kill_and_resume(tmp_path, backend):
         assert len(workers) >= 2  # the two worker processes (and multiprocessing's tracker)
         _wait(lambda: not any(_alive(w) for w in workers), 60, "the killed run's workers to end")
     killed_rows = len(prog.read_text().splitlines()) - 1
-    cap = checkpoint.latest_step(out / "checkpoints") + 100  # resumed, then 4 more chunks
+    cap = checkpoint.latest_step(out / "checkpoints") + 4 * CHUNK  # resumed, then 4 more chunks
     cmd, env = _cli(*args, "--max-steps", str(cap))
     third = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
     assert third.returncode == 0, third.stderr
@@ -154,7 +156,7 @@ def test_two_runs_one_directory_kill_and_resume(tmp_path, backend):
         from cpgjax.native import engine
         ref = tmp_path / "uninterrupted"
         sw = sweep.load(sweep_file, sweep.parse_overrides(sets[1::2]))
-        engine.run_native(sw, ref, chunk_steps=25, max_steps=cap, processes=1, progress=False)
+        engine.run_native(sw, ref, chunk_steps=CHUNK, max_steps=cap, processes=1, progress=False)
         assert _files(out) == _files(ref)
 
 

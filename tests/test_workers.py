@@ -72,17 +72,22 @@ def test_bad_worker_keys_are_refused(text, msg):
         sweep.parse(SWEEP.replace("workers = 2", text))
 
 
+_alone = jax.jit(trial.step_batch)  # one compile for both parametrisations
+_team = jax.jit(trial.step_batch, static_argnums=(3, 4))
+
+
 @pytest.mark.parametrize("how", ["sum", "mean"])
 def test_shared_update_is_the_workers_increments_combined(sw, model, how):
     P = sweep.stacked(sw.params)
     S = batch.init_batch(model, P, sweep.lane_keys(sw))
-    # run the teams past their switch so that learning happens, then one step each way
-    run = jax.jit(batch._run_chunk, static_argnames=("n_steps", "workers", "worker_update"))
-    S, _ = run(model, P, S, n_steps=40, workers=2, worker_update=how)
+    # run the teams past their switch so that learning happens (run_sweep's chunk program), then
+    # one step each way
+    run, _ = batch.compiled_chunk(model, P, S, 40, workers=2, worker_update="sum", physics=sw.physics)
+    S, _ = run(model, P, S)
     np.testing.assert_array_equal(S.learner.w_mu[0], S.learner.w_mu[1])  # a team: one learner
     S = S._replace(stopped=S.stopped.at[3].set(True))  # a stopped worker: contributes nothing
-    alone, _ = jax.jit(trial.step_batch)(model, P, S)
-    team, _ = jax.jit(trial.step_batch, static_argnums=(3, 4))(model, P, S, 2, how)
+    alone, _ = _alone(model, P, S)
+    team, _ = _team(model, P, S, 2, how)
     f = (lambda d: d.sum(0)) if how == "sum" else (lambda d: d.mean(0))
     for k in ("w_c", "w_mu", "w_sigma"):
         old, a, t = (np.asarray(getattr(x.learner, k), np.float64) for x in (S, alone, team))
