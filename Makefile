@@ -4,7 +4,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-fast venv clean
+.PHONY: demo test test-fast lint venv clean
 
 # requirements.lock pins every package to the versions the reports were made with.
 $(STAMP): pyproject.toml requirements.lock
@@ -26,13 +26,17 @@ test: $(STAMP)
 	$(BIN)/python -m pytest -q -n auto --dist loadfile
 
 # The fast tier, to run while changing code: the pure JAX core (oscillator, mapper, IK, feedback,
-# reward, NGnet, learner), sweep-file validation, file errors, the CLI's errors and reports from
-# hand-written run directories; no MJX program and no native kernel is compiled (the kernel's
-# first compile alone takes about 18 s). `make test` runs these too.
+# reward, NGnet, learner), sweep-file validation, file errors, the CLI's errors, reports from
+# hand-written run directories and the lint check; no MJX program and no native kernel is compiled
+# (the kernel's first compile alone takes about 18 s). `make test` runs these too.
 FAST_TESTS := $(addprefix tests/test_,$(addsuffix .py,oscillator mapper kinematics feedback reward \
-	ngnet learner sweep file_errors cli progress report_provenance paths))
+	ngnet learner sweep file_errors cli progress report_provenance paths lint))
 test-fast: $(STAMP)
 	$(BIN)/python -m pytest -q -n auto $(FAST_TESTS) --deselect tests/test_paths.py::test_wheel_carries_the_model_and_sweeps
+
+# pyproject.toml's [tool.ruff] rules; tests/test_lint.py holds the suite to them.
+lint: $(STAMP)
+	$(BIN)/ruff check .
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache .jax_cache

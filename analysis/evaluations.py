@@ -134,7 +134,8 @@ def markdown(res: dict) -> str:
     if what == "stability":
         return "\n".join([
             "| quantity | ours | paper |", "|---|---|---|",
-            f"| eigenvalue of the return map (through d*) | {res['eigenvalue']:+.4f} | {res['paper_eigenvalue']:+.4f} |",
+            f"| eigenvalue of the return map (through d*) | {res['eigenvalue']:+.4f} | "
+            f"{res['paper_eigenvalue']:+.4f} |",
             f"| slope with a free intercept | {res['slope_free']:+.4f} | — |",
             f"| fixed point d* (mean of {res['n_fixed']} unperturbed steps) | {res['d_star'] * 1000:.2f} mm "
             f"(sd {res['d_star_std'] * 1000:.2f}) | — |",
@@ -161,7 +162,8 @@ def markdown(res: dict) -> str:
                  "|---|---|---|---|---|---|"]
         for r in res["rows"]:
             lines.append(f"| {_f(r['R_desired'], '{:g}')} | {_f(r.get('radius'))} | {_f(r.get('rms'))} | "
-                         f"{r.get('turn', '—')} | {_f(r.get('heading_change_deg'), '{:.0f}')} | {_f(r['fell_at'], '{:.2f}')} |")
+                         f"{r.get('turn', '—')} | {_f(r.get('heading_change_deg'), '{:.0f}')} | "
+                         f"{_f(r['fell_at'], '{:.2f}')} |")
         return "\n".join(lines)
     raise ValueError(f"unknown evaluation {what!r}")
 
@@ -182,8 +184,10 @@ def transfer_by_group(transfer: dict, sweep: dict, key: str = "reward.k_S", pape
         if not name.startswith("lane "):
             continue
         lane = int(name.split()[1])
-        groups.setdefault(float(by_lane[lane]["params"][key]), []).append(e["first_trial"] if e["first"] is not None else None)
-    lines = [f"| {key} | experiments evaluated | transferred to the proxy | mean trials of the first walking snapshot | "
+        groups.setdefault(float(by_lane[lane]["params"][key]), []).append(
+            e["first_trial"] if e["first"] is not None else None)
+    lines = [f"| {key} | experiments evaluated | transferred to the proxy | "
+             "mean trials of the first walking snapshot | "
              "hardware, paper (trials) |", "|---|---|---|---|---|"]
     tot, tt = 0, []
     for v in sorted(groups):

@@ -313,14 +313,16 @@ def table1_markdown(res: list[dict]) -> str:
 def lanes_markdown(res: list[dict]) -> str:
     walk = sorted({r["walk_time"] for r in res})
     walk = f"{walk[0]:g} s" if len(walk) == 1 else "the trial time"
-    head = ("| lane | experiment | seed | k_S | trials run | trials to success | learning steps at success | falls | NaN | "
+    head = ("| lane | experiment | seed | k_S | trials run | trials to success | learning steps at success | "
+            "falls | NaN | "
             f"start-up speed (m/s) | final speed, no noise (m/s) | final walks {walk} | "
             "speed milestone (trial) | final sigma | learner diverged |")
     lines = [head, "|" + "---|" * 15]
     for r in res:
         walks = {None: "—", True: "yes", False: "no"}[r["final_walks"]]
         lines.append(f"| {r['lane']} | {r['experiment']} | {r['seed']} | {r['k_S']:g} | "
-                     f"{r['trials']} | {_f(r['success_trial'])} | {_f(r['success_step'])} | {r['falls']} | {r['nans']} | "
+                     f"{r['trials']} | {_f(r['success_trial'])} | {_f(r['success_step'])} | "
+                     f"{r['falls']} | {r['nans']} | "
                      f"{_f(r['ref_speed'], '{:.3f}')} | {_f(r['final_speed'], '{:.3f}')} | {walks} | "
                      f"{_f(r['milestone'])} | {_f(r['last_sigma'], '{:.3f}')} | "
                      f"{'yes' if r['diverged'] else 'no'} |")
@@ -370,9 +372,9 @@ def write_report(run_dir) -> Path:
                   f"(`[sweep] workers`, increments combined by {sw.get('worker_update', 'sum')}; "
                   "cpgjax/trial.py share_weights): a row is an experiment, its trials are its workers' "
                   "in the order they ended. Learning steps at success, per worker (the lane clock): "
-                  f"mean {_f(float(np.mean(st)) if st else None)} "
-                  f"({_f(float(np.mean(st)) * float(sw['lanes'][0]['params']['learner.dt']) if st else None, '{:.0f}')} s "
-                  "simulated).", ""]
+                  f"mean {_f(float(np.mean(st)) if st else None)} ("
+                  f"{_f(float(np.mean(st)) * float(sw['lanes'][0]['params']['learner.dt']) if st else None, '{:.0f}')}"
+                  " s simulated).", ""]
     if n_stopped < len(res):
         lines += ["**The run is not complete**: lanes still running are counted with the trials "
                   "they have so far (their success may still come).", ""]

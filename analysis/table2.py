@@ -75,7 +75,8 @@ def table2_markdown(res: list[dict], hw: dict[int, int | None] | None = None) ->
                    if covered else "— (no transfer result)")
         paper_hw = f"{pe[3]} ({pe[4]:,})" if pe else "—"
         lines.append(f"| {R:g} | {pe[0] if pe else '—'} / {len(g)} | {pe[1] if pe else '—'} | "
-                     f"{len(t)} [{lo:.2f}, {hi:.2f}] | {_f(pe[2]) if pe else '—'} | {_ci(*mean_ci(t))} | {paper_hw} | {ours_hw} |")
+                     f"{len(t)} [{lo:.2f}, {hi:.2f}] | {_f(pe[2]) if pe else '—'} | {_ci(*mean_ci(t))} | "
+                     f"{paper_hw} | {ours_hw} |")
         tot["n"] += len(g)
         tot["k"] += len(t)
         tot["t"] += t
@@ -144,7 +145,8 @@ def write_report(run_dir, transfer_path=None) -> Path:
     for r in res:
         walks = {None: "—", True: "yes", False: "no"}[r["final_walks"]]
         h = "—" if r["lane"] not in hw else _f(hw[r["lane"]]) if hw[r["lane"]] is not None else "none"
-        lines.append(f"| {r['lane']} | {r['experiment']} | {r['R_desired']:g} | {r['trials']} | {_f(r['success_trial'])} | "
+        lines.append(f"| {r['lane']} | {r['experiment']} | {r['R_desired']:g} | "
+                     f"{r['trials']} | {_f(r['success_trial'])} | "
                      f"{r['falls']} | {_f(r['final_speed'], '{:.3f}')} | {walks} | {_f(r['milestone'])} | {h} |")
     lines.append("")
     if f15 is not None:

@@ -27,8 +27,9 @@
 `--impl warp` runs attrib and shape on MJX's Warp implementation (robot.Physics.impl; needs
 warp-lang), as benchmarks/pipeline_speed.py does: the lanes start from `robot.lane_data` (one
 contact pool for the batch), the bare physics steps the batch's initial data (robot.reset's, on
-either implementation), and every row of a part runs on Warp. options (model variants built with mjx.make_data inside jit, which Warp
-cannot allocate) and learn (its sweep file's `[sweep] physics_impl` decides) refuse it.
+either implementation), and every row of a part runs on Warp. options (model variants built with
+mjx.make_data inside jit, which Warp cannot allocate) and learn (its sweep file's
+`[sweep] physics_impl` decides) refuse it.
 
 XLA flags are per process: run a subcommand under another XLA_FLAGS and compare with a run under
 the default flags (`benchmarks/gpu_levers.sh` does). What a timestep does to the robot's gait is

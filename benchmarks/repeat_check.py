@@ -104,7 +104,8 @@ def main(argv=None) -> int:
     physics, mj, model = pipeline_speed.impl_model(ap, args.impl)
     header = pipeline_speed.device_header(model, args.impl)
     print(f"# {header}")
-    print("| lanes | learning steps | trials ended | state leaves differing | records differing | max abs diff | digest |")
+    print("| lanes | learning steps | trials ended | state leaves differing | records differing | "
+          "max abs diff | digest |")
     print("| ---: | ---: | ---: | ---: | ---: | ---: | --- |", flush=True)
     rows = []
     for n in (int(x) for x in args.batches.split(",")):
@@ -112,7 +113,8 @@ def main(argv=None) -> int:
         rows.append(r)
         s, c = r["state"], r["records"]
         print(f"| {n} | {r['steps']} | {r['trials_ended']} | {len(s['differing'])} of {s['leaves']} | "
-              f"{len(c['differing'])} of {c['leaves']} | {max(s['max_abs_diff'], c['max_abs_diff']):.3g} | {r['digest'][:16]} |",
+              f"{len(c['differing'])} of {c['leaves']} | {max(s['max_abs_diff'], c['max_abs_diff']):.3g} | "
+              f"{r['digest'][:16]} |",
               flush=True)
         pipeline_speed.write_rows(args.json, header, rows)
     return 0

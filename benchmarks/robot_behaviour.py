@@ -271,7 +271,8 @@ def exp_push(mx, m, duration, impulses=(0.5, 0.75, 1.0, 1.25, 1.5, 2.0), n_phase
                              survived_left_push=f"{sum(res[1.0])}/{len(res[1.0])}",
                              survived_right_push=f"{sum(res[-1.0])}/{len(res[-1.0])}",
                              phases_of_falls=" ".join(f"{p:.2f}" for p in sorted(fallen_phases))))
-    cols = ["setting", "impulse_Ns", "dv_mps", "force_N", "survived_left_push", "survived_right_push", "phases_of_falls"]
+    cols = ["setting", "impulse_Ns", "dv_mps", "force_N", "survived_left_push", "survived_right_push",
+            "phases_of_falls"]
     return rows, cols, wall
 
 
@@ -317,7 +318,8 @@ def exp_variants(duration, seeds=4, noise=0.05):
         wall += w
         for i, g in enumerate(grid):
             idx = [j for j, (gi, _) in enumerate(lanes) if gi == i]
-            rows.append(dict(model=f"{name} ({m.body_mass.sum():.2f} kg)", setting=f"h_ER={g['h_ER']:g}", **summarise(tr, idx)))
+            rows.append(dict(model=f"{name} ({m.body_mass.sum():.2f} kg)", setting=f"h_ER={g['h_ER']:g}",
+                             **summarise(tr, idx)))
     return rows, ["model", "setting", "survived", "first_fall", "period", "roll_amp_deg", "h1_mean", "clearance_mm",
                   "drift_xy_m", "max_torque"], wall
 
@@ -366,7 +368,8 @@ def exp_limits(mx, m, duration, seeds=4, noise=0.05):
         mg = np.concatenate([tr["margin"][j][u] for j, u in zip(idx, up)])  # (steps, 12)
         rows.append(_margin_row(name, f"{sum(u.all() for u in up)}/{len(idx)}", mg, names))
     rows.append(_learning_limits(mx, m, int(round(duration / robot.LEARN_DT)), names))
-    return rows, ["run", "survived", "steps", "at_limit_share", "closest_joint", "closest_margin_deg", "margins_deg"], wall
+    return rows, ["run", "survived", "steps", "at_limit_share", "closest_joint", "closest_margin_deg",
+                  "margins_deg"], wall
 
 
 def _margin_row(run, survived, mg, names):
@@ -405,12 +408,14 @@ def _learning_limits(mx, m, n_steps, names):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("experiment", choices=["stepping", "a5zero", "walking", "slope", "push", "pushcmp", "pushwalk", "variants", "options", "limits", "all"])
+    ap.add_argument("experiment", choices=["stepping", "a5zero", "walking", "slope", "push", "pushcmp", "pushwalk",
+                                           "variants", "options", "limits", "all"])
     ap.add_argument("--duration", type=float, default=20.0, help="s per run (options uses min(duration, 10))")
     ap.add_argument("--json", type=Path, help="also write the rows as JSON here")
     args = ap.parse_args(argv)
     jax.config.update("jax_compilation_cache_dir", str(Path(__file__).resolve().parent.parent / ".jax_cache"))
-    names = ["stepping", "a5zero", "walking", "slope", "push", "pushcmp", "pushwalk", "variants", "options", "limits"] if args.experiment == "all" else [args.experiment]
+    names = (["stepping", "a5zero", "walking", "slope", "push", "pushcmp", "pushwalk", "variants", "options", "limits"]
+             if args.experiment == "all" else [args.experiment])
     results = {}
     for name in names:
         if name == "options":

@@ -358,9 +358,9 @@ def record_rows(rec: trial.TrialRecord) -> list[tuple]:
     """Rows (TRIAL_COLUMNS) of the trials that ended in a chunk, in (step, lane) order."""
     r = jax.tree.map(np.asarray, rec)
     steps, lanes = np.nonzero(r.ended)
-    return [(int(l), int(r.trial[s, l]), int(r.step[s, l]), r.ret[s, l], r.length[s, l],
-             r.switch_time[s, l], bool(r.fell[s, l]), bool(r.nan[s, l]), r.speed[s, l],
-             r.sigma[s, l]) for s, l in zip(steps, lanes)]
+    return [(int(lane), int(r.trial[s, lane]), int(r.step[s, lane]), r.ret[s, lane], r.length[s, lane],
+             r.switch_time[s, lane], bool(r.fell[s, lane]), bool(r.nan[s, lane]), r.speed[s, lane],
+             r.sigma[s, lane]) for s, lane in zip(steps, lanes)]
 
 
 def rows_text(rows, prefix: str = "") -> str:

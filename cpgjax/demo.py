@@ -4,7 +4,8 @@
    phase of the quad element, as PNG figures plus the measured period, amplitude, entrainment
    frequency and phase lag (explicit Euler at 1 ms).
 2. A tiny learning sweep on the robot (`sweeps/demo.toml`: 3 lanes, short trials) into OUT/sweep,
-   on the backend `cpgjax sweep` would choose (cpgjax/backend.py: native on a CPU), and its report (OUT/sweep/report.md with Table 1 beside the paper's, Figs 9-10).
+   on the backend `cpgjax sweep` would choose (cpgjax/backend.py: native on a CPU), and its report
+   (OUT/sweep/report.md with Table 1 beside the paper's, Figs 9-10).
    Rerunning resumes (or, once complete, only rewrites the report). `--no-sweep` skips it.
 """
 from __future__ import annotations

@@ -51,7 +51,8 @@ Definitions used by the analyses (host side, from the per-step `Trace`):
   heading (the pelvis x axis projected on the floor) at step k, m; > 0 when the left foot lands
   ahead of the right.
 - return map (sec. 4.4): d_n = the step length at the left touchdown that ended the perturbation
-  (the first at or after its last perturbed step), d_{n+1} = at the next left touchdown; d* = mean of `N_FIXED` = 100 unperturbed left-touchdown step lengths (every lane
+  (the first at or after its last perturbed step), d_{n+1} = at the next left touchdown;
+  d* = mean of `N_FIXED` = 100 unperturbed left-touchdown step lengths (every lane
   before its perturbation, after the transient); eigenvalue = least-squares slope of
   (d_{n+1} - d*) against (d_n - d*) through the origin (the fixed point); the slope of a line
   with a free intercept is reported beside it.
@@ -453,7 +454,8 @@ def return_map_eigenvalue(d_n, d_n1, d_star: float) -> dict:
     x = np.asarray(d_n, np.float64) - d_star
     y = np.asarray(d_n1, np.float64) - d_star
     if x.size < 2 or not np.any(x != 0):
-        return {"eigenvalue": float("nan"), "slope_free": float("nan"), "intercept_free": float("nan"), "n": int(x.size)}
+        return {"eigenvalue": float("nan"), "slope_free": float("nan"), "intercept_free": float("nan"),
+                "n": int(x.size)}
     lam = float(np.dot(x, y) / np.dot(x, x))
     A = np.stack([x, np.ones_like(x)], -1)
     (s, c), *_ = np.linalg.lstsq(A, y, rcond=None)
@@ -505,7 +507,8 @@ def evaluate_velocity(model, policies: list[Policy], *, seed: int = 0, x_key: st
     v = mean_speed(tr, t0)
     ft = fall_time(tr)
     rows = [{"label": p.label, "x": p.meta.get(x_key), "speed": None if np.isnan(v[i]) else float(v[i]),
-             "fell_at": None if np.isinf(ft[i]) else float(ft[i]), "a5_rms": float(np.sqrt(np.mean(tr.a5[i, _index_at(tr, t0)[i]:] ** 2)))}
+             "fell_at": None if np.isinf(ft[i]) else float(ft[i]),
+             "a5_rms": float(np.sqrt(np.mean(tr.a5[i, _index_at(tr, t0)[i]:] ** 2)))}
             for i, p in enumerate(policies)]
     ok = [(r["x"], r["speed"]) for r in rows if r["speed"] is not None and r["x"] is not None]
     fit = None
@@ -637,9 +640,11 @@ def evaluate_transfer(model_nominal_mj, experiments: dict[str, list[Policy]], p:
     for name, ps in experiments.items():
         idx = [i for i, (n, _) in enumerate(owner) if n == name]
         first = next((j for j, i in enumerate(idx) if ok[i]), None)
-        out[name] = {"policies": [{"label": ps[j].label, "trial": ps[j].meta.get("trial"), "x": ps[j].meta.get("reference_k"),
-                                   "walked": bool(ok[i]), "fell_at": None if np.isinf(ft[i]) else float(ft[i] - sw[i]),
-                                   "time_to_distance": None if np.isinf(tt[i]) else float(tt[i])} for j, i in enumerate(idx)],
+        out[name] = {"policies": [{"label": ps[j].label, "trial": ps[j].meta.get("trial"),
+                                   "x": ps[j].meta.get("reference_k"), "walked": bool(ok[i]),
+                                   "fell_at": None if np.isinf(ft[i]) else float(ft[i] - sw[i]),
+                                   "time_to_distance": None if np.isinf(tt[i]) else float(tt[i])}
+                                  for j, i in enumerate(idx)],
                      "first": first, "first_label": None if first is None else ps[first].label,
                      "first_trial": None if first is None else ps[first].meta.get("trial")}
     return {"what": "transfer", "experiments": out, "proxy": proxy.describe(p), "distance_m": distance,
@@ -659,7 +664,8 @@ def evaluate_turning(model, policies: list[Policy], *, seed: int = 0, duration_a
         i0 = _index_at(tr, sw[i] + TRANSIENT)[i]
         end = tr.t.shape[1] if np.isinf(ft[i]) else int(np.argmax(tr.fell[i]))
         path = tr.com[i, :, :2]
-        row = {"label": pol.label, "R_desired": pol.meta.get("R_desired"), "fell_at": None if np.isinf(ft[i]) else float(ft[i]),
+        row = {"label": pol.label, "R_desired": pol.meta.get("R_desired"),
+               "fell_at": None if np.isinf(ft[i]) else float(ft[i]),
                "path": path[::4].tolist(), "switch_index": int(_index_at(tr, sw[i])[i] // 4)}
         if end - i0 >= 20:
             fit = fit_circle(path[i0:end])
@@ -779,7 +785,8 @@ def _proxy_from_args(items: list[str]) -> proxy.ProxyParams:
     for item in items:
         key, sep, val = item.partition("=")
         if not sep or key not in proxy.ProxyParams._fields:
-            raise ValueError(f"--proxy takes FIELD=VALUE with FIELD one of {list(proxy.ProxyParams._fields)}, got {item!r}")
+            raise ValueError(f"--proxy takes FIELD=VALUE with FIELD one of {list(proxy.ProxyParams._fields)}, "
+                             f"got {item!r}")
         try:
             kw[key] = int(val) if key == "gyro_delay" else float(val)
         except ValueError:

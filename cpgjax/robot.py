@@ -306,7 +306,8 @@ def load_model(path: str | Path | None = None, physics: Physics = NOMINAL) -> tu
     if not path.exists():
         raise FileNotFoundError(f"model file not found: {path}")
     m = mujoco.MjModel.from_xml_path(str(path))
-    checks.require(abs(m.opt.timestep - PHYSICS_DT) < 1e-9, f"{path}: timestep must be {PHYSICS_DT}, got {m.opt.timestep}")
+    checks.require(abs(m.opt.timestep - PHYSICS_DT) < 1e-9,
+                   f"{path}: timestep must be {PHYSICS_DT}, got {m.opt.timestep}")
     m.opt.timestep = physics.physics_dt
     names = (m.body(PELVIS_BODY).name, m.body(FOOT_BODIES[0]).name, m.body(FOOT_BODIES[1]).name)
     checks.require(names == ("pelvis", "foot_l", "foot_r"), f"{path}: unexpected body order {names}")
@@ -318,7 +319,8 @@ def load_model(path: str | Path | None = None, physics: Physics = NOMINAL) -> tu
     ncon = d._impl.contact.geom.shape[0]
     checks.require(ncon == N_CONTACTS, f"{path}: MJX allocates {ncon} contacts, expected {N_CONTACTS}")
     feet = _contact_feet(m)
-    checks.require(feet == tuple(CONTACT_FOOT), f"{path}: contacts belong to feet {feet}, expected {tuple(CONTACT_FOOT)}")
+    checks.require(feet == tuple(CONTACT_FOOT),
+                   f"{path}: contacts belong to feet {feet}, expected {tuple(CONTACT_FOOT)}")
     return m, mx if physics.impl == "jax" else put_model(m, physics)
 
 

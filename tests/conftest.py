@@ -74,7 +74,8 @@ reward.k_S = 1.0
 def load_benchmark(name: str):
     """benchmarks/NAME.py as the module NAME (benchmarks/ holds scripts, not a package). It is
     registered in sys.modules under NAME: native_speed's spawned workers import it by that name."""
-    spec = importlib.util.spec_from_file_location(name, Path(__file__).resolve().parent.parent / "benchmarks" / f"{name}.py")
+    spec = importlib.util.spec_from_file_location(
+        name, Path(__file__).resolve().parent.parent / "benchmarks" / f"{name}.py")
     mod = importlib.util.module_from_spec(spec)
     sys.modules[name] = mod
     spec.loader.exec_module(mod)

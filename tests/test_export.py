@@ -154,7 +154,8 @@ def test_cpg_trajectory_matches(loaded):
     q_jax = np.asarray(q_jax)
     assert np.ptp(q_jax[:, 0] - q_jax[:, 1]) > 1.0  # it oscillates
     np.testing.assert_allclose(np.array(q), q_jax, rtol=0, atol=1e-5)  # measured 1.6e-6 over 2 s
-    np.testing.assert_allclose(nc.feedback_vector(0.3, -0.7), np.asarray(osc.feedback_vector(0.3, -0.7)), rtol=0, atol=1e-7)
+    np.testing.assert_allclose(nc.feedback_vector(0.3, -0.7), np.asarray(osc.feedback_vector(0.3, -0.7)),
+                               rtol=0, atol=1e-7)
 
 
 @pytest.mark.parametrize("R", [float("inf"), 0.3, -0.5])

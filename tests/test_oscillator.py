@@ -89,7 +89,8 @@ def fig4_entrained():
 
 def test_fig4_entrainment_locks_frequency_and_phase(fig4_entrained):
     y = fig4_entrained[:, 0] - fig4_entrained[:, 1]
-    window = lambda t: t[(t > 8.1) & (t < 14.1)]  # the last 2.4 input cycles
+    def window(t):  # the last 2.4 input cycles
+        return t[(t > 8.1) & (t < 14.1)]
     up, down = window(crossings(y)), window(crossings(y, upward=False))
     assert len(up) >= 2 and len(down) >= 2
     for t_cross in (up, down):

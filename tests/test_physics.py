@@ -79,7 +79,8 @@ def test_physics_impl_validation_and_unchanged_ids(monkeypatch):
     import mujoco.mjx.warp as mjxw
     with monkeypatch.context() as mp:  # what a machine without warp-lang (CI) answers
         mp.setattr(mjxw, "WARP_INSTALLED", False)
-        with pytest.raises(ValueError, match=r"physics_impl 'warp' cannot run here: .*pip install 'mujoco-mjx\[warp\]'"):
+        with pytest.raises(ValueError,
+                           match=r"physics_impl 'warp' cannot run here: .*pip install 'mujoco-mjx\[warp\]'"):
             robot.physics(impl="warp")
     with monkeypatch.context() as mp:
         mp.setattr(mjxw, "WARP_INSTALLED", True)

@@ -28,7 +28,8 @@ def fns(model):
         def body(st, _):
             a5 = startup.startup_a5(s_par, params.feedback, st.obs)
             st = robot.step(model, params, st, a5)
-            rec = (st.h1, st.theta_roll, st.f_z, st.v_x, osc.pair_output(st.cpg), st.data.qpos, st.fell, st.nan, st.v_x_stance)
+            rec = (st.h1, st.theta_roll, st.f_z, st.v_x, osc.pair_output(st.cpg), st.data.qpos, st.fell, st.nan,
+                   st.v_x_stance)
             return st, rec
 
         return jax.lax.scan(body, state, None, length=CHUNK)

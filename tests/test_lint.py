@@ -1,0 +1,13 @@
+"""The code is ruff-clean under pyproject.toml's [tool.ruff] rules (pycodestyle errors and warnings,
+pyflakes; lines up to 120 characters): `make lint` runs the same check."""
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def test_ruff_finds_nothing():
+    r = subprocess.run([sys.executable, "-m", "ruff", "check", "--no-cache", "--output-format", "concise", "."],
+                       cwd=ROOT, capture_output=True, text=True)
+    assert r.returncode == 0, r.stdout + r.stderr
