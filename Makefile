@@ -26,11 +26,12 @@ test: $(STAMP)
 	$(BIN)/python -m pytest -q -n auto --dist loadfile
 
 # The fast tier, to run while changing code: the pure JAX core (oscillator, mapper, IK, feedback,
-# reward, NGnet, learner), sweep-file validation, file errors, the CLI's errors, reports from
-# hand-written run directories and the lint check; no MJX program and no native kernel is compiled
-# (the kernel's first compile alone takes about 18 s). `make test` runs these too.
+# reward, NGnet, learner), sweep-file validation, file errors, the CLI's errors, reports and export
+# from hand-written run directories and a checked-in one (tests/data/mini_run), the lint check; no
+# MJX program and no native kernel is compiled (the kernel's first compile alone takes about 18 s).
+# `make test` runs these too.
 FAST_TESTS := $(addprefix tests/test_,$(addsuffix .py,oscillator mapper kinematics feedback reward \
-	ngnet learner sweep file_errors cli progress report_provenance paths lint))
+	ngnet learner sweep file_errors cli progress report_provenance run_fixture paths lint))
 test-fast: $(STAMP)
 	$(BIN)/python -m pytest -q -n auto $(FAST_TESTS) --deselect tests/test_paths.py::test_wheel_carries_the_model_and_sweeps
 

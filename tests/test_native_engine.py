@@ -9,6 +9,7 @@ tests/test_workers.py. The kill -9 resume is in tests/test_rundir.py.
 """
 import json
 import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -223,3 +224,26 @@ def test_compare_puts_two_runs_side_by_side(full, tmp_path):
     assert "| **all** | 0/3 [0.00, 0.56] | — | 0/3 [0.00, 0.56] | — |" in none
     ks1 = compare.groups(out, {"reward.k_S": 1.0}, None)
     assert list(ks1) == [1.0] and len(ks1[1.0]) == 2
+
+
+def test_the_checked_in_run_directory_has_the_engines_format(full):
+    """tests/data/mini_run (what tests/test_run_fixture.py reports on without compiling) is this
+    sweep run natively: the engine still writes its files, columns and keys, and the same sweep.json.
+    Its numbers are not compared (float64 MuJoCo and numba may round differently on another CPU)."""
+    out, _ = full
+    fixture = Path(__file__).resolve().parent / "data" / "mini_run"
+
+    def names(d):
+        return sorted(str(p.relative_to(d)) for p in d.rglob("*") if p.is_file()
+                      and p.relative_to(d).parts[0] not in ("checkpoints", "lock")
+                      and not p.name.startswith("trial_") and p.suffix != ".png" and p.name != "report.md")
+    assert names(out) == names(fixture)
+    for f in ("trials.csv", "eval.csv", "progress.csv"):
+        assert (out / f).read_text().splitlines()[0] == (fixture / f).read_text().splitlines()[0], f
+    for f in ("lanes.json", "run.json"):
+        a, b = (json.loads((d / f).read_text()) for d in (out, fixture))
+        assert [sorted(x) for x in a] == [sorted(x) for x in b], f
+    assert (out / "sweep.json").read_bytes() == (fixture / "sweep.json").read_bytes()
+    for p in fixture.glob("snapshots/*/*.npz"):
+        with np.load(p) as z, np.load(out / p.relative_to(fixture)) as y:
+            assert sorted(z.files) == sorted(y.files) and all(z[k].shape == y[k].shape for k in z.files)

@@ -1,0 +1,55 @@
+"""`cpgjax report` and `cpgjax export` on a real run directory checked in at tests/data/mini_run:
+the mini sweep of tests/conftest.py (3 lanes, success after 2 fall-free trials) run to its end on
+the native backend, its checkpoints, lock and every-2-trials snapshot ring left out. Nothing is
+compiled. tests/test_native_engine.py holds the fixture to the engine's current format; to
+regenerate it: `cpgjax sweep tests/data/mini_run/sweep.toml --backend native --processes 1 --out DIR`,
+then remove DIR/checkpoints, DIR/lock and DIR/snapshots/*/trial_*."""
+import csv
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+from cpgjax import cli, export, sweep
+
+FIXTURE = Path(__file__).resolve().parent / "data" / "mini_run"
+
+
+def _copy(tmp_path) -> Path:
+    d = tmp_path / "run"
+    shutil.copytree(FIXTURE, d)
+    return d
+
+
+def test_report_rows_are_the_run_directorys_lanes(tmp_path):
+    d = _copy(tmp_path)
+    assert cli.main(["report", str(d)]) == 0
+    text = (d / "report.md").read_text()
+    lanes = json.loads((d / "lanes.json").read_text())
+    entries = sweep.lane_entries(json.loads((d / "sweep.json").read_text()))
+    rows = {int(r.split("|")[1]): [c.strip() for c in r.split("|")[1:-1]]
+            for r in text.split("## Per experiment")[1].split("##")[0].splitlines() if r.startswith("| ") and
+            r.split("|")[1].strip().isdigit()}
+    assert sorted(rows) == [ln["lane"] for ln in lanes]
+    trials = list(csv.DictReader((d / "trials.csv").open()))
+    for ln in lanes:  # lane | experiment | seed | k_S | trials run | trials to success | steps at success | falls
+        r = rows[ln["lane"]]
+        assert int(r[4]) == ln["trials"] == sum(int(t["lane"]) == ln["lane"] for t in trials)
+        assert int(r[5]) == ln["success_trial"]
+        succ = [t for t in trials if int(t["lane"]) == ln["lane"] and int(t["trial"]) == ln["success_trial"]]
+        assert int(r[6]) == int(succ[0]["step"])
+        assert int(r[7]) == ln["falls"]
+        assert r[1] == entries[ln["lane"]]["experiment"] and int(r[2]) == entries[ln["lane"]]["seed"]
+    for fig in ("fig9.png", "fig9_lanes.png", "fig10.png"):
+        assert (d / fig).stat().st_size > 1000 and f"]({fig})" in text
+
+
+def test_export_writes_the_lanes_final_policy(tmp_path):
+    d = _copy(tmp_path)
+    out = tmp_path / "lane1.npz"
+    assert cli.main(["export", str(d), "--lane", "1", "--final", "--out", str(out)]) == 0
+    pf = export.read_policy_file(out)
+    with np.load(d / "snapshots" / "lane_001" / "final.npz") as z:
+        for k in ("w_mu", "w_sigma", "w_c"):
+            np.testing.assert_array_equal(pf.arrays[k], z[k])
