@@ -365,7 +365,7 @@ def test_record_bytes_is_the_chunk_records_size(model):
     assert size == sweep.RECORD_BYTES
 
 
-def test_footprint_grows_with_lanes_and_chunks_and_refuses_what_does_not_fit(tmp_path):
+def test_footprint_grows_with_lanes_and_chunks_and_refuses_what_does_not_fit(tmp_path, monkeypatch):
     small = sweep.load(DEMO)
     fp = sweep.footprint(small, 100, 1, 3, None, "gpu")
     big = sweep.footprint(sweep.load(DEMO, {"sweep.seeds": 1000}), 100, 1, 3, None, "gpu")
@@ -378,6 +378,8 @@ def test_footprint_grows_with_lanes_and_chunks_and_refuses_what_does_not_fit(tmp
     line = sweep.check_footprint(small, fp, tmp_path / "run", "gpu", None)
     assert "3 lanes on 1 gpu device(s)" in line and "estimated" in line and "\n" not in line
     free = sweep._disk_free(tmp_path)
+    # held fixed: tests running beside this one write and remove files on the same disk meanwhile
+    monkeypatch.setattr(sweep, "_disk_free", lambda out: free)
     for bad, limit, what in [(fp._replace(host=10**15), None, "host memory"),
                              (fp, fp.device - 1, "device memory"),
                              (fp._replace(disk_chunk=free + 1), None, "disk for one chunk"),
