@@ -240,9 +240,10 @@ def test_the_checked_in_run_directory_has_the_engines_format(full):
     assert names(out) == names(fixture)
     for f in ("trials.csv", "eval.csv", "progress.csv"):
         assert (out / f).read_text().splitlines()[0] == (fixture / f).read_text().splitlines()[0], f
-    for f in ("lanes.json", "run.json"):
-        a, b = (json.loads((d / f).read_text()) for d in (out, fixture))
-        assert [sorted(x) for x in a] == [sorted(x) for x in b], f
+    a, b = (json.loads((d / "lanes.json").read_text()) for d in (out, fixture))
+    assert [sorted(x) for x in a] == [sorted(x) for x in b]
+    a, b = (json.loads((d / "run.json").read_text()) for d in (out, fixture))
+    assert sorted(a[0]) == sorted(b[0])  # the first invocation (other tests here resume `full` again)
     assert (out / "sweep.json").read_bytes() == (fixture / "sweep.json").read_bytes()
     for p in fixture.glob("snapshots/*/*.npz"):
         with np.load(p) as z, np.load(out / p.relative_to(fixture)) as y:
