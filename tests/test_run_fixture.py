@@ -4,13 +4,13 @@ the native backend, its checkpoints, lock and every-2-trials snapshot ring left 
 compiled. tests/test_native_engine.py holds the fixture to the engine's current format; to
 regenerate it: `cpgjax sweep tests/data/mini_run/sweep.toml --backend native --processes 1 --out DIR`,
 then remove DIR/checkpoints, DIR/lock and DIR/snapshots/*/trial_*."""
-import csv
 import json
 import shutil
 from pathlib import Path
 
 import numpy as np
 
+from analysis import table1
 from cpgjax import cli, export, sweep
 
 FIXTURE = Path(__file__).resolve().parent / "data" / "mini_run"
@@ -32,13 +32,13 @@ def test_report_rows_are_the_run_directorys_lanes(tmp_path):
             for r in text.split("## Per experiment")[1].split("##")[0].splitlines() if r.startswith("| ") and
             r.split("|")[1].strip().isdigit()}
     assert sorted(rows) == [ln["lane"] for ln in lanes]
-    trials = list(csv.DictReader((d / "trials.csv").open()))
+    trials = table1._read_csv(d / "trials.csv")
     for ln in lanes:  # lane | experiment | seed | k_S | trials run | trials to success | steps at success | falls
         r = rows[ln["lane"]]
-        assert int(r[4]) == ln["trials"] == sum(int(t["lane"]) == ln["lane"] for t in trials)
+        assert int(r[4]) == ln["trials"] == sum(t["lane"] == ln["lane"] for t in trials)
         assert int(r[5]) == ln["success_trial"]
-        succ = [t for t in trials if int(t["lane"]) == ln["lane"] and int(t["trial"]) == ln["success_trial"]]
-        assert int(r[6]) == int(succ[0]["step"])
+        succ = [t for t in trials if t["lane"] == ln["lane"] and t["trial"] == ln["success_trial"]]
+        assert int(r[6]) == succ[0]["step"]
         assert int(r[7]) == ln["falls"]
         assert r[1] == entries[ln["lane"]]["experiment"] and int(r[2]) == entries[ln["lane"]]["seed"]
     for fig in ("fig9.png", "fig9_lanes.png", "fig10.png"):
