@@ -1,5 +1,5 @@
 """Two runs of the same protocol side by side: success rate and mean trials to success per k_S, each
-with its 95 % interval (analysis/table1.py: Wilson; Student-t), and whether the intervals overlap.
+with its 95 % interval (analysis/rundata.py: Wilson; Student-t), and whether the intervals overlap.
 
     python -m analysis.compare RUN_A RUN_B [--where KEY=VALUE ...] [--at-step N] [--out FILE.md]
 
@@ -17,6 +17,7 @@ import math
 from pathlib import Path
 
 from analysis import table1
+from analysis.rundata import load_run, mean_ci, wilson, write_text
 
 
 def _matches(params: dict, where: dict) -> bool:
@@ -25,7 +26,7 @@ def _matches(params: dict, where: dict) -> bool:
 
 def groups(run_dir, where: dict, at_step: int | None) -> dict[float, list[int | None]]:
     """k_S -> the trials to success of each straight lane (None: no success, or none by `at_step`)."""
-    run = table1.load_run(run_dir)
+    run = load_run(run_dir)
     keep = {ln["lane"] for ln in run["sweep"]["lanes"] if _matches(ln["params"], where)}
     out: dict[float, list[int | None]] = {}
     for r in table1.straight_results(run):
@@ -38,8 +39,8 @@ def groups(run_dir, where: dict, at_step: int | None) -> dict[float, list[int | 
 
 def _cells(xs: list) -> tuple[str, tuple, tuple]:
     t = [x for x in xs if x is not None]
-    lo, hi = table1.wilson(len(t), len(xs))
-    m, mlo, mhi = table1.mean_ci(t) if t else (math.nan, math.nan, math.nan)
+    lo, hi = wilson(len(t), len(xs))
+    m, mlo, mhi = mean_ci(t) if t else (math.nan, math.nan, math.nan)
     text = (f"{len(t)}/{len(xs)} [{lo:.2f}, {hi:.2f}] | "
             + ("—" if not t else f"{m:.0f}" + ("" if math.isnan(mlo) else f" [{mlo:.0f}, {mhi:.0f}]")))
     return text, (lo, hi), (mlo, mhi)
@@ -90,7 +91,7 @@ def main(argv=None) -> int:
     text = compare_markdown(args.run_a, args.run_b, _where(args.where), args.at_step)
     print(text, end="")
     if args.out is not None:
-        table1.write_text(args.out, text)
+        write_text(args.out, text)
     return 0
 
 

@@ -11,7 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
-from cpgjax import export
+from analysis.rundata import RUNNING, running_mean
+from cpgjax.policy import latest_snapshot, read_npz
 
 
 def _plt():
@@ -27,7 +28,6 @@ RETURN_LABEL = "accumulated reward (dimensionless)"
 
 def _curve(ax, rows, title, label_size=None):
     """One lane's accumulated reward per trial, its running mean and its falls, axes labelled."""
-    from analysis.table1 import RUNNING, running_mean
     tr = np.array([r["trial"] for r in rows])
     ret = np.array([r["return"] for r in rows])
     fell = np.array([r["fell"] for r in rows], bool)
@@ -73,22 +73,12 @@ def fig9_lanes(run: dict, path: Path) -> Path:
     return Path(path)
 
 
-def latest_snapshot(run_dir: Path, lane: int):
-    """(path, description) of the lane's final policy, else its last, else its newest snapshot."""
-    d = Path(run_dir) / "snapshots" / f"lane_{lane:03d}"
-    for name, what in (("final.npz", "final policy"), ("last.npz", "latest policy")):
-        if (d / name).exists():
-            return d / name, what
-    snaps = sorted(d.glob("trial_*.npz"))
-    return (snaps[-1], "latest snapshot") if snaps else (None, None)
-
-
 def fig10(run_dir: Path, lane: int, path: Path):
     """Grey-scale policy mean over (roll rate, pitch rate); (path, description) or None."""
     src, what = latest_snapshot(run_dir, lane)
     if src is None:
         return None
-    z = export.read_npz(src, "policy snapshot")
+    z = read_npz(src, "policy snapshot")
     roll, pitch, mu, n_trial = z["grid_roll"], z["grid_pitch"], z["mu_grid"], int(z["trial"])
     plt = _plt()
     fig, ax = plt.subplots(figsize=(4.6, 3.8))

@@ -16,7 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from analysis.table1 import RUNNING, load_run, write_text
+from analysis.figures import _curve, _plt
+from analysis.rundata import RUNNING, load_run, write_text
 
 
 def lane_rows(run: dict) -> list[dict]:
@@ -41,7 +42,6 @@ def lane_rows(run: dict) -> list[dict]:
 def _figure(run: dict, lanes: list[int], title: str, path: Path) -> Path | None:
     if not lanes:
         return None
-    from analysis.figures import _curve, _plt
     plt = _plt()
     cols = min(len(lanes), 5)
     nrow = math.ceil(len(lanes) / cols)

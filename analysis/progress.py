@@ -9,7 +9,8 @@ had met its stop rule (success + `trials_after_success` trials); lanes that neve
 still be running then.
 
 `provenance_warnings` says when a run's numbers are not a single-version result (resumed, or
-invocations with other versions or devices); `compare_versions` compares two run directories.
+invocations with other versions or devices; `warning_lines`: as report lines); `compare_versions`
+compares two run directories.
 
 `stop_bounds` / `bounds_markdown` estimate how many learning steps a protocol with other stop
 rules (e.g. the Table 1 protocol's 20 confirming trials on a run made with 50) would have needed,
@@ -25,7 +26,7 @@ import math
 import sys
 from pathlib import Path
 
-from analysis import table1
+from analysis.rundata import _read_csv, lane_results, load_run, read_runs, success_index
 
 # run.json "versions" keys and how the report names them
 VERSIONS = (("jax", "jax"), ("jaxlib", "jaxlib"), ("mujoco", "mujoco"), ("mujoco_mjx", "mujoco-mjx"),
@@ -52,9 +53,9 @@ def invocations(run_dir, runs: list[dict] | None = None) -> list[dict]:
     entry (numbered by its `invocation`, else its index) owns the last row group of its number unless
     it ran no chunks (`chunks_run` 0); the other groups are killed invocations."""
     if runs is None:
-        runs = table1.read_runs(run_dir)
+        runs = read_runs(run_dir)
     groups: list[list[dict]] = []
-    for r in table1._read_csv(Path(run_dir) / "progress.csv"):
+    for r in _read_csv(Path(run_dir) / "progress.csv"):
         for k in _INT_COLUMNS:
             r[k] = int(r[k])
         prev = groups[-1][-1] if groups else None
@@ -213,10 +214,16 @@ def provenance_warnings(invs: list[dict]) -> list[str]:
     return out
 
 
+def warning_lines(run: dict) -> list[str]:
+    """The run's provenance warnings (`provenance_warnings`), as marked lines."""
+    ws = provenance_warnings(invocations(run["dir"], run["runs"]))
+    return [line for w in ws for line in (f"> **Warning**: {w}", "")]
+
+
 def compare_versions(dir_a, dir_b) -> dict[str, tuple[list[str], list[str]]]:
     """PROVENANCE keys whose recorded values differ between two run directories (for tables compared
     across runs): key -> (distinct values over a's invocations, over b's); [] where not recorded."""
-    a, b = (table1.read_runs(d) for d in (dir_a, dir_b))
+    a, b = (read_runs(d) for d in (dir_a, dir_b))
     return {k: (va, vb) for k in PROVENANCE if (va := _values(a, k)) != (vb := _values(b, k))}
 
 
@@ -274,7 +281,7 @@ def stop_bounds(trials: list[dict], success_trials: int, trials_after_success: i
     last = trials[-1]["step"] if trials else 0
     if diverged:
         return "diverged", last, last
-    succ = table1.success_index([r["fell"] for r in trials], success_trials)
+    succ = success_index([r["fell"] for r in trials], success_trials)
     if (succ is None or succ >= give_up) and len(trials) >= give_up:
         s = trials[give_up - 1]["step"]
         return "give up", s, s
@@ -290,9 +297,9 @@ def bounds_markdown(run_dir, trials_after_success: int, give_up: int, where: dic
     """The lanes of a run directory (those whose sweep.json params match `where`) under the stop
     rules: how many meet which, the largest lo and hi steps, and for each batch rate (lane-steps/s
     at this many lanes) the wall time those steps take (stopped lanes cost what running ones do)."""
-    run = table1.load_run(run_dir)
+    run = load_run(run_dir)
     params = {ln["lane"]: ln["params"] for ln in run["sweep"]["lanes"]}
-    lanes = [r for r in table1.lane_results(run)  # one row per experiment (a team's first lane)
+    lanes = [r for r in lane_results(run)  # one row per experiment (a team's first lane)
              if all(params[r["lane"]].get(k) == v for k, v in (where or {}).items())]
     if not lanes:
         raise ValueError(f"{run_dir}: no lane has the params {where}")

@@ -1,6 +1,6 @@
 """Table 2 (turning walk) of Endo et al. (2008) from a run directory, beside the paper's; Fig. 15.
 
-Reads only the run directory's files (cpgjax/batch.py's format), through analysis/table1.py's
+Reads only the run directory's files (cpgjax/batch.py's format), through analysis/rundata.py's
 readers and statistics (`load_run`, `lane_results`, `wilson`, `mean_ci`): the same definitions of
 success and trials to success as Table 1. Lanes are grouped by `env.mapper.R_desired`; lanes with
 an infinite R_desired (straight walking, e.g. the Table 1 half of sweeps/all72.toml) are left out.
@@ -26,9 +26,9 @@ from pathlib import Path
 import numpy as np
 
 from analysis import progress
-from cpgjax import export
-from analysis.table1 import (_ci, _f, lane_results, load_run, mean_ci, typical_lane, warning_lines,
-                             wilson, write_text)
+from analysis.figures import _plt
+from analysis.rundata import _ci, _f, lane_results, load_run, mean_ci, typical_lane, wilson, write_text
+from cpgjax.policy import latest_snapshot, read_npz
 
 # Paper Table 2: R_desired -> (experiments, sim. successes, mean trials, hardware successes, trials)
 PAPER_TABLE2 = {
@@ -40,7 +40,7 @@ PAPER_RATE = 0.78  # sec. 4.5: "78% acquisition rate on average" (35 / 45)
 
 
 def turning_results(run: dict) -> list[dict]:
-    """table1.lane_results of the turning lanes (finite R_desired)."""
+    """rundata.lane_results of the turning lanes (finite R_desired)."""
     return [r for r in lane_results(run) if math.isfinite(r["R_desired"])]
 
 
@@ -93,7 +93,6 @@ def table2_markdown(res: list[dict], hw: dict[int, int | None] | None = None) ->
 
 def fig15(run: dict, res: list[dict], path) -> Path | None:
     """Policy means of the typical lane per radius, grey scale, one panel per R_desired."""
-    from analysis.figures import _plt, latest_snapshot
     radii = sorted({r["R_desired"] for r in res})
     panels = []
     for R in radii:
@@ -101,7 +100,7 @@ def fig15(run: dict, res: list[dict], path) -> Path | None:
         lane = typical_lane(g)
         src, what = latest_snapshot(run["dir"], lane)
         if src is not None:
-            z = export.read_npz(src, "policy snapshot")
+            z = read_npz(src, "policy snapshot")
             panels.append((R, lane, what, int(z["trial"]), z["grid_roll"], z["grid_pitch"], z["mu_grid"]))
     if not panels:
         return None
@@ -132,7 +131,7 @@ def write_report(run_dir, transfer_path=None) -> Path:
     n_stopped = sum(bool(r["stopped"]) for r in res)
     lines = [f"# Table 2 (turning walk): sweep `{run['sweep']['name']}`", "",
              f"{len(res)} turning lanes, {n_stopped} stopped; {sum(r['trials'] for r in res)} trials logged.", ""]
-    lines += warning_lines(run)
+    lines += progress.warning_lines(run)
     if n_stopped < len(res):
         lines += ["**The run is not complete**: lanes still running count with the trials they have so far.", ""]
     lines += ["## Table 2, ours beside the paper's", "", table2_markdown(res, hw), "",

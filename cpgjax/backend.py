@@ -1,7 +1,9 @@
 """Which engine runs a sweep: "mjx" (cpgjax/batch.py: every lane in one XLA program, on the
-accelerator) or "native" (cpgjax/native/engine.py: one native MuJoCo lane per CPU core).
+accelerator) or "native" (cpgjax/native/engine.py: one native MuJoCo lane per CPU core), and
+`run_sweep`, which runs a sweep on the chosen one.
 
     choose(sw, requested, out) -> Choice(backend, reason)
+    run_sweep(sw, out, backend=None, ...) -> RunResult
 
 `requested` is `cpgjax sweep --backend`, else the sweep file's `[sweep] backend`; "auto" (the
 default) decides, in this order:
@@ -22,11 +24,18 @@ refuses, is a ValueError naming both.
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 from typing import NamedTuple
 
-from cpgjax import sweep as sweep_mod
+import jax
+
+from cpgjax import batch, footprint, sweep as sweep_mod
+from cpgjax.native import engine
 from cpgjax.native.engine import default_processes, refusal
+
+CHUNK_STEPS = {"mjx": 500, "native": 2000}  # default chunk_steps per engine (`cpgjax sweep --chunk-steps`)
+MAX_PROCESSES = 4096  # native worker processes, `cpgjax sweep --processes`
 
 # Lanes per CPU core up to which "auto" picks native on an accelerator. The native lane runs about
 # 13,000 learning steps/s on one core (73-77 us per step, 2-core development machine, 1 lane per
@@ -82,7 +91,6 @@ def choose(sw: sweep_mod.Sweep, requested: str | None, out, accelerator: str | N
     if why_not:
         return Choice("mjx", why_not)
     if accelerator is None:
-        import jax
         accelerator = jax.default_backend()
     if accelerator == "cpu":
         return Choice("native", "no accelerator: native lanes on the CPU cores")
@@ -93,3 +101,38 @@ def choose(sw: sweep_mod.Sweep, requested: str | None, out, accelerator: str | N
                       f"on a {accelerator} host")
     return Choice("mjx", f"{sw.n_lanes} lanes > {CROSSOVER_LANES_PER_CORE} per core x {cores} cores: the "
                   f"{accelerator} batch is faster")
+
+
+def run_sweep(sw: sweep_mod.Sweep, out, backend: str | None = None, *, chunk_steps: int | None = None,
+              max_steps: int | None = None, max_seconds: float | None = None, checkpoint_every: int = 20,
+              keep: int = 3, progress: bool = True, finish: bool = False,
+              processes: int | None = None) -> batch.RunResult:
+    """Run (or resume) sweep `sw` into run directory `out` on the engine `choose` picks for
+    `backend` (None: the sweep's `[sweep] backend`), after checking that it fits: the native
+    engine's host memory (cpgjax.native.engine.host_bytes); on mjx the chunk's snapshot ring
+    (sweep.check_chunk) and the memory and disk estimate (cpgjax/footprint.py), whose line goes to
+    stderr before compiling. ValueError (nothing written) when the sweep cannot run or fit.
+
+    chunk_steps: learning steps per chunk (None: `CHUNK_STEPS` of the engine); max_steps,
+    max_seconds: caps of this invocation (a rerun resumes); checkpoint_every: chunks between
+    Orbax checkpoints, `keep` of them kept; progress: the choice and progress lines on stderr;
+    finish: at the cap, evaluate every lane's current policy; processes: native worker processes
+    (None: the usable cores, at most the lanes). Returns the engine's RunResult."""
+    choice = choose(sw, backend, Path(out))
+    chunk = chunk_steps or CHUNK_STEPS[choice.backend]
+    if progress:
+        print(f"[{sw.name}] backend {choice.backend}: {choice.reason}", file=sys.stderr, flush=True)
+    kw = dict(chunk_steps=chunk, max_steps=max_steps, max_seconds=max_seconds, checkpoint_every=checkpoint_every,
+              keep=keep, progress=progress, finish=finish, choice=choice.reason)
+    if choice.backend == "native":
+        need, have = engine.host_bytes(sw), footprint.host_available()
+        if have is not None and need > have:
+            raise ValueError(f"{sw.path}: the sweep does not fit: its {sw.n_lanes} lanes need an estimated "
+                             f"{footprint.size(need)} of host memory, {footprint.size(have)} available: fewer lanes")
+        return engine.run_native(sw, out, processes=processes, **kw)
+    sweep_mod.check_chunk(sw, chunk)
+    devices, accel = jax.devices(), jax.default_backend()  # those batch.run_sweep splits the lanes over
+    fp = footprint.footprint(sw, chunk, len(devices), keep, max_steps, accel)
+    limit = (devices[0].memory_stats() or {}).get("bytes_limit")  # None where JAX does not say (CPU)
+    print(footprint.check_footprint(sw, fp, Path(out), accel, limit), file=sys.stderr, flush=True)
+    return batch.run_sweep(sw, out, **kw)

@@ -6,9 +6,8 @@ One compiled program serves every lane whatever its parameter values (they are t
 a leading lane axis); the MJX model is an argument. A chunk computes every lane's standing start
 once (trial.standing_batch: the reset's mjx.forward, which depends only on the lane's parameters);
 a lane whose trial ended selects it, with its CPG perturbed, on the step where it ended
-(trial.step_batch). No step branches: a profiler trace of MJX-Warp on an H200 (2026-12-13, commit
-d800692; reports/performance/h100_h200_2026-12-13_attrib_profile/) showed the GPU idle 44-47 % of a
-step, and a batch-level `lax.cond` makes the host read its predicate every step.
+(trial.step_batch). No step branches: a batch-level `lax.cond` makes the host read its predicate
+every step, and the GPU already idles for a large part of a step (reports/performance.md).
 
 What the lanes start from and learn on (`run_sweep`): every lane's learner starts from its
 sweep's initial policy (`init_policy`, cpgjax/sweep.py; `sweep.init_weights`, else learner.init's
@@ -141,7 +140,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from cpgjax import checkpoint, rundir, sweep as sweep_mod, trial
+from cpgjax import checkpoint, ngnet, proxy, robot, rundir, sweep as sweep_mod, trial
 
 TRIAL_COLUMNS = ("lane", "trial", "step", "return", "length", "switch_time", "fell", "nan", "speed",
                  "sigma")
@@ -177,7 +176,6 @@ robot.Physics the model was built with, None = nominal) are static."""
 
 
 def _init_batch(model, P, keys, init=None, n_delay: int = 0, like=None):
-    from cpgjax import robot
     robot.check_lanes(like, int(np.shape(keys)[0]))
     return jax.vmap(partial(trial.init_lane, n_delay=n_delay, like=like), in_axes=(None, 0, 0, 0))(
         model, P, keys, init)
@@ -199,7 +197,6 @@ def delay_slots(P) -> int:
 
 def sweep_mj_model(sw: sweep_mod.Sweep):
     """(mujoco.MjModel, model record) of `sweep_model`."""
-    from cpgjax import proxy, robot
     mj, _ = robot.load_model(physics=sw.physics)
     if sw.proxy is not None:
         mj = proxy.proxy_mj_model(mj, sw.proxy)
@@ -216,7 +213,6 @@ def sweep_model(sw: sweep_mod.Sweep):
     robot.load_model / robot.put_model). The record is JSON data for run.json: model_sha256 (of
     the XML the model is built from), proxy (the ProxyParams, or None), physics_dt (s) and
     physics_impl."""
-    from cpgjax import robot
     mj, info = sweep_mj_model(sw)
     return robot.put_model(mj, sw.physics), info
 
@@ -377,7 +373,6 @@ class SnapshotWriter:
     """Writes policy snapshots (npz) with the NGnet layout and the policy-mean grid."""
 
     def __init__(self, net):
-        from cpgjax import ngnet
         self.net = {k: np.asarray(getattr(net, k)) for k in net._fields}
         lo, hi = self.net["x_low"], self.net["x_high"]
         self.roll = np.linspace(lo[0], hi[0], GRID_N, dtype=np.float32)
@@ -637,7 +632,6 @@ def run_sweep(sw: sweep_mod.Sweep, out, chunk_steps: int = 500, max_steps: int |
     docstring). choice: why this backend was chosen (cpgjax/backend.py; recorded in run.json).
     Raises ValueError if `out` holds another sweep.
     """
-    from cpgjax import robot
     t_start = time.time()
     commit = source_commit()  # of the code this process runs (taken now: the tree may change meanwhile)
     for name, v, lo in (("chunk_steps", chunk_steps, 1), ("checkpoint_every", checkpoint_every, 1),
@@ -688,7 +682,6 @@ def _run_locked(sw, out: Path, model, mj, model_info: dict, t_start: float, comm
                 max_steps, max_seconds, checkpoint_every: int, keep: int, progress: bool, devices,
                 finish: bool, choice: str = "") -> RunResult:
     """run_sweep's work once it holds the run directory's lock."""
-    from cpgjax import robot
     res = open_run_dir(sw, out)
 
     L = sw.n_lanes

@@ -5,7 +5,6 @@ parameter and the allowed range, instead of a NaN deep inside a traced program.
 """
 from __future__ import annotations
 
-import jax.numpy as jnp
 import numpy as np
 
 
@@ -47,6 +46,8 @@ def in_range(name: str, value, lo: float, hi: float) -> np.ndarray:
 def param_value(arr: np.ndarray):
     """A validated value as stored in a parameter NamedTuple: a Python float for a scalar (one lane),
     a float32 jax array for stacked lanes."""
+    import jax.numpy as jnp  # only here: the NumPy side (cpgjax/proxy.py's ranges) validates without JAX
+
     arr = np.asarray(arr)
     return float(arr) if arr.ndim == 0 else jnp.asarray(arr, dtype=jnp.float32)
 

@@ -12,16 +12,18 @@ import sys
 import zipfile
 from pathlib import Path
 
+from cpgjax import __version__, render
+
 # name -> (module, help). Each module defines `add_arguments(parser)` and `run(args) -> int`.
 SUBCOMMANDS = {
     "demo": ("cpgjax.demo", "run the small CPU demo and write its figures"),
-    "sweep": ("cpgjax.sweep", "run (or resume) a sweep of learning experiments into a run directory"),
-    "report": ("analysis.table1", "write DIR/report.md (Table 1, Figs 9-10) and, for turning lanes, "
+    "sweep": ("cpgjax.commands.sweep", "run (or resume) a sweep of learning experiments into a run directory"),
+    "report": ("analysis.report", "write DIR/report.md (Table 1, Figs 9-10) and, for turning lanes, "
                                   "DIR/table2.md (Table 2, Fig. 15)"),
-    "evaluate": ("cpgjax.evaluate", "evaluate policies: velocity, stability, slope, transfer to the hardware "
+    "evaluate": ("cpgjax.commands.evaluate", "evaluate policies: velocity, stability, slope, transfer to the hardware "
                                     "proxy, turning paths"),
     "render": ("cpgjax.render", "render a rollout (GIF/MP4) and the CPG entrainment figure"),
-    "export": ("cpgjax.export", "export one lane's saved policy as a versioned cpgjax-policy .npz file"),
+    "export": ("cpgjax.commands.export", "export one lane's saved policy as a versioned cpgjax-policy .npz file"),
 }
 
 
@@ -69,8 +71,6 @@ def _command(argv: list[str]) -> str | None:
 def build_parser() -> argparse.ArgumentParser:
     """The `cpgjax` parser: --version and every subcommand with its module's arguments (this imports
     every subcommand's module, mujoco included)."""
-    from cpgjax import __version__
-
     parser = argparse.ArgumentParser(prog="cpgjax", description=__doc__.split("\n\n")[0])
     parser.add_argument("--version", action="version", version=f"cpgjax {__version__}",
                         help="print cpgjax's version and exit")
@@ -86,7 +86,6 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     if _command(argv) == "render" and not {"-h", "--help"} & set(argv):
         # before the subcommand modules import mujoco, which fixes its GL backend at import
-        from cpgjax import render
         try:
             render.choose_gl_backend()
         except render.NoGLBackend as exc:

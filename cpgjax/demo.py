@@ -14,8 +14,13 @@ import argparse
 import json
 from pathlib import Path
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
+from analysis import table1
+from cpgjax import backend, batch, oscillator as osc, sweep
+from cpgjax.native import engine
 from cpgjax.paths import data_path
 
 DT = 1e-3  # s, integration step of the demo (Euler at 1 ms within 0.1 %: docs/design-notes.md, 'Matsuoka oscillator')
@@ -40,11 +45,6 @@ def upward_crossings(x: np.ndarray, dt: float) -> np.ndarray:
 
 def _simulate(name: str, a1: np.ndarray) -> np.ndarray:
     """q (T, 6) of the named parameter set driven by a1 (T,) through eq 13 (a5 = 0)."""
-    import jax
-    import jax.numpy as jnp
-
-    from cpgjax import oscillator as osc
-
     params = osc.matsuoka_params(name)
     a = osc.feedback_vector(jnp.asarray(a1, jnp.float32), 0.0)
     _, q = jax.jit(osc.rollout)(params, osc.init_state(), a, DT)
@@ -58,8 +58,6 @@ def oscillator_figures(out_dir: Path) -> dict:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from cpgjax import oscillator as osc
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -154,10 +152,6 @@ def run(args: argparse.Namespace) -> int:
     print(f"figures and numbers in {args.out}/")
     if args.no_sweep:
         return 0
-    from analysis import table1
-    from cpgjax import backend, batch, sweep
-    from cpgjax.native import engine
-
     sw = sweep.load(DEMO_SWEEP)
     out = args.out / "sweep"
     choice = backend.choose(sw, None, out)

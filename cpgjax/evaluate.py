@@ -26,7 +26,7 @@ The controller of a lane (what a deployed policy does; sec. 4.2's trial without 
   [perturb_start, perturb_end).
 
 Policies (`Policy`): an NGnet with w_mu (K,) and w_sigma, plus the env and start-up parameters it
-runs with. They come from an exported `cpgjax-policy` file (`policy_from_file`, cpgjax/export.py's
+runs with. They come from an exported `cpgjax-policy` file (`policy_from_file`, cpgjax/policy.py's
 loader), from a run directory's snapshots (`policies_from_run`), or are the documented *reference
 policy* (`reference_policy`): w_mu fitted by least squares so that mu(x) = k * roll rate on the
 NGnet box, the shape the learned policies took (paper Fig. 10; on the prototype of
@@ -59,15 +59,12 @@ Definitions used by the analyses (host side, from the per-step `Trace`):
 - turning path (Fig. 14): the whole-body centre of mass in the floor plane; its radius is the
   algebraic (Kasa) least-squares circle through the path from `TRANSIENT` after the switch on.
 
-CLI: `cpgjax evaluate --what {velocity,stability,slope,transfer,turning-paths} ...` writes
-OUT/<what>.json and its figure via analysis/evaluations.py (see `add_arguments`).
+CLI: `cpgjax evaluate --what {velocity,stability,slope,transfer,turning-paths} ...`
+(cpgjax/commands/evaluate.py) writes OUT/<what>.json and its figure via analysis/evaluations.py.
 """
 from __future__ import annotations
 
-import argparse
-import json
 import math
-import time
 from pathlib import Path
 from typing import NamedTuple
 
@@ -75,7 +72,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cpgjax import ngnet, oscillator as osc, proxy, robot, rundir, startup as startup_mod, trial
+from cpgjax import (export, mapper, ngnet, oscillator as osc, proxy, robot, startup as startup_mod, sweep as sweep_mod,
+                    trial)
+from cpgjax.policy import latest_snapshot, read_snapshot
 
 CHUNK = 64  # learning steps per jitted call (1.024 s); any duration reuses the same program
 STARTUP_TIME = 2.0  # s of start-up walking after the settle and ramp, before the policy acts
@@ -142,7 +141,6 @@ def _radius(env) -> float | None:
 def with_radius(policy: Policy, R_desired: float, lateral_correction: float = 0.0) -> Policy:
     """The policy with the turning controller set to R_desired (m, > 0 right turn) and eq 12's
     second term dropped as in sec. 4.5 (lateral_correction = 0), validated by mapper_params."""
-    from cpgjax import mapper
     mp = mapper.mapper_params(**{**policy.env.mapper._asdict(), "R_desired": R_desired,
                                  "lateral_correction": lateral_correction})
     return policy._replace(env=policy.env._replace(mapper=mp), label=f"{policy.label} R={R_desired:g}",
@@ -150,8 +148,7 @@ def with_radius(policy: Policy, R_desired: float, lateral_correction: float = 0.
 
 
 def policy_from_file(path) -> Policy:
-    """A `cpgjax-policy` file (cpgjax/export.py) as a Policy (its env, start-up and source)."""
-    from cpgjax import export
+    """A `cpgjax-policy` file (cpgjax/policy.py) as a Policy (its env, start-up and source)."""
     lp = export.load_policy(path)
     src = lp.metadata.get("source", {})
     p = lp.lane_params
@@ -166,9 +163,8 @@ def policies_from_run(run_dir, lane: int, which: str = "latest") -> list[Policy]
     """Policies of one lane of a run directory (cpgjax/batch.py's files): which = "latest" (the
     final, else last, else newest snapshot: one policy) or "snapshots" (every trial_*.npz, in
     trial order: the series the transfer evaluation walks through)."""
-    from cpgjax import export, sweep as sweep_mod
     d = Path(run_dir)
-    res, entries = export.read_resolved(d)
+    res, entries = sweep_mod.read_resolved(d)
     if not 0 <= lane < len(entries):
         raise ValueError(f"{d}: lane must be in [0, {len(entries) - 1}], got {lane}")
     lp = sweep_mod.params_from_resolved(res, lane)
@@ -177,7 +173,6 @@ def policies_from_run(run_dir, lane: int, which: str = "latest") -> list[Policy]
     if which == "snapshots":
         files = sorted(ld.glob("trial_*.npz"))
     elif which == "latest":
-        from analysis.figures import latest_snapshot
         f, _ = latest_snapshot(d, lane)
         files = [f] if f is not None else []
     else:
@@ -187,7 +182,7 @@ def policies_from_run(run_dir, lane: int, which: str = "latest") -> list[Policy]
     ln = entries[lane]
     out = []
     for f in files:
-        z = export.read_snapshot(f, lane)
+        z = read_snapshot(f, lane)
         w_mu, w_sigma, n_trial = z["w_mu"].astype(np.float32), float(z["w_sigma"]), int(z["trial"])
         meta = {"source": str(f), "run_dir": str(d), "lane": lane, "experiment": ln["experiment"],
                 "group": ln["group"], "trial": n_trial, "k_S": float(np.asarray(lp.reward.k_S)),
@@ -300,7 +295,6 @@ def make_lanes(policies: list[Policy], *, switch_time: float | None = None, obs_
                perturb_start=None, perturb_end=None, perturb_min=None, perturb_scale=None) -> tuple[ngnet.NGnet, Lane]:
     """(shared NGnet, stacked Lane) for one lane per policy. Scalars or per-lane sequences for the
     controller fields; no perturbation unless given (start = inf)."""
-    from cpgjax.sweep import stacked
     n = len(policies)
     if n == 0:
         raise ValueError("no policies to evaluate")
@@ -321,7 +315,7 @@ def make_lanes(policies: list[Policy], *, switch_time: float | None = None, obs_
         ctl = Controller(np.asarray(p.w_mu, np.float32), float(sw[i]), int(delay[i]), float(noise[i]),
                          float(ps[i]), float(pe[i]), float(pm[i]), float(sc[i]))
         lanes.append(Lane(p.env, p.startup, ctl))
-    L = stacked(lanes)
+    L = sweep_mod.stacked(lanes)
     L = L._replace(ctrl=L.ctrl._replace(obs_delay=jnp.asarray(delay, jnp.int32)))
     return policies[0].net, L
 
@@ -678,179 +672,3 @@ def evaluate_turning(model, policies: list[Policy], *, seed: int = 0, duration_a
         rows.append(row)
     return {"what": "turning-paths", "rows": rows, "transient_s": TRANSIENT,
             "paper": "Fig. 14: paths follow the circles R = 0.3, 0.5, 1.0 m 'nicely' (no numbers printed)"}
-
-
-# ------------------------------------------------------------------------------------------------
-# `cpgjax evaluate`
-# ------------------------------------------------------------------------------------------------
-WHATS = ("velocity", "stability", "slope", "transfer", "turning-paths")
-
-
-def _option(cast, ok, what: str):
-    """An argparse type: cast(text), refused with "must be WHAT, got TEXT" unless ok(value)."""
-    def parse(text: str):
-        try:
-            value = cast(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"must be {what}, got {text!r}") from None
-        if not ok(value):
-            raise argparse.ArgumentTypeError(f"must be {what}, got {text!r}")
-        return value
-    return parse
-
-
-_COUNT = _option(int, lambda v: v >= 1, "an integer >= 1")
-_LANE = _option(int, lambda v: v >= 0, "a lane index >= 0")
-_SEED = _option(int, lambda v: 0 <= v < 2**63, "an integer in [0, 2**63)")
-_SECONDS = _option(float, lambda v: math.isfinite(v) and v > 0, "a finite number of seconds > 0")
-_FINITE = _option(float, math.isfinite, "a finite number")
-_TURN_RADIUS = _option(float, lambda v: not math.isnan(v) and v != 0,
-                       "a nonzero radius in m (> 0 turns right, inf walks straight)")
-
-
-def add_arguments(parser) -> None:
-    parser.description = ("Evaluate policies (paper secs. 4.2-4.5): velocity (Fig. 12), stability (return map,"
-                          " Fig. 13), slope range, transfer to the hardware proxy (Tables 1-2 hardware columns),"
-                          " turning paths (Fig. 14). Writes OUT/<what>.json and OUT/<what>.png.")
-    parser.add_argument("--what", choices=WHATS, required=True,
-                        help="the evaluation: velocity (Fig. 12), stability (return map, Fig. 13), slope"
-                             " (walkable slope range), transfer (to the hardware proxy), turning-paths"
-                             " (Fig. 14)")
-    parser.add_argument("--policy", nargs="*", default=[], type=Path, help="cpgjax-policy .npz files (cpgjax export)")
-    parser.add_argument("--run", type=Path, help="run directory of `cpgjax sweep` (with --lanes)")
-    parser.add_argument("--lanes", type=_LANE, nargs="*", default=None,
-                        help="lanes of --run (default: all); their latest policy, or every snapshot for transfer")
-    parser.add_argument("--reference", type=_FINITE, nargs="*", default=None, metavar="K",
-                        help="reference policies mu = K * roll rate (hand-set; default when no policy is given:"
-                             " velocity 0.25..3, others 2.0)")
-    parser.add_argument("--out", type=Path, required=True, help="output directory")
-    parser.add_argument("--seed", type=_SEED, default=0,
-                        help="seed of the evaluation's random numbers (initial CPG state noise, sensor noise,"
-                             " stability's perturbation times and sizes; default 0)")
-    parser.add_argument("--n-perturb", type=_COUNT, default=50, help="stability: perturbations (lanes)")
-    parser.add_argument("--slopes", type=_FINITE, nargs=3, default=(-8, 8, 1), metavar=("LO", "HI", "STEP"),
-                        help="slope: grid in degrees, LO <= HI, STEP > 0 (default -8 8 1)")
-    parser.add_argument("--seeds", type=_COUNT, default=3, help="slope: lanes per slope")
-    parser.add_argument("--max-walk-time", type=_SECONDS, default=60.0, help="slope/transfer: s to walk 3 m")
-    parser.add_argument("--radii", type=_TURN_RADIUS, nargs="*", default=[0.3, 0.5, 1.0],
-                        help="turning-paths: R_desired, m")
-    parser.add_argument("--duration", type=_SECONDS, default=20.0, help="turning-paths: s after the switch")
-    parser.add_argument("--proxy", nargs="*", default=[], metavar="FIELD=VALUE",
-                        help="transfer: override hardware-proxy parameters (cpgjax/proxy.py ProxyParams), e.g."
-                             " torque_limit=3.5")
-
-
-def _check_args(args) -> None:
-    """What argparse's per-value types cannot check: --slopes as a grid of model slopes, --lanes
-    only with --run. ValueError naming the option."""
-    lo, hi, step = args.slopes
-    if step <= 0 or lo > hi:
-        raise ValueError(f"--slopes takes LO HI STEP with LO <= HI and STEP > 0, got {lo:g} {hi:g} {step:g}")
-    for name, deg in (("LO", lo), ("HI", hi)):
-        try:
-            robot.robot_params(slope=math.radians(deg))
-        except ValueError as exc:
-            raise ValueError(f"--slopes {name} = {deg:g} degrees: {exc} (rad)") from None
-    if args.lanes and args.run is None:
-        raise ValueError("--lanes selects lanes of --run: give --run too")
-
-
-def _policies(args, transfer: bool = False):
-    """{experiment name: [Policy, ...]} from --policy, --run/--lanes or --reference."""
-    exps: dict[str, list[Policy]] = {}
-    for f in args.policy:
-        p = policy_from_file(f)
-        exps.setdefault(p.meta.get("experiment") or p.label, []).append(p)
-    if args.run is not None:
-        from cpgjax import export
-        _, entries = export.read_resolved(args.run)
-        lanes = args.lanes if args.lanes else list(range(len(entries)))
-        for ln in lanes:
-            ps = policies_from_run(args.run, ln, "snapshots" if transfer else "latest")
-            exps[f"lane {ln} ({entries[ln]['experiment']})"] = ps
-    if not exps:
-        if args.reference:
-            ks = args.reference
-        elif args.what == "velocity" or transfer:
-            ks = [0.25, 0.5, 1.0, 1.5, 2.0, 2.5, 3.0]
-        else:
-            ks = [2.0]
-        ref = [reference_policy(k) for k in ks]
-        exps = {"reference series": ref} if transfer else {p.label: [p] for p in ref}
-    return exps
-
-
-def _proxy_from_args(items: list[str]) -> proxy.ProxyParams:
-    kw = {}
-    for item in items:
-        key, sep, val = item.partition("=")
-        if not sep or key not in proxy.ProxyParams._fields:
-            raise ValueError(f"--proxy takes FIELD=VALUE with FIELD one of {list(proxy.ProxyParams._fields)}, "
-                             f"got {item!r}")
-        try:
-            kw[key] = int(val) if key == "gyro_delay" else float(val)
-        except ValueError:
-            raise ValueError(f"--proxy {key}: not a number: {val!r}") from None
-    return proxy.proxy_params(**kw)
-
-
-def run(args) -> int:
-    from analysis import evaluations as figs
-    _check_args(args)
-    prox = _proxy_from_args(args.proxy)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    t0 = time.time()
-    what = args.what
-    exps = _policies(args, transfer=what == "transfer")
-    mj, model = robot.load_model(physics=physics_of([p for ps in exps.values() for p in ps]))
-    if what == "transfer":
-        res = evaluate_transfer(mj, exps, prox, seed=args.seed,
-                                max_walk_time=args.max_walk_time)
-    else:
-        pols = [p for ps in exps.values() for p in ps]
-        if what == "velocity":
-            key = "reference_k" if all("reference_k" in p.meta for p in pols) else "k_S"
-            res = evaluate_velocity(model, pols, seed=args.seed, x_key=key)
-        elif what == "stability":
-            res = evaluate_stability(model, pols[0], n_perturb=args.n_perturb, seed=args.seed)
-        elif what == "slope":
-            lo, hi, st = args.slopes
-            grid = tuple(float(x) for x in np.arange(lo, hi + st / 2, st))
-            res = evaluate_slopes(model, pols[0], slopes_deg=grid, seeds=args.seeds, seed=args.seed,
-                                  max_walk_time=args.max_walk_time)
-        else:
-            tp = []
-            for p in pols:
-                if p.meta.get("R_desired") is not None:
-                    tp.append(p)
-                else:
-                    tp.extend(with_radius(p, R) for R in args.radii)
-            res = evaluate_turning(model, tp, seed=args.seed, duration_after_switch=args.duration)
-    res["wall_s"] = round(time.time() - t0, 1)
-    res["backend"] = jax.default_backend()
-    path = out / f"{what}.json"
-    rundir.atomic_write(path, json.dumps(res, indent=1, default=_json_default).encode())
-    png = figs.figure(res, out / f"{what}.png")
-    print(figs.summary(res))
-    print(f"wrote {path} and {png} ({res['wall_s']} s)")
-    return 0
-
-
-def _json_default(o):
-    if isinstance(o, (np.floating, np.integer)):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    raise TypeError(type(o).__name__)
-
-
-def main(argv=None) -> int:
-    """`python -m cpgjax.evaluate ...`: the same as `cpgjax evaluate ...`."""
-    parser = argparse.ArgumentParser(prog="python -m cpgjax.evaluate")
-    add_arguments(parser)
-    return run(parser.parse_args(argv))
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

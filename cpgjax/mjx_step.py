@@ -15,11 +15,9 @@ solver (`solve`):
   The while loop never runs again after its first false test, and the test of an unchanged context
   stays false, so a lane gets exactly the while loop's result; under vmap MJX's loop also keeps the
   finished lanes unchanged, by the same select.
-- Measured on an H100, 2026-12-13, commit dc84d5d (reports/performance.md "Other levers"): the full
-  pipeline is 1.06 x at 1, 27 and 720 lanes and 1.02 x at 16,384. Where MJX's loop would stop after
-  one iteration, this one computes the second and discards it: standing lanes under constant
-  controls (the bare benchmark at 1 lane: 0.85 x) lose, walking lanes, whose solver uses both
-  iterations on 99 % of steps, gain.
+- Where MJX's loop would stop after one iteration, this one computes the second and discards it:
+  standing lanes under constant controls lose, walking lanes, whose solver uses both iterations on
+  nearly every step, gain (the speed on a GPU: reports/performance.md, "Other levers").
 
 It is built on MJX's private solver pieces (`Context`, `_linesearch`, `_update_constraint`,
 `_update_gradient`, `_rescale`): tests/test_mjx_step.py checks `step` and `forward` against

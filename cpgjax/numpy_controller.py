@@ -2,7 +2,7 @@
 
 Imports only NumPy, MuJoCo, `cpgjax.export`'s reader (itself NumPy-only) and the native backend
 (cpgjax/native, numba-compiled where numba is installed), never JAX, so an exported policy (see
-cpgjax/export.py for the file format) runs anywhere MuJoCo runs. Every equation is the native
+cpgjax/policy.py for the file format) runs anywhere MuJoCo runs. Every equation is the native
 backend's one implementation (cpgjax/native/kernel.py, float64); this module gives it the
 per-piece interface of the MJX side, which tests/test_export.py compares function by function and
 over a rollout:
@@ -35,8 +35,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from cpgjax.export import Params
-from cpgjax.native import kernel as kn
+from cpgjax.policy import Params
+import cpgjax.native.kernel as kn
 from cpgjax.native.lane import Env, cpg_init
 from cpgjax.native.params import IMPLEMENTED_FIELDS, Kinematics, Policy, weight_matrix
 

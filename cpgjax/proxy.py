@@ -31,6 +31,8 @@ from typing import NamedTuple
 import mujoco
 import numpy as np
 
+from cpgjax import checks
+
 # Body names of mjcf/qrio_like.xml the proxy changes (checked in proxy_mj_model).
 TRUNK_BODY = "trunk"
 PELVIS_BODY = "pelvis"
@@ -119,7 +121,6 @@ _RANGES = {
 
 def proxy_params(**kw) -> ProxyParams:
     """ProxyParams with defaults replaced by `kw`, each validated in its range (ValueError)."""
-    from cpgjax import checks  # imports jax; the rest of this module must not (numpy_controller uses it)
     f = checks.with_defaults(ProxyParams, kw)
     out = {}
     for k, v in f.items():

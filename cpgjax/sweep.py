@@ -57,7 +57,7 @@ quoted keys (``"reward.k_S" = 1``); they name one field of the lane parameters:
 Initial policy (``init_policy``, sec. 4.6's online learning "with an initial policy"): a path,
 relative to the sweep file's directory (or absolute; given on the command line,
 ``--set 'sweep.init_policy="PATH"'``, relative to the current directory), of either a
-``cpgjax-policy`` file (`cpgjax export`, cpgjax/export.py) or a policy snapshot of a run
+``cpgjax-policy`` file (`cpgjax export`, cpgjax/policy.py) or a policy snapshot of a run
 directory (``snapshots/lane_LLL/*.npz``, cpgjax/batch.py). Its lanes start with the file's
 w_mu, w_c and w_sigma (traces at zero) instead of `learner.init`'s zeros and ``trial.w_sigma0``
 (setting trial.w_sigma0 as well is an error). The file's NGnet (centres, scales, box) must be
@@ -116,22 +116,22 @@ import hashlib
 import itertools
 import json
 import math
-import os
 import re
-import shutil
-import sys
 import tomllib
+import zipfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
 
+import jax
+import jax.numpy as jnp
 import numpy as np
+
+from cpgjax import learner, ngnet, policy, proxy, reward, robot, startup, trial
 
 SWEEP_KEYS = {"name", "description", "seed", "seeds", "eval_trials", "init_policy", "workers",
               "worker_update", "physics_dt", "physics_impl", "backend"}
 BACKENDS = ("auto", "mjx", "native")  # `[sweep] backend` / `cpgjax sweep --backend`
-CHUNK_STEPS = {"mjx": 500, "native": 2000}  # default --chunk-steps per backend (add_arguments)
-MAX_PROCESSES = 4096  # native worker processes, --processes
 EXPERIMENT_KEYS = {"name", "count", "grid", "init_policy"}
 SECTIONS = ("sweep", "proxy", "defaults", "experiment")
 _NAME = re.compile(r"^[A-Za-z0-9_.\-]+$")
@@ -221,48 +221,40 @@ class Sweep(NamedTuple):
 
 # Builders: each takes its group's {field: value} dict and calls the validating constructor.
 def _build_learner(kw):
-    from cpgjax.learner import kimura_params
-    return kimura_params(**kw)
+    return learner.kimura_params(**kw)
 
 
 def _build_reward(kw):
-    from cpgjax.reward import reward_params
-    return reward_params(**kw)
+    return reward.reward_params(**kw)
 
 
 def _build_trial(kw):
-    from cpgjax.trial import trial_params
-    return trial_params(**kw)
+    return trial.trial_params(**kw)
 
 
 def _build_startup(kw):
-    from cpgjax.startup import startup_params
-    return startup_params(**kw)
+    return startup.startup_params(**kw)
 
 
 def _build_ngnet(kw):
-    from cpgjax.ngnet import ngnet_grid
     n = kw.get("n", 15)
     if isinstance(n, int) and n > MAX_NGNET_N:
         raise ValueError(f"n must be an integer in [2, {MAX_NGNET_N}] (points per axis of the NGnet "
                          f"grid), got {n!r}")
-    return ngnet_grid(**kw)
+    return ngnet.ngnet_grid(**kw)
 
 
 def _build_sensor(kw):
-    from cpgjax.trial import sensor_params
-    return sensor_params(**kw)
+    return trial.sensor_params(**kw)
 
 
 def _build_env(kw):
-    from cpgjax.robot import env_params
     flat = {k.split(".", 1)[1]: v for k, v in kw.items() if "." in k}
-    return env_params(kw.get("cpg_set", "walking"), **flat)
+    return robot.env_params(kw.get("cpg_set", "walking"), **flat)
 
 
 def _defaults_table() -> dict[str, Any]:
     """{dotted key: default value} of every settable parameter (the allowed keys and their types)."""
-    from cpgjax import learner, reward, robot, startup, trial
     table: dict[str, Any] = {}
     for group, nt in (("learner", learner.KimuraParams()), ("reward", reward.RewardParams()),
                       ("trial", trial.TrialParams()), ("startup", startup.startup_params()),
@@ -372,7 +364,6 @@ def _build_lane(where: str, values: dict[str, Any], workers: int = 1, eval_trial
     """LaneParams from {dotted key: value}, via each group's validating constructor (`_build_group`),
     then the lane's step counts checked against the engine's int32 counters (`trial.lane_steps`, for
     teams of `workers`; and its `eval_trials` evaluation trials of the longest trial)."""
-    from cpgjax import trial
     per: dict[str, dict] = {g: {} for g in _BUILDERS}
     for key, v in values.items():
         group, field = key.split(".", 1)
@@ -400,7 +391,6 @@ def _build_lane(where: str, values: dict[str, Any], workers: int = 1, eval_trial
 
 def _check_lane_consistency(where: str, lanes_params) -> None:
     """Lanes must agree where the compiled program needs one value (dt, NGnet size)."""
-    from cpgjax import robot
     ref = lanes_params[0]
     for p in {id(p): p for p in lanes_params}.values():  # lanes of a grid point share one LaneParams
         if p.net.centres.shape != ref.net.centres.shape:
@@ -445,9 +435,7 @@ def read_init_policy(path, net) -> InitPolicy:
     """The initial policy in file `path` (a cpgjax-policy file or an engine snapshot, module
     docstring) for a sweep whose NGnet is `net`. ValueError naming the file when it is missing,
     unreadable, malformed (missing arrays, wrong shapes, NaN) or of another NGnet layout."""
-    import zipfile
 
-    from cpgjax import export
     path = Path(path)
     fname = str(path)
     if not path.is_file():
@@ -459,13 +447,13 @@ def read_init_policy(path, net) -> InitPolicy:
     except (zipfile.BadZipFile, OSError, ValueError, EOFError) as exc:
         raise ValueError(f"{fname}: not a policy file (not a readable .npz archive: {exc})") from exc
     if "metadata" in files:  # a cpgjax-policy file: its own validating reader
-        pf = export.read_policy_file(path)
+        pf = policy.read_policy_file(path)
         arrays, kind = pf.arrays, "cpgjax-policy"
-        source = {"format": export.FORMAT_NAME, "created_utc": pf.metadata["created_utc"],
+        source = {"format": policy.FORMAT_NAME, "created_utc": pf.metadata["created_utc"],
                   "source": pf.metadata["source"]}
     else:  # a snapshot of a run directory (cpgjax/batch.py SnapshotWriter.save)
-        arrays = {k: snap[k] for k in export.ARRAY_SHAPES if k in snap}
-        export._check_arrays(arrays, f"{fname} (policy snapshot)", exc=ValueError)
+        arrays = {k: snap[k] for k in policy.ARRAY_SHAPES if k in snap}
+        policy.check_arrays(arrays, f"{fname} (policy snapshot)", exc=ValueError)
         arrays, kind = {k: v.astype(np.float32) for k, v in arrays.items()}, "snapshot"
         source = {k: int(snap[k]) for k in ("lane", "trial") if k in snap and np.shape(snap[k]) == ()}
     for k in ("centres", "scales", "x_low", "x_high"):
@@ -485,7 +473,6 @@ def read_init_policy(path, net) -> InitPolicy:
 
 def _proxy_section(where: str, table) -> Any:
     """ProxyParams of a [proxy] table (field = value; omitted fields take the defaults)."""
-    from cpgjax import proxy
     if not isinstance(table, dict):
         raise ValueError(f"{where}: must be a table of ProxyParams fields")
     defaults = proxy.ProxyParams()
@@ -547,7 +534,6 @@ def parse(text: str, path: str = "<string>", overrides: dict[str, Any] | None = 
     if backend not in BACKENDS:
         raise ValueError(f"{path}: [sweep] backend must be one of {', '.join(map(repr, BACKENDS))}, "
                          f"got {backend!r}")
-    from cpgjax import robot
     try:
         phys = robot.physics(head.get("physics_dt", robot.PHYSICS_DT), impl=head.get("physics_impl", "jax"))
     except ValueError as exc:
@@ -942,8 +928,27 @@ def sweep_id(res: dict) -> str:
     return h.hexdigest()[:16]
 
 
+
+def read_resolved(run_dir) -> tuple[dict, Sequence]:
+    """(resolved sweep, its lanes) of a run directory: ``RUN_DIR/sweep.json`` (`resolved`) and
+    its per-lane entries (`lane_entries`). ValueError naming the directory
+    when it has no sweep.json, naming the file when it is not such JSON."""
+    run_dir = Path(run_dir)
+    sj = run_dir / "sweep.json"
+    if not sj.is_file():
+        raise ValueError(f"{run_dir}: not a run directory of `cpgjax sweep` (no sweep.json)")
+    try:
+        res = json.loads(sj.read_text())  # UnicodeDecodeError and JSONDecodeError are ValueErrors
+    except ValueError as exc:
+        raise ValueError(f"{sj}: unreadable resolved sweep ({exc})") from None
+    try:
+        lanes = lane_entries(res)
+        len(lanes)
+    except (KeyError, TypeError, ValueError, AttributeError) as exc:
+        raise ValueError(f"{sj}: unreadable resolved sweep (no lanes: {type(exc).__name__} {exc})") from None
+    return res, lanes
+
 def _nominal_physics_dt() -> float:
-    from cpgjax import robot
     return robot.NOMINAL.physics_dt
 
 
@@ -953,7 +958,6 @@ def physics_from_resolved(res: dict, with_impl: bool = False):
     implementation (`physics_impl`, absent = "jax"), which its batch state and checkpoints depend
     on (ValueError where Warp is needed and missing); without, the JAX implementation, on which
     evaluation and export replay a run whatever it learned with (the same physics)."""
-    from cpgjax import robot
     impl = res.get("physics_impl", "jax") if with_impl else "jax"
     return robot.physics(res.get("physics_dt", robot.PHYSICS_DT), impl=impl)
 
@@ -962,21 +966,17 @@ def params_from_resolved(res: dict, lane: int):
     """The LaneParams of `lane`, rebuilt (and validated) from `resolved()` data (a run directory's
     sweep.json): every field from its recorded value (fields a sweep.json written before they
     existed lacks take their defaults), the NGnet from the recorded arrays."""
-    import jax.numpy as jnp
-    from cpgjax.ngnet import NGnet
     entry = lane_entries(res)[lane]
     vals = {k: v for k, v in entry["params"].items() if not k.startswith("ngnet.")}
     p = _build_lane(f"sweep.json lane {lane}", vals, int(res.get("workers", 1)),
                     int(res.get("eval_trials", 0)))
-    net = NGnet(**{k: jnp.asarray(np.asarray(v, np.float32)) for k, v in res["ngnet"].items()})
+    net = ngnet.NGnet(**{k: jnp.asarray(np.asarray(v, np.float32)) for k, v in res["ngnet"].items()})
     return p._replace(net=net)
 
 
 def stacked(params: list):
     """Stack per-lane LaneParams along a leading lane axis (float32 / int32 / bool arrays). Lanes
     holding the same LaneParams object (a grid point's, `parse`) are stacked once and repeated."""
-    import jax
-    import jax.numpy as jnp
     first: dict[int, int] = {}
     idx = np.fromiter((first.setdefault(id(p), len(first)) for p in params), np.int64, len(params))
     distinct = list({id(p): p for p in params}.values())  # in first-seen order, as `first` numbers them
@@ -997,189 +997,20 @@ def stacked(params: list):
 def init_weights(sw: Sweep):
     """trial.PolicyWeights of every lane, stacked (L, K), (L, K), (L,) float32: the lane's
     init_policy, or learner.init's w_mu = w_c = 0 and w_sigma = trial.w_sigma0."""
-    import jax.numpy as jnp
-    from cpgjax.trial import PolicyWeights
     K, L = int(sw.params[0].net.centres.shape[0]), sw.n_lanes
     w_mu, w_c = np.zeros((L, K), np.float32), np.zeros((L, K), np.float32)
     w_sigma = np.fromiter((p.trial.w_sigma0 for p in sw.params), np.float32, L)
     for i, ln in enumerate(sw.lanes):
         if ln.init is not None:
             w_mu[i], w_c[i], w_sigma[i] = ln.init.w_mu, ln.init.w_c, ln.init.w_sigma
-    return PolicyWeights(jnp.asarray(w_mu), jnp.asarray(w_c), jnp.asarray(w_sigma))
+    return trial.PolicyWeights(jnp.asarray(w_mu), jnp.asarray(w_c), jnp.asarray(w_sigma))
 
 
 def lane_keys(sw: Sweep):
     """(L, 2) uint32 root keys, jax.random.PRNGKey(seed) per lane (vmapped: one dispatch, not one per
     lane; seeds are below 2**32, `parse`'s seed and lane bounds)."""
-    import jax
-    import jax.numpy as jnp
     seeds = np.fromiter((ln.seed for ln in sw.lanes), np.uint32, sw.n_lanes)
     return jax.vmap(jax.random.PRNGKey)(jnp.asarray(seeds))
-
-
-# Measured sizes behind `footprint` (bytes; K = basis functions of the NGnet).
-RECORD_BYTES = 31  # trial.TrialRecord per lane per step: 3 bools + 7 four-byte fields (the records
-#                    batch.run_chunk returns; tests/test_sweep_limits.py checks it with jax.eval_shape)
-ROW_BYTES = 80  # a trials.csv row: 72 on reports/table1_gpu/trials.csv (3,076,297 bytes, 42,680 rows,
-#                 270 lanes), + 8 for lane and trial numbers of 7 digits
-ROW_HOST_BYTES = 620  # host memory per row while a chunk's rows are written: 543 at peak (tracemalloc
-#                       of batch.record_rows and rows_text, 1,947 rows) + 80 for the encoded copy
-WORKSPACE_FACTOR = 1.9  # XLA's temporary buffers of one chunk per lane, in LaneStates: 59,344 bytes
-#                         per lane (the 32 KB state of K = 225) from compiled.memory_analysis() of
-#                         batch.sharded_chunk at 4 and 16 lanes, 25 and 100 steps, CPU (jax 0.10.2):
-#                         the same for both chunk lengths (the records are outputs, not temporaries)
-CHECKPOINT_FACTOR = 1.0  # an Orbax checkpoint per byte of LaneState: 0.94 for a random-valued state
-#                          of 64 lanes (its zarr chunks compress; an all-zero one takes 0.012)
-COMPILE_HOST_BYTES = 2 << 30  # host memory of compiling the chunk program: the process grew 1.16 GB
-#                               compiling 4 lanes' chunk on the CPU (VmRSS before and after); 2 GB allowed
-
-
-def snapshot_bytes(K: int) -> int:
-    """Bytes of one policy snapshot .npz (batch.SnapshotWriter.save) for K basis functions: 24 K + 10,278,
-    measured exactly for K = 25, 225 and 900 (w_mu, w_c, centres, scales, the 41 x 41 policy-mean
-    grid and 13 arrays' npz headers)."""
-    return 24 * K + 10_278
-
-
-class Footprint(NamedTuple):
-    """What a run of a sweep needs (`footprint`), in bytes unless named otherwise.
-
-    lanes, devices, lanes_per_device: the sweep's lanes, the devices they are split over, and the
-    lanes on each (padded to whole teams per device, batch.lane_layout).
-    state_per_lane: a lane's LaneState (jax.eval_shape of batch.init_batch). params_per_lane: its
-    stacked LaneParams (the NGnet's arrays included).
-    device: memory of one device while a chunk runs: the model, its lanes' parameters, the state
-    in and out, XLA's workspace (WORKSPACE_FACTOR) and two chunks' records (RECORD_BYTES per step).
-    host: memory the run adds to this process: the checkpoint's host copy of the state and what
-    Orbax buffers of it, one chunk's records and rows (ROW_HOST_BYTES), the policy grid of the
-    snapshots, the compile (COMPILE_HOST_BYTES); on a CPU the device's memory as well.
-    trials_per_chunk: trial ends one chunk may log, with every trial as short as the earliest
-    possible learned one (reset to the switch, plus one step).
-    disk_chunk: one chunk's trials.csv rows and snapshots plus keep + 1 checkpoints (the one being
-    written beside the kept ones). disk_run: the whole run up to its stop rules (or max_steps):
-    every lane's trials (rows and snapshots every snapshot_every), its final and last snapshots,
-    the evaluation rows and the checkpoints; an upper bound, as lanes that succeed stop earlier.
-    """
-
-    lanes: int
-    devices: int
-    lanes_per_device: int
-    state_per_lane: int
-    params_per_lane: int
-    device: int
-    host: int
-    trials_per_chunk: int
-    disk_chunk: int
-    disk_run: int
-
-
-def _tree_bytes(tree) -> int:
-    import jax
-    return int(sum(int(np.prod(x.shape)) * np.dtype(x.dtype).itemsize for x in jax.tree.leaves(tree)))
-
-
-def footprint(sw: Sweep, chunk_steps: int = 500, n_devices: int = 1, keep: int = 3,
-              max_steps: int | None = None, backend: str = "cpu") -> Footprint:
-    """Estimate what running `sw` in chunks of `chunk_steps` steps over `n_devices` devices needs
-    (host and device memory, disk), without compiling anything (see `Footprint`, and the measured
-    sizes RECORD_BYTES ... COMPILE_HOST_BYTES above). The LaneState size is this sweep's own:
-    jax.eval_shape of batch.init_batch on one lane (its NGnet size and input ring; a Warp sweep is
-    sized with the JAX layout, whose per-lane arrays it shares). keep: checkpoints kept. max_steps:
-    the run's step cap (None: to the stop rules). backend: jax.default_backend(); on "cpu" the
-    device memory is host memory."""
-    from functools import partial
-
-    import jax
-
-    from cpgjax import batch, robot, trial
-    mj, _ = batch.sweep_mj_model(sw)
-    model = robot.put_model(mj, sw.physics._replace(impl="jax"))
-    distinct = list({id(p): p for p in sw.params}.values())
-    n_delay = max(int(p.sensor.obs_delay) for p in distinct)
-    P1 = stacked(sw.params[:1])
-    S1 = jax.eval_shape(partial(batch.init_batch, n_delay=n_delay), model, P1,
-                        jax.ShapeDtypeStruct((1, 2), np.uint32))
-    state, params, model_b = _tree_bytes(S1), _tree_bytes(P1), _tree_bytes(model)
-    K = int(sw.params[0].net.centres.shape[0])
-    L, W = sw.n_lanes, sw.workers
-    unit = n_devices * W
-    per_dev = -(-L // unit) * unit // n_devices
-    records = chunk_steps * RECORD_BYTES
-    device = model_b + per_dev * (params + int(state * (2 + WORKSPACE_FACTOR)) + 2 * records)
-
-    counts: dict = {}  # id(LaneParams) -> [lanes, LaneParams]
-    for p in sw.params:
-        counts.setdefault(id(p), [0, p])[0] += 1
-    chunk_trials = chunk_snaps = run_rows = run_snaps = 0
-    for n, p in counts.values():
-        st = trial.lane_steps(p, W)
-        shortest = st.switch_min + 1  # reset to the switch, one learned step, a fall
-        trials = st.trials if max_steps is None else min(st.trials, -(-max_steps // shortest))
-        per_chunk = min(trials, -(-chunk_steps // shortest))
-        every = int(p.trial.snapshot_every)
-        chunk_trials += n * per_chunk
-        chunk_snaps += n * min(trial.SNAPSHOT_SLOTS, -(-per_chunk // every))
-        run_rows += n * trials
-        run_snaps += n * (trials // every + 2)  # + final.npz and last.npz
-    snap = snapshot_bytes(K)
-    ckpt = int((keep + 1) * CHECKPOINT_FACTOR * state * L)
-    disk_chunk = chunk_trials * ROW_BYTES + chunk_snaps * snap + ckpt
-    disk_run = run_rows * ROW_BYTES + run_snaps * snap + 2 * L * sw.eval_trials * (ROW_BYTES + 10) + ckpt
-    host = (2 * state * L + L * (records + params) + chunk_trials * ROW_HOST_BYTES
-            + batch.GRID_N ** 2 * K * 8 + COMPILE_HOST_BYTES)
-    if backend == "cpu":
-        host += n_devices * device
-    return Footprint(L, n_devices, per_dev, state, params, device, host, chunk_trials, disk_chunk, disk_run)
-
-
-# `cpgjax sweep FILE --out DIR`: the command line (cpgjax/cli.py dispatches here).
-def add_arguments(parser) -> None:
-    parser.add_argument("file", help="sweep file (TOML), e.g. sweeps/table1_straight.toml")
-    parser.add_argument("--out", required=True, help="run directory; resumed if it holds a "
-                        "checkpoint of the same sweep, refused if it holds another sweep")
-    parser.add_argument("--backend", choices=BACKENDS, default=None,
-                        help="the engine: mjx (one XLA program for all lanes, on the accelerator), native "
-                        "(native MuJoCo, one lane per CPU core) or auto (default: the sweep's [sweep] "
-                        "backend, else auto: cpgjax/backend.py)")
-    parser.add_argument("--processes", type=int, default=None,
-                        help="native backend: worker processes, 1 to 4096 (default: the usable CPU cores, "
-                        "at most the lanes)")
-    parser.add_argument("--chunk-steps", type=int, default=None,
-                        help="16 ms learning steps per chunk, 1 to 2147483647 (default: 500 = 8 s per "
-                        "jitted chunk on mjx, 2000 per lane and task on native)")
-    parser.add_argument("--max-steps", type=int, default=None,
-                        help="stop when the lanes reach this many learning steps (whole chunks), "
-                        "1 to 2147483647 (default: run until every lane stops)")
-    parser.add_argument("--max-seconds", type=float, default=None,
-                        help="stop (with a checkpoint) after this wall time, s, a finite number > 0; "
-                        "rerun to continue (default: no limit)")
-    parser.add_argument("--checkpoint-every", type=int, default=20,
-                        help="chunks between Orbax checkpoints, 1 to 2147483647 (default 20)")
-    parser.add_argument("--keep", type=int, default=3,
-                        help="checkpoints kept, 1 to 2147483647 (default 3)")
-    parser.add_argument("--finish", action="store_true",
-                        help="at the cap, evaluate every lane's current policy (eval.csv) even if "
-                        "some lanes are still running; a later resume discards that evaluation")
-    parser.add_argument("--quiet", action="store_true", help="no progress lines")
-    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                        help="override a parameter for every lane (e.g. trial.trials_after_success=100)"
-                        " or a [sweep] key (sweep.seeds=10); repeatable; part of the sweep's identity")
-
-
-def check_arguments(args) -> None:
-    """ValueError naming the option when a number of `cpgjax sweep` is out of its range: the step
-    and chunk counts are integers in [1, 2**31 - 1] (the engine's int32 counters), --max-seconds a
-    finite number > 0."""
-    from cpgjax.trial import INT32_MAX
-    for opt, v in (("--chunk-steps", args.chunk_steps), ("--max-steps", args.max_steps),
-                   ("--checkpoint-every", args.checkpoint_every), ("--keep", args.keep)):
-        if v is not None and not 1 <= v <= INT32_MAX:
-            raise ValueError(f"{opt} must be an integer in [1, {INT32_MAX}], got {v}")
-    if args.processes is not None and not 1 <= args.processes <= MAX_PROCESSES:
-        raise ValueError(f"--processes must be an integer in [1, {MAX_PROCESSES}], got {args.processes}")
-    s = args.max_seconds
-    if s is not None and not (math.isfinite(s) and s > 0):
-        raise ValueError(f"--max-seconds must be a finite number > 0 (s), got {s}")
 
 
 def check_chunk(sw: Sweep, chunk_steps: int) -> None:
@@ -1188,7 +1019,6 @@ def check_chunk(sw: Sweep, chunk_steps: int) -> None:
     each chunk): fall-free trials of at least settle + ramp + switch_min + walk_time steps end at
     most ceil(chunk_steps / that) times per chunk, with a snapshot every snapshot_every of them
     (a run of falls can still be shorter: the engine stops then, batch.run_sweep)."""
-    from cpgjax import trial
     for p in {id(p): p for p in sw.params}.values():
         st = trial.lane_steps(p, sw.workers)
         shortest, every = st.switch_min + st.walk, int(p.trial.snapshot_every)
@@ -1201,96 +1031,3 @@ def check_chunk(sw: Sweep, chunk_steps: int) -> None:
                              f"snapshots per chunk, more than the engine's {trial.SNAPSHOT_SLOTS} slots: use "
                              f"--chunk-steps <= {trial.SNAPSHOT_SLOTS * every * shortest} or a larger "
                              "trial.snapshot_every")
-
-
-def _size(n: int) -> str:
-    """Bytes as a short decimal size (12.3 MB)."""
-    for unit, scale in (("TB", 1e12), ("GB", 1e9), ("MB", 1e6), ("kB", 1e3)):
-        if n >= scale:
-            return f"{n / scale:.3g} {unit}"
-    return f"{n} B"
-
-
-def _host_available() -> int | None:
-    """Bytes of memory the host can still give (MemAvailable; None where it cannot be read)."""
-    try:
-        with open("/proc/meminfo") as f:
-            for line in f:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except OSError:
-        pass
-    try:
-        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
-    except (ValueError, OSError, AttributeError):
-        return None
-
-
-def _disk_free(out: Path) -> int:
-    """Free bytes of the filesystem `out` is (or will be) on: that of its nearest existing parent."""
-    p = out.resolve()
-    while not p.exists():
-        p = p.parent
-    return shutil.disk_usage(p).free
-
-
-def check_footprint(sw: Sweep, fp: Footprint, out: Path, backend: str, device_limit: int | None) -> str:
-    """The line `cpgjax sweep` prints before compiling (lanes, devices, the estimates of `fp`);
-    ValueError with the estimate when the run cannot fit: more host memory than is available,
-    more device memory than `device_limit` (bytes per device, where JAX reports it), or more disk
-    than the filesystem of `out` has free, for one chunk with its checkpoints or for the whole run."""
-    line = (f"[{sw.name}] {fp.lanes} lanes on {fp.devices} {backend} device(s), {fp.lanes_per_device} per "
-            f"device; estimated: {_size(fp.device)} of device memory per device, {_size(fp.host)} of host "
-            f"memory, disk {_size(fp.disk_chunk)} per chunk with the checkpoints and up to "
-            f"{_size(fp.disk_run)} for the whole run (LaneState: {fp.state_per_lane} bytes per lane)")
-    free = _disk_free(out)
-    on = f"free on the filesystem of {out}"
-    need = [("host memory", fp.host, _host_available(), "available", "fewer lanes"),
-            ("device memory per device", fp.device, device_limit, "per device",
-             "fewer lanes, more devices or a smaller --chunk-steps"),
-            ("disk for one chunk and the checkpoints", fp.disk_chunk, free, on,
-             "fewer lanes, a smaller --chunk-steps or --keep"),
-            ("disk for the whole run", fp.disk_run, free, on,
-             "fewer lanes, or a part of the run with --max-steps")]
-    for what, n, have, where, hint in need:
-        if have is not None and n > have:
-            raise ValueError(f"{sw.path}: the sweep does not fit: its {fp.lanes} lanes need an estimated "
-                             f"{_size(n)} of {what}, {_size(have)} {where}: {hint}")
-    return line
-
-
-def run(args) -> int:
-    check_arguments(args)
-    sw = load(args.file, parse_overrides(args.set))  # validated before the engine runs or compiles
-    from cpgjax import backend as backend_mod
-    choice = backend_mod.choose(sw, args.backend, Path(args.out))
-    chunk = args.chunk_steps or CHUNK_STEPS[choice.backend]
-    if not args.quiet:
-        print(f"[{sw.name}] backend {choice.backend}: {choice.reason}", file=sys.stderr, flush=True)
-    if choice.backend == "native":
-        from cpgjax.native import engine
-        need, have = engine.host_bytes(sw), _host_available()
-        if have is not None and need > have:
-            raise ValueError(f"{sw.path}: the sweep does not fit: its {sw.n_lanes} lanes need an estimated "
-                             f"{_size(need)} of host memory, {_size(have)} available: fewer lanes")
-        r = engine.run_native(sw, args.out, chunk_steps=chunk, max_steps=args.max_steps,
-                              max_seconds=args.max_seconds, checkpoint_every=args.checkpoint_every,
-                              keep=args.keep, progress=not args.quiet, finish=args.finish,
-                              processes=args.processes, choice=choice.reason)
-    else:
-        check_chunk(sw, chunk)
-        import jax
-
-        from cpgjax import batch
-        devices, backend = jax.devices(), jax.default_backend()  # those batch.run_sweep splits the lanes over
-        fp = footprint(sw, chunk, len(devices), args.keep, args.max_steps, backend)
-        limit = (devices[0].memory_stats() or {}).get("bytes_limit")  # None where JAX does not say (CPU)
-        print(check_footprint(sw, fp, Path(args.out), backend, limit), file=sys.stderr, flush=True)
-        r = batch.run_sweep(sw, args.out, chunk_steps=chunk, max_steps=args.max_steps,
-                            max_seconds=args.max_seconds, checkpoint_every=args.checkpoint_every,
-                            keep=args.keep, progress=not args.quiet, finish=args.finish,
-                            choice=choice.reason)
-    state = "complete" if r.complete else "stopped early (rerun the same command to resume)"
-    print(f"{sw.name}: {r.trials} trials, {r.steps} steps, {r.wall_s:.1f} s wall "
-          f"(compile {r.compile_s:.1f} s): {state}; results in {r.out}")
-    return 0

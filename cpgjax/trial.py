@@ -70,18 +70,16 @@ ring cleared, next switch time drawn).
 from __future__ import annotations
 
 from functools import partial
-from typing import TYPE_CHECKING, NamedTuple
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cpgjax import checks, learner, ngnet
+from cpgjax import checks, learner, ngnet, robot, startup
 from cpgjax.learner import KimuraParams, LearnerState
+from cpgjax.proxy import MAX_DELAY
 from cpgjax.reward import RewardParams, reward, reward_velocity
-
-if TYPE_CHECKING:  # for annotations only: the physics is imported lazily (_robot)
-    from cpgjax import robot
 
 # Slots of the per-lane policy snapshot ring buffer. The host empties it after every chunk, so a
 # chunk may hold at most this many snapshots per lane (batch.py checks and says so otherwise).
@@ -173,7 +171,6 @@ def sensor_params(**kw) -> SensorParams:
     """SensorParams with validated values (ValueError naming the field and its range):
     obs_delay an integer in [0, proxy.MAX_DELAY], obs_noise finite in [0, 5] rad/s (the proxy's
     ranges, cpgjax/proxy.py)."""
-    from cpgjax.proxy import MAX_DELAY
     f = checks.with_defaults(SensorParams, kw)
     d = f["obs_delay"]
     checks.require(isinstance(d, int) and not isinstance(d, bool) and 0 <= d <= MAX_DELAY,
@@ -189,7 +186,7 @@ class LaneParams(NamedTuple):
     reward: RewardParams. startup: startup.StartupParams. trial: TrialParams.
     net: ngnet.NGnet (the same layout in every lane: K must agree for stacking).
     sensor: SensorParams (policy-input delay and noise; default none). Not part of an exported
-    policy file's parameters (cpgjax/export.py PARAM_GROUPS): files written before it existed
+    policy file's parameters (cpgjax/policy.py PARAM_GROUPS): files written before it existed
     load unchanged.
     """
 
@@ -285,7 +282,8 @@ def lane_steps(p: LaneParams, workers: int = 1) -> LaneSteps:
 
 
 class PolicyWeights(NamedTuple):
-    """Initial learner weights of a lane (`init_lane`): w_mu (K,), w_c (K,), w_sigma () float32."""
+    """A lane's learner weights: its initial ones (`init_lane`) or those read back from a run
+    (`cpgjax export`): w_mu (K,), w_c (K,), w_sigma () float32."""
 
     w_mu: jax.Array
     w_c: jax.Array
@@ -367,19 +365,9 @@ class TrialRecord(NamedTuple):
     step: jax.Array
 
 
-def _robot():
-    from cpgjax import robot  # imported lazily: the protocol itself needs no physics
-    return robot
-
-
 def _physics(physics):
     """The robot.Physics to use: `physics`, or robot.NOMINAL for None (the XML's 4 ms)."""
-    return _robot().NOMINAL if physics is None else physics
-
-
-def _startup():
-    from cpgjax import startup
-    return startup
+    return robot.NOMINAL if physics is None else physics
 
 
 def _step_keys(key: jax.Array, step: jax.Array):
@@ -446,7 +434,7 @@ def init_lane(model, p: LaneParams, key: jax.Array, init: PolicyWeights | None =
     f32 = lambda v: jnp.asarray(v, jnp.float32)  # noqa: E731
     S = SNAPSHOT_SLOTS
     return LaneState(
-        env=_robot().reset(model, p.env, k_env, like), learner=lrn, key=key, step=i32(0), trial=i32(0),
+        env=robot.reset(model, p.env, k_env, like), learner=lrn, key=key, step=i32(0), trial=i32(0),
         trial_step=i32(0), switch_step=_draw_switch_step(p, k_switch), ret=f32(0.0),
         speed_sum=f32(0.0), streak=i32(0), success_trial=i32(-1), stopped=jnp.asarray(False),
         n_falls=i32(0), n_nan=i32(0), diverged=jnp.asarray(False), snap_w_mu=jnp.zeros((S, K), jnp.float32),
@@ -470,7 +458,6 @@ def advance(model, p: LaneParams, s: LaneState, physics=None):
     replaces them by the team's (`team_protocol`). physics (static): robot.Physics the model was
     built with (None = robot.NOMINAL).
     """
-    robot, startup = _robot(), _startup()
     k_noise, k_reset, k_switch = _step_keys(s.key, s.step)
     env = s.env
     walking = s.trial_step >= s.switch_step            # post-switch: the measured part of a trial
@@ -556,7 +543,7 @@ def standing_batch(model, P: LaneParams, S: LaneState) -> robot.EnvState:
     own buffers, `like=` its data): the costly, rng-free part of a reset. It depends only on the
     lanes' parameters, so a chunk computes it once (batch.run_chunk) and each step's resets select
     it (`reset_where`)."""
-    return jax.vmap(lambda p, d: _robot().standing_start(model, p.env, d))(P, S.env.data)
+    return jax.vmap(lambda p, d: robot.standing_start(model, p.env, d))(P, S.env.data)
 
 
 def reset_where(p: LaneParams, s: LaneState, standing: robot.EnvState, ended: jax.Array,
@@ -564,7 +551,6 @@ def reset_where(p: LaneParams, s: LaneState, standing: robot.EnvState, ended: ja
     """The lane's environment replaced by `robot.reset(model, p.env, key)` where `ended`: its
     standing start (`standing_batch`'s, for this lane) with the CPG perturbed from `key`
     (robot.perturb_cpg). Where not `ended`, the lane keeps its state bit for bit."""
-    robot = _robot()
     return s._replace(env=robot.select(ended, robot.perturb_cpg(standing, p.env, key), s.env))
 
 
@@ -588,7 +574,7 @@ def step_batch(model, P: LaneParams, S: LaneState, workers: int = 1, worker_upda
     new, rec, k_reset = jax.vmap(partial(advance, physics=physics), in_axes=(None, 0, 0))(model, P, S)
     need = rec.ended & ~S.stopped
     new = jax.vmap(reset_where)(P, new, standing, need, k_reset)
-    new = _robot().select(S.stopped, S, new)
+    new = robot.select(S.stopped, S, new)
     if workers > 1:
         new = team_protocol(P.trial, S, new, need, rec.fell, workers)
         new = share_weights(S, new, workers, worker_update)
@@ -644,7 +630,7 @@ def team_counters(ended: jax.Array, fell: jax.Array, streak: jax.Array, success_
     """A team's success bookkeeping over one step's trial ends (`team_protocol`).
 
     The team's trials are its workers' trials in the order they ended: learning step, then lane
-    (analysis/table1.py `_team_rows`). This step's ends are taken in lane order: a fall resets the
+    (analysis/rundata.py `_team_rows`). This step's ends are taken in lane order: a fall resets the
     streak to 0, a fall-free end adds 1; the team succeeds at the first end where the streak
     reaches `success_trials`, and its success trial is the team's trial count at that end.
 
@@ -674,7 +660,7 @@ def team_protocol(t: TrialParams, S: LaneState, new: LaneState, ended: jax.Array
     one learner (beyond the paper; `share_weights`): a team is one experiment.
 
     The team's trials are its workers' trials in the order they ended (learning step, then lane),
-    numbered 1, 2, ...: the analysis's definition (analysis/table1.py `_team_rows`). Its trial
+    numbered 1, 2, ...: the analysis's definition (analysis/rundata.py `_team_rows`). Its trial
     count is the sum of its workers' `trial`; its streak and success trial are `team_counters`'.
     Every worker of the team stops at the step where the team's count reaches max_trials,
     success_trial + trials_after_success, or max_trials_without_success without success (the

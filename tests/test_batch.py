@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from analysis import table1
+from analysis import rundata
 from conftest import MINI_SWEEP
 from cpgjax import batch, checkpoint, cli, oscillator, robot, sweep, trial
 
@@ -46,7 +46,7 @@ def test_short_sweep_end_to_end(sw, full):
     out, r = full
     assert r.complete and r.resumed_from is None
     lanes = json.loads((out / "lanes.json").read_text())
-    rows = table1._read_csv(out / "trials.csv")
+    rows = rundata._read_csv(out / "trials.csv")
     assert len(rows) == sum(ln["trials"] for ln in lanes) == r.trials
     for ln in lanes:
         mine = [x for x in rows if x["lane"] == ln["lane"]]
@@ -70,7 +70,7 @@ def test_short_sweep_end_to_end(sw, full):
             assert int(z["trial"]) == ln["trials"] and z["mu_grid"].shape == (batch.GRID_N,) * 2
             np.testing.assert_allclose(z["mu_grid"][0, 0], z["w_mu"][0], atol=0.05)  # a corner
     # the evaluation ran both phases for every lane, with the start-up controller walking forward
-    ev = table1._read_csv(out / "eval.csv")
+    ev = rundata._read_csv(out / "eval.csv")
     assert sorted((x["phase"], x["lane"]) for x in ev) == sorted(
         (ph, i) for ph in ("reference", "final") for i in range(3))
     assert all(x["speed"] > 0.01 for x in ev if x["phase"] == "reference")
@@ -112,7 +112,7 @@ def test_kill_and_resume_equals_uninterrupted(sw, model, full, tmp_path):
                          progress=False, model=model, finish=True)
     assert not r1.complete and r1.steps == 5 * CHUNK
     # finish: the evaluation ran at the cap, on every lane's current policy, though lanes run on
-    ev = table1._read_csv(out / "eval.csv")
+    ev = rundata._read_csv(out / "eval.csv")
     assert {(r["phase"], r["lane"]) for r in ev} == {(ph, n) for ph in ("reference", "final")
                                                      for n in range(3)}
     assert not all(ln["stopped"] for ln in json.loads((out / "lanes.json").read_text()))
@@ -141,7 +141,7 @@ def test_kill_and_resume_equals_uninterrupted(sw, model, full, tmp_path):
     for a, b in zip(jax.tree.leaves(sa), jax.tree.leaves(sb)):
         np.testing.assert_array_equal(a, b)
     # progress.csv: one row per chunk of each invocation, its clock and counters
-    prog = table1._read_csv(out / "progress.csv")
+    prog = rundata._read_csv(out / "progress.csv")
     runs = json.loads((out / "run.json").read_text())
     assert all(r["bit_repeatable"] and r["not_repeatable_because"] is None for r in runs)  # the CPU
     assert all(r["solver_loop"] == robot.Physics().solver_loop == "fixed" for r in runs)

@@ -200,7 +200,7 @@ def test_table2_from_run_directory_files(tmp_path):
     import csv
     import json
 
-    from analysis import table2
+    from analysis import rundata, table2
     from cpgjax import sweep
 
     sw = sweep.load("sweeps/table2_turning.toml")
@@ -220,7 +220,7 @@ def test_table2_from_run_directory_files(tmp_path):
     transfer = {"experiments": {"lane 0 (R0.3)": {"first": 2, "first_trial": 100},
                                 "lane 1 (R0.3)": {"first": None, "first_trial": None}}}
     (tmp_path / "transfer.json").write_text(json.dumps(transfer))
-    res = table2.turning_results(table2.load_run(tmp_path))
+    res = table2.turning_results(rundata.load_run(tmp_path))
     assert len(res) == 45 and sorted({r["R_desired"] for r in res}) == [0.3, 0.5, 1.0]
     ok = {r["lane"]: r["success_trial"] for r in res if r["success_trial"] is not None}
     assert ok == {0: 20, 1: 25, 15: 30}
@@ -234,7 +234,7 @@ def test_table2_from_run_directory_files(tmp_path):
 
 
 def test_exported_policy_file_is_an_evaluation_input(tmp_path):
-    """A cpgjax-policy file (cpgjax/export.py) loads as a Policy with its weights, env and k_S, so
+    """A cpgjax-policy file (cpgjax/policy.py) loads as a Policy with its weights, env and k_S, so
     every evaluation runs unchanged on learned policies; here the file holds the reference weights."""
     from cpgjax import export, learner, sweep
 

@@ -25,8 +25,8 @@ import pytest
 from cpgjax import batch, cli, feedback, kinematics, learner, mapper, ngnet, numpy_controller as nc
 from cpgjax import oscillator as osc
 from cpgjax import reward, robot, rundir, startup, sweep, trial
-from cpgjax.export import (FORMAT_VERSION, PolicyFileError, export_policy, lane_slice, load_policy,
-                           read_policy_file)
+from cpgjax.export import export_policy, load_policy
+from cpgjax.policy import FORMAT_VERSION, PolicyFileError, lane_slice, read_policy_file
 
 SWITCH_STEP = 150  # learning steps of start-up before the policy drives (2.4 s: settle, ramp, 1.1 s walk)
 WALK_STEPS = 1250  # 20 s of policy walking (the trial length of sec. 4.2)
@@ -161,7 +161,7 @@ def test_cpg_trajectory_matches(loaded):
 @pytest.mark.parametrize("R", [float("inf"), 0.3, -0.5])
 def test_mapper_matches(R):
     mp_j = mapper.mapper_params(R_desired=R, X0=-0.004, A_x=0.02)
-    from cpgjax.export import _build_params, tree_from_json, tree_to_json
+    from cpgjax.policy import _build_params, tree_from_json, tree_to_json
     mp_n = tree_from_json(tree_to_json(mp_j), _build_params)
     f = jax.jit(mapper.foot_targets)
     for dq_z, dq_x in np.random.default_rng(2).normal(0.0, 1.0, (50, 2)):

@@ -33,7 +33,8 @@ import numpy as np
 import pytest
 
 from cpgjax import checkpoint, cli, evaluate, export, learner, ngnet, reward, robot, rundir, startup
-from cpgjax import sweep, trial
+from cpgjax import policy, sweep, trial
+from cpgjax.commands import evaluate as evaluate_cmd
 
 
 @contextlib.contextmanager
@@ -104,8 +105,8 @@ def test_a_damaged_npz_is_one_line_naming_the_file(tmp_path, name):
     path = tmp_path / f"{name}.npz"
     path.write_bytes(data)
     for reader in ("read_policy_file", "read_snapshot", "read_npz"):  # the one reader behind all three
-        with pytest.raises(export.PolicyFileError) as e:
-            getattr(export, reader)(path)
+        with pytest.raises(policy.PolicyFileError) as e:
+            getattr(policy, reader)(path)
         msg = one_line(e.value)
         assert msg.startswith(f"{path}: not a readable .npz (truncated or corrupt: "), msg
         assert cause in msg
@@ -370,6 +371,6 @@ def test_evaluate_refuses_bad_numbers_before_any_work(tmp_path, capsys, what, ar
 
 def test_every_evaluate_option_has_a_help():
     parser = argparse.ArgumentParser()
-    evaluate.add_arguments(parser)
+    evaluate_cmd.add_arguments(parser)
     missing = [a.option_strings for a in parser._actions if not a.help]
     assert missing == []

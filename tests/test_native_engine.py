@@ -14,9 +14,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from analysis import table1
+from analysis import rundata
 from conftest import MINI_SWEEP
-from cpgjax import backend, batch, cli, export, sweep
+from cpgjax import backend, batch, cli, policy, sweep
 from cpgjax.native import engine, kernel as kn, worker
 from cpgjax.native.lane import Lane
 from cpgjax.native.params import Policy
@@ -46,7 +46,7 @@ def test_the_native_sweep_end_to_end(sw, full):
     out, r = full
     assert r.complete and r.resumed_from is None and r.trials > 0
     lanes = json.loads((out / "lanes.json").read_text())
-    rows = table1._read_csv(out / "trials.csv")
+    rows = rundata._read_csv(out / "trials.csv")
     assert len(rows) == sum(ln["trials"] for ln in lanes) == r.trials
     assert [(x["step"], x["lane"]) for x in rows] == sorted((x["step"], x["lane"]) for x in rows)
     for ln in lanes:
@@ -65,7 +65,7 @@ def test_the_native_sweep_end_to_end(sw, full):
         assert [s.name for s in snaps] == [f"trial_{t:06d}.npz" for t in range(2, ln["trials"] + 1, 2)]
         with np.load(out / "snapshots" / f"lane_{ln['lane']:03d}" / "final.npz") as z:
             assert int(z["trial"]) == ln["trials"] and z["mu_grid"].shape == (batch.GRID_N,) * 2
-    ev = table1._read_csv(out / "eval.csv")
+    ev = rundata._read_csv(out / "eval.csv")
     assert sorted((x["phase"], x["lane"]) for x in ev) == sorted(
         (ph, i) for ph in ("reference", "final") for i in range(3))
     assert all(x["speed"] > 0.01 for x in ev if x["phase"] == "reference")  # the start-up walk goes forward
@@ -120,7 +120,7 @@ def test_export_reads_a_native_checkpoint(full, tmp_path, capsys):
     assert cli.main(["export", str(out), "--lane", "1", "--checkpoint", "latest",
                      "--out", str(tmp_path / "c.npz")]) == 0
     assert cli.main(["export", str(out), "--lane", "1", "--final", "--out", str(tmp_path / "f.npz")]) == 0
-    a, b = export.read_policy_file(tmp_path / "c.npz").arrays, export.read_policy_file(tmp_path / "f.npz").arrays
+    a, b = policy.read_policy_file(tmp_path / "c.npz").arrays, policy.read_policy_file(tmp_path / "f.npz").arrays
     for k in ("w_mu", "w_c", "w_sigma"):
         np.testing.assert_array_equal(a[k], b[k])
 
@@ -135,7 +135,7 @@ def test_a_proxy_sweep_with_input_delay_and_noise(tmp_path):
     engine.run_native(sw, tmp_path / "b", chunk_steps=50, max_steps=200, processes=2, progress=False)
     assert r1.trials > 0 and _files(tmp_path / "a") == _files(tmp_path / "b")
     assert json.loads((tmp_path / "a" / "run.json").read_text())[0]["proxy"] == sw.proxy._asdict()
-    pf = export.read_policy_file(engine.write_lane_files(sw, tmp_path / "files")[0])
+    pf = policy.read_policy_file(engine.write_lane_files(sw, tmp_path / "files")[0])
     assert pf.metadata["model"]["proxy"] == pytest.approx(sw.proxy._asdict())
     nominal = engine.run_native(sweep.parse(MINI_SWEEP), tmp_path / "c", chunk_steps=40, max_steps=200,
                                 processes=1, progress=False)
@@ -149,7 +149,7 @@ def test_the_lanes_start_from_their_init_policy(tmp_path):
     w = np.linspace(-1, 1, sw0.params[0].net.centres.shape[0]).astype(np.float32)
     batch.SnapshotWriter(sw0.params[0].net).save(src, 0, 50, w, -w, np.float32(-1.5))
     sw = sweep.parse(MINI_SWEEP.replace('name = "mini"', f'name = "mini"\ninit_policy = "{src}"'))
-    pf = export.read_policy_file(engine.write_lane_files(sw, tmp_path / "files")[2])
+    pf = policy.read_policy_file(engine.write_lane_files(sw, tmp_path / "files")[2])
     np.testing.assert_array_equal(pf.arrays["w_mu"], w)
     np.testing.assert_array_equal(pf.arrays["w_c"], -w)
     assert float(pf.arrays["w_sigma"]) == -1.5

@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from cpgjax import feedback, kinematics, learner, mapper, native, ngnet, reward, robot, startup, trial
+from cpgjax import export, feedback, kinematics, learner, mapper, native, ngnet, reward, robot, startup, trial
 from cpgjax import oscillator as osc
 from cpgjax.native import kernel as kn
 from cpgjax.native.lane import CTR_DIVERGED, CTR_FALLS, CTR_STEP, CTR_SUCCESS, CTR_TRIAL, TRIAL_COLUMNS
@@ -21,7 +21,7 @@ def lane_params(trial_kw=None, **env_kw):
 
 @pytest.fixture(scope="module")
 def policy(tmp_path_factory):
-    return native.policy_from_lane_params(tmp_path_factory.mktemp("nk") / "p.npz", lane_params())
+    return export.policy_from_lane_params(tmp_path_factory.mktemp("nk") / "p.npz", lane_params())
 
 
 # Short trials (the switch 0-0.5 s after the 1.3 s settle and ramp, then 0.5 s of walking) and tiny
@@ -32,7 +32,7 @@ SHORT = dict(switch_min=0.0, switch_max=0.5, walk_time=0.5, success_trials=2, tr
 
 @pytest.fixture(scope="module")
 def short_policy(tmp_path_factory):
-    return native.policy_from_lane_params(tmp_path_factory.mktemp("nk") / "short.npz", lane_params(SHORT))
+    return export.policy_from_lane_params(tmp_path_factory.mktemp("nk") / "short.npz", lane_params(SHORT))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -229,7 +229,7 @@ TRACK_STEPS = 94  # 1.5 s over which the two trajectories are held together (flo
 def test_lane_follows_the_mjx_lane(tmp_path, delay):
     lp = lane_params(dict(switch_min=0.4, switch_max=0.4, noise_scale=0.0))._replace(
         sensor=trial.sensor_params(obs_delay=delay))
-    pol = native.policy_from_lane_params(tmp_path / "e2e.npz", lp)
+    pol = export.policy_from_lane_params(tmp_path / "e2e.npz", lp)
     _, mx = robot.load_model()
 
     def go(key):
@@ -307,7 +307,7 @@ def test_lane_runs_to_its_stop_rule_with_records_and_snapshots(short_policy):
 
 
 def test_a_non_finite_update_is_discarded_and_the_lane_stops_diverged(tmp_path):
-    pol = native.policy_from_lane_params(tmp_path / "d.npz",
+    pol = export.policy_from_lane_params(tmp_path / "d.npz",
                                          lane_params(dict(switch_min=0.0, switch_max=0.0)))
     lane = native.Lane(pol, seed=0)
     w_c = lane.lw[kn.L_W_C].copy()
@@ -432,7 +432,7 @@ def test_turning_walk_reward_velocity_follows_mjx(tmp_path):
                           learner=LP, reward=reward.reward_params(k_S=10.0, v_x_source=1.0),
                           startup=startup.startup_params(), trial=trial.trial_params(),
                           net=ngnet.ngnet_grid())
-    lane = native.Lane(native.policy_from_lane_params(tmp_path / "turn.npz", lp), seed=0)
+    lane = native.Lane(export.policy_from_lane_params(tmp_path / "turn.npz", lp), seed=0)
     lane.ctr[native.lane.CTR_SWITCH] = 10**6
     rows = []
     for _ in range(150):

@@ -8,7 +8,7 @@ import jax
 import numpy as np
 import pytest
 
-from cpgjax import native, trial
+from cpgjax import export, trial
 from cpgjax.native import kernel as kn, team as nt
 from cpgjax.native.lane import CTR_DIVERGED, CTR_STREAK, CTR_SUCCESS, CTR_SWITCH, CTR_TRIAL, CTR_TRIAL_STEP, Lane
 from test_native_kernel import lane_params
@@ -21,7 +21,7 @@ SHORT = dict(switch_min=0.0, switch_max=0.3, walk_time=0.3, noise_scale=8.0, suc
 
 @pytest.fixture(scope="module")
 def policy(tmp_path_factory):
-    return native.policy_from_lane_params(tmp_path_factory.mktemp("team") / "p.npz",
+    return export.policy_from_lane_params(tmp_path_factory.mktemp("team") / "p.npz",
                                           lane_params(SHORT, settle_time=0.1, ramp_time=0.3))
 
 

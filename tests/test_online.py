@@ -3,7 +3,7 @@ and a hand-written trial log whose first/last-20 means and falls are known."""
 import csv
 import json
 
-from analysis import online
+from analysis import online, rundata
 from cpgjax import sweep
 
 
@@ -18,7 +18,7 @@ def test_online_report_from_run_directory_files(tmp_path):
             for i in range(50):  # return rises 0 -> 49 (lane 0) or stays 5; first 20 trials fall
                 ret = float(i) if lane == 0 else 5.0
                 w.writerow([lane, i + 1, 100 * (i + 1), ret, 20.0, 3.0, int(i < 20), 0, 0.1, 0.5])
-    rows = {r["lane"]: r for r in online.lane_rows(online.load_run(tmp_path))}
+    rows = {r["lane"]: r for r in online.lane_rows(rundata.load_run(tmp_path))}
     assert rows[0]["first_mean"] == 9.5 and rows[0]["last_mean"] == 39.5  # means of 0..19, 30..49
     assert (rows[0]["first_falls"], rows[0]["last_falls"]) == (20, 0)
     assert rows[7]["first_mean"] == rows[7]["last_mean"] == 5.0 and rows[7]["R_desired"] == 0.3

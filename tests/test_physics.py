@@ -11,10 +11,10 @@ import jax
 import numpy as np
 import pytest
 
-from analysis import table1
+from analysis import rundata
 from conftest import MINI_SWEEP
 from cpgjax import batch, checkpoint, cli, evaluate, numpy_controller, robot, sweep
-from cpgjax.export import read_policy_file
+from cpgjax.policy import read_policy_file
 
 REPO = Path(__file__).resolve().parent.parent
 CHUNK = 40
@@ -164,7 +164,7 @@ def test_an_8ms_sweep_runs_end_to_end(run8):
     assert r.complete and r.trials > 0
     assert json.loads((out / "sweep.json").read_text())["physics_dt"] == 0.008
     assert json.loads((out / "run.json").read_text())[-1]["physics_dt"] == 0.008
-    rows = table1._read_csv(out / "trials.csv")
+    rows = rundata._read_csv(out / "trials.csv")
     lanes = json.loads((out / "lanes.json").read_text())
     assert len(rows) == sum(ln["trials"] for ln in lanes) == r.trials
     walk = [x for x in rows if not x["fell"]]

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from analysis import evaluations, online, progress, table1, table2
+from analysis import evaluations, online, progress, report, table1, table2
 from cpgjax import batch, cli, demo
 
 REPO = Path(__file__).resolve().parent.parent
@@ -67,7 +67,7 @@ KILLED_AND_RESUMED = ("0,1,500,20.0,15.0,2,0,0,2\n0,2,1000,40.0,15.0,2,1,0,4\n0,
 
 
 def _report(d: Path, capsys) -> tuple[str, str]:
-    assert table1.run(argparse.Namespace(run_dir=str(d))) == 0
+    assert report.run(argparse.Namespace(run_dir=str(d))) == 0
     return (d / "report.md").read_text(), capsys.readouterr().err
 
 

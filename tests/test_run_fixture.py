@@ -10,8 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
-from analysis import table1
-from cpgjax import cli, export, sweep
+from analysis import rundata
+from cpgjax import cli, policy, sweep
 
 FIXTURE = Path(__file__).resolve().parent / "data" / "mini_run"
 
@@ -32,7 +32,7 @@ def test_report_rows_are_the_run_directorys_lanes(tmp_path):
             for r in text.split("## Per experiment")[1].split("##")[0].splitlines() if r.startswith("| ") and
             r.split("|")[1].strip().isdigit()}
     assert sorted(rows) == [ln["lane"] for ln in lanes]
-    trials = table1._read_csv(d / "trials.csv")
+    trials = rundata._read_csv(d / "trials.csv")
     for ln in lanes:  # lane | experiment | seed | k_S | trials run | trials to success | steps at success | falls
         r = rows[ln["lane"]]
         assert int(r[4]) == ln["trials"] == sum(t["lane"] == ln["lane"] for t in trials)
@@ -49,7 +49,7 @@ def test_export_writes_the_lanes_final_policy(tmp_path):
     d = _copy(tmp_path)
     out = tmp_path / "lane1.npz"
     assert cli.main(["export", str(d), "--lane", "1", "--final", "--out", str(out)]) == 0
-    pf = export.read_policy_file(out)
+    pf = policy.read_policy_file(out)
     with np.load(d / "snapshots" / "lane_001" / "final.npz") as z:
         for k in ("w_mu", "w_sigma", "w_c"):
             np.testing.assert_array_equal(pf.arrays[k], z[k])

@@ -20,7 +20,8 @@ from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from conftest import SHORT_TRIALS
-from cpgjax import batch, checkpoint, cli, robot, sweep, trial
+from cpgjax import batch, checkpoint, cli, footprint, robot, sweep, trial
+from cpgjax.commands import sweep as sweep_cmd
 
 ROOT = Path(__file__).resolve().parent.parent
 DEMO = ROOT / "sweeps" / "demo.toml"
@@ -118,7 +119,7 @@ def test_cli_refuses_chunks_that_overflow_the_snapshot_ring(tmp_path, capsys):
 def test_every_sweep_option_has_a_help_text_and_numbers_their_range():
     import argparse
     p = argparse.ArgumentParser()
-    sweep.add_arguments(p)
+    sweep_cmd.add_arguments(p)
     for a in p._actions:
         if isinstance(a, argparse._HelpAction):
             continue
@@ -362,30 +363,30 @@ def test_record_bytes_is_the_chunk_records_size(model):
     S = jax.eval_shape(partial(batch.init_batch, n_delay=0), model, P, sweep.lane_keys(sw)[:1])
     _, rec = jax.eval_shape(lambda m, p, s: batch._run_chunk(m, p, s, 1), model, P, S)
     size = sum(np.dtype(x.dtype).itemsize * int(np.prod(x.shape)) for x in jax.tree.leaves(rec))
-    assert size == sweep.RECORD_BYTES
+    assert size == footprint.RECORD_BYTES
 
 
 def test_footprint_grows_with_lanes_and_chunks_and_refuses_what_does_not_fit(tmp_path, monkeypatch):
     small = sweep.load(DEMO)
-    fp = sweep.footprint(small, 100, 1, 3, None, "gpu")
-    big = sweep.footprint(sweep.load(DEMO, {"sweep.seeds": 1000}), 100, 1, 3, None, "gpu")
+    fp = footprint.footprint(small, 100, 1, 3, None, "gpu")
+    big = footprint.footprint(sweep.load(DEMO, {"sweep.seeds": 1000}), 100, 1, 3, None, "gpu")
     assert big.state_per_lane == fp.state_per_lane > 10_000 and big.lanes == 1000 * fp.lanes
     assert big.device > 900 * (fp.device - 20_000) and big.disk_chunk > 900 * fp.disk_chunk
-    assert sweep.footprint(small, 1000, 1, 3, None, "gpu").device > fp.device
-    assert sweep.footprint(small, 100, 1, 3, None, "cpu").host > fp.host  # on a CPU the device is the host
-    two = sweep.footprint(sweep.load(DEMO, {"sweep.seeds": 1000}), 100, 2, 3, None, "gpu")
+    assert footprint.footprint(small, 1000, 1, 3, None, "gpu").device > fp.device
+    assert footprint.footprint(small, 100, 1, 3, None, "cpu").host > fp.host  # on a CPU the device is the host
+    two = footprint.footprint(sweep.load(DEMO, {"sweep.seeds": 1000}), 100, 2, 3, None, "gpu")
     assert two.lanes_per_device == 1500 and two.device < big.device
-    line = sweep.check_footprint(small, fp, tmp_path / "run", "gpu", None)
+    line = footprint.check_footprint(small, fp, tmp_path / "run", "gpu", None)
     assert "3 lanes on 1 gpu device(s)" in line and "estimated" in line and "\n" not in line
-    free = sweep._disk_free(tmp_path)
+    free = footprint.disk_free(tmp_path)
     # held fixed: tests running beside this one write and remove files on the same disk meanwhile
-    monkeypatch.setattr(sweep, "_disk_free", lambda out: free)
+    monkeypatch.setattr(footprint, "disk_free", lambda out: free)
     for bad, limit, what in [(fp._replace(host=10**15), None, "host memory"),
                              (fp, fp.device - 1, "device memory"),
                              (fp._replace(disk_chunk=free + 1), None, "disk for one chunk"),
                              (fp._replace(disk_run=free + 1), None, "disk for the whole run")]:
         with pytest.raises(ValueError, match="does not fit") as exc:
-            sweep.check_footprint(small, bad, tmp_path / "run", "gpu", limit)
+            footprint.check_footprint(small, bad, tmp_path / "run", "gpu", limit)
         assert what in str(exc.value) and "estimated" in str(exc.value)
 
 

@@ -23,10 +23,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from analysis import table1
+from analysis import rundata
 from conftest import MINI_SWEEP
 from cpgjax import batch, cli, robot, sweep
-from cpgjax.export import read_policy_file
+from cpgjax.policy import read_policy_file
 
 N_STEPS = 50  # learning steps of the trajectory comparison (0.8 s)
 L = 3
@@ -203,11 +203,11 @@ def test_a_warp_sweep_runs_end_to_end(sweeps, tmp_path):
     assert sweep.physics_from_resolved(res, with_impl=True) == sw.physics
     assert sweep.physics_from_resolved(res) == robot.NOMINAL  # evaluation and export replay on JAX
     assert [x["physics_impl"] for x in json.loads((out / "run.json").read_text())] == ["warp", "warp"]
-    rows = table1._read_csv(out / "trials.csv")
+    rows = rundata._read_csv(out / "trials.csv")
     assert len(rows) == sum(ln["trials"] for ln in json.loads((out / "lanes.json").read_text())) == r.trials > 0
     # the JAX sweep's trials: the same lanes, ends and falls; returns within the rounding of the gait
     for name in ("trials.csv", "eval.csv"):
-        w, j = _by_trial(table1._read_csv(out / name)), _by_trial(table1._read_csv(outj / name))
+        w, j = _by_trial(rundata._read_csv(out / name)), _by_trial(rundata._read_csv(outj / name))
         assert _ends(w) == _ends(j) and len(w) > 0, name
         np.testing.assert_allclose([x["return"] for x in w], [x["return"] for x in j], rtol=0, atol=0.05)
     # the final checkpoint holds the Warp batch state (shared contact pool): export rebuilds its

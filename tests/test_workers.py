@@ -1,7 +1,7 @@
 """Several workers per experiment sharing one learner (cpgjax/trial.py share_weights, `[sweep]
 workers`): the shared update is exactly the sum (or mean) of the workers' own increments, teams
 stay apart, stopped workers keep their weights, a team counts success and stops as one
-experiment (trial.team_protocol, against a plain loop and against analysis/table1), one worker
+experiment (trial.team_protocol, against a plain loop and against analysis/rundata), one worker
 per experiment is the per-lane protocol, and a team sweep runs end to end into a report with one
 row per experiment, on the MJX engine and on the native one (cpgjax/native/team.py; its unit tests
 are tests/test_native_team.py). Real MJX robot, tiny settings."""
@@ -12,7 +12,7 @@ import jax
 import numpy as np
 import pytest
 
-from analysis import table1
+from analysis import rundata, table1
 from cpgjax import batch, robot, sweep, trial
 from cpgjax.native import engine
 
@@ -127,10 +127,10 @@ def test_team_sweep_end_to_end_and_report(sw, model, tmp_path, backend):
                                       for f in ("trials.csv", "lanes.json", "eval.csv"))
     S = json.loads((tmp_path / "lanes.json").read_text())
     assert len(S) == 4
-    run = table1.load_run(tmp_path)
-    res = table1.lane_results(run)
+    run = rundata.load_run(tmp_path)
+    res = rundata.lane_results(run)
     assert [x["lane"] for x in res] == [0, 2]  # one row per experiment (its first worker's lane)
-    rows = table1._read_csv(tmp_path / "trials.csv")
+    rows = rundata._read_csv(tmp_path / "trials.csv")
     for x in res:  # an experiment's trials are its two workers' trials
         assert x["trials"] == sum(1 for q in rows if q["lane"] in (x["lane"], x["lane"] + 1))
     merged = run["trials"][0]
@@ -139,7 +139,7 @@ def test_team_sweep_end_to_end_and_report(sw, model, tmp_path, backend):
     text = table1.write_report(tmp_path).read_text()
     assert "team of 2 workers" in text
     # the engine's team protocol is the analysis's: success trial, one stop step, the stop rule
-    ev = table1._read_csv(tmp_path / "eval.csv")
+    ev = rundata._read_csv(tmp_path / "eval.csv")
     p = sw.params[0].trial
     succeeded = 0
     for x in res:

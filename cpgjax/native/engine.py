@@ -5,7 +5,7 @@ of cpgjax.batch (the same files, so `cpgjax report | export | evaluate | render`
 
 Each lane is one `cpgjax.native.Lane`: the compiled kernel steps its own MjModel/MjData in
 float64, with the lane's parameters and starting weights read from a policy file that the engine
-writes from the sweep (cpgjax.native.policy_from_lane_params: the lane's LaneParams, its
+writes from the sweep (cpgjax.export.policy_from_lane_params: the lane's LaneParams, its
 init_policy or learner.init's weights, the sweep's physics and [proxy]), and its random numbers
 from its seed (`native.lane_rng`), whichever process runs it.
 
@@ -65,10 +65,12 @@ from typing import NamedTuple
 import jax
 import numpy as np
 
-from cpgjax import batch, checkpoint, rundir, sweep as sweep_mod
-from cpgjax.native import kernel as kn, worker
+from cpgjax import batch, checkpoint, learner, rundir, sweep as sweep_mod
+from cpgjax.export import policy_from_lane_params
+import cpgjax.native.kernel as kn
+from cpgjax.native import worker
 from cpgjax.native.lane import Lane, TRIAL_COLUMNS
-from cpgjax.native.params import Policy, policy_from_lane_params
+from cpgjax.native.params import Policy
 
 AHEAD = 2  # rounds a lane may run beyond the oldest incomplete round (bounds work lost at a cap)
 RNG_WORDS = 6  # a PCG64 state packed as uint64: state (lo, hi), inc (lo, hi), has_uint32, uinteger
@@ -187,8 +189,6 @@ def counters(ctr: np.ndarray) -> Counters:
 def write_lane_files(sw: sweep_mod.Sweep, directory: Path) -> list[str]:
     """One policy file per distinct (parameters, initial policy) of the sweep's lanes, in
     `directory`; the path of each lane's file, in lane order."""
-    from cpgjax import learner
-
     files, paths = {}, []
     for ln, p in zip(sw.lanes, sw.params):
         key = (id(p), None if ln.init is None else ln.init.weights_sha256)

@@ -44,7 +44,7 @@ from typing import NamedTuple
 import mujoco
 import numpy as np
 
-from cpgjax.native import kernel as kn
+import cpgjax.native.kernel as kn
 from cpgjax.native.kernel import (CTR_DIVERGED, CTR_FALLS, CTR_NANS, CTR_SNAPS, CTR_STEP,  # noqa: F401
                                   CTR_STOPPED, CTR_STREAK, CTR_SUCCESS, CTR_SWITCH, CTR_TRIAL, CTR_TRIAL_STEP,
                                   N_CTR)

@@ -7,16 +7,14 @@ MuJoCo and cpgjax.export's reader, never JAX.
 """
 from __future__ import annotations
 
-import json
-from pathlib import Path
 from typing import NamedTuple
 
 import mujoco
 import numpy as np
 
 from cpgjax import proxy
-from cpgjax.export import Params, PolicyFile, numpy_params, read_policy_file
-from cpgjax.native import kernel as kn
+from cpgjax.policy import Params, PolicyFile, numpy_params, read_policy_file
+import cpgjax.native.kernel as kn
 
 # The parameter fields the native backend implements, per parameter set. A file whose sets have
 # other fields (a newer cpgjax with, say, a new robot parameter applied in MJX) is refused rather
@@ -212,19 +210,3 @@ def constants(policy: Policy, model: mujoco.MjModel, mg: float) -> np.ndarray:
     for i, v in vals.items():
         cst[i] = float(v)
     return cst
-
-
-def policy_from_lane_params(path, lane_params, meta: dict | None = None, physics=None,
-                            learner_state=None, proxy=None) -> Policy:
-    """A sweep lane's parameters (cpgjax.trial.LaneParams, e.g. `Sweep.params[i]`) as the policy
-    file the native backend reads: written to `path` by cpgjax.export.export_policy with the
-    learner's initial weights (or `learner_state`'s), the sweep's physics and its [proxy]
-    (cpgjax.proxy.ProxyParams or None: the model is then the proxy's). Imports JAX."""
-    from cpgjax import export, learner
-
-    state = learner_state
-    if state is None:
-        state = learner.init(lane_params.net, lane_params.trial.w_sigma0)
-    return Policy.from_file(export.export_policy(Path(path), state, lane_params,
-                                                 json.loads(json.dumps(meta or {})), physics=physics,
-                                                 proxy=proxy))

@@ -6,7 +6,7 @@ and eligibility traces, stepped in lockstep one learning step at a time (`Team.r
 step the team's weights (w_c, w_mu, w_sigma) move by the sum ("sum") or the mean ("mean", over the
 M workers) of its running workers' own increments of that step, and every running worker holds the
 result; the team counts success and stops as one experiment over its workers' trials in the order
-they ended (learning step, then lane: analysis/table1.py's `_team_rows`). A worker whose update
+they ended (learning step, then lane: analysis/rundata.py's `_team_rows`). A worker whose update
 diverged stops alone (its increment is 0: the kernel discarded it) and keeps the team's weights of
 that step; a snapshot taken at a step holds the shared weights. With learning off (trial.learn = 0)
 each lane keeps its own counters and stop rule, as in trial.team_protocol.
@@ -21,7 +21,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from cpgjax.native import kernel as kn
+import cpgjax.native.kernel as kn
 from cpgjax.native.lane import (CTR_DIVERGED, CTR_STOPPED, CTR_STREAK, CTR_SUCCESS, CTR_TRIAL, TRIAL_COLUMNS, Lane,
                                 RunResult, Snapshot)
 

@@ -22,7 +22,7 @@ from collections import OrderedDict
 from collections.abc import Sequence
 from typing import NamedTuple
 
-from cpgjax.export import PolicyFile, read_policy_file
+from cpgjax.policy import PolicyFile, read_policy_file
 from cpgjax.native.lane import EVAL_STREAM, Lane, Snapshot
 from cpgjax.native.params import Policy
 from cpgjax.native.team import Team

@@ -32,7 +32,7 @@ HERE = Path(__file__).resolve().parent
 
 
 def write_reference(path, k: float = 2.0) -> Path:
-    """Write the reference policy with gain k (s/rad) to `path` (cpgjax/export.py format)."""
+    """Write the reference policy with gain k (s/rad) to `path` (cpgjax/policy.py format)."""
     from cpgjax import evaluate, export, learner, reward, robot, startup, trial
     pol = evaluate.reference_policy(k)
     lp = trial.LaneParams(env=robot.env_params(), learner=learner.kimura_params(rate_scale=0.1),
