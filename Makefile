@@ -35,9 +35,10 @@ FAST_TESTS := $(addprefix tests/test_,$(addsuffix .py,oscillator mapper kinemati
 test-fast: $(STAMP)
 	$(BIN)/python -m pytest -q -n auto $(FAST_TESTS) --deselect tests/test_paths.py::test_wheel_carries_the_model_and_sweeps
 
-# pyproject.toml's [tool.ruff] rules; tests/test_lint.py holds the suite to them.
+# pyproject.toml's [tool.ruff] rules and format; tests/test_lint.py holds the suite to them.
 lint: $(STAMP)
 	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache .jax_cache

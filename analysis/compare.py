@@ -10,6 +10,7 @@ success only when it came within the lanes' first N learning steps, so that a ru
 `--max-seconds` at N steps and a run capped with `--max-steps N` are censored alike. Reads only
 the run directories.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -41,8 +42,9 @@ def _cells(xs: list) -> tuple[str, tuple, tuple]:
     t = [x for x in xs if x is not None]
     lo, hi = wilson(len(t), len(xs))
     m, mlo, mhi = mean_ci(t) if t else (math.nan, math.nan, math.nan)
-    text = (f"{len(t)}/{len(xs)} [{lo:.2f}, {hi:.2f}] | "
-            + ("—" if not t else f"{m:.0f}" + ("" if math.isnan(mlo) else f" [{mlo:.0f}, {mhi:.0f}]")))
+    text = f"{len(t)}/{len(xs)} [{lo:.2f}, {hi:.2f}] | " + (
+        "—" if not t else f"{m:.0f}" + ("" if math.isnan(mlo) else f" [{mlo:.0f}, {mhi:.0f}]")
+    )
     return text, (lo, hi), (mlo, mhi)
 
 
@@ -55,10 +57,15 @@ def _overlap(a: tuple, b: tuple) -> str:
 def compare_markdown(a, b, where: dict | None = None, at_step: int | None = None) -> str:
     """The comparison table of runs a and b (module docstring)."""
     ga, gb = groups(a, where or {}, at_step), groups(b, where or {}, at_step)
-    lines = [f"A = `{a}`, B = `{b}`" + (f", lanes with {where}" if where else "")
-             + (f", successes within {at_step} learning steps" if at_step else ""), "",
-             "| k_S | A successes [95% CI] | A mean trials [95% CI] | B successes [95% CI] | "
-             "B mean trials [95% CI] | rates overlap | means overlap |", "|---|---|---|---|---|---|---|"]
+    lines = [
+        f"A = `{a}`, B = `{b}`"
+        + (f", lanes with {where}" if where else "")
+        + (f", successes within {at_step} learning steps" if at_step else ""),
+        "",
+        "| k_S | A successes [95% CI] | A mean trials [95% CI] | B successes [95% CI] | "
+        "B mean trials [95% CI] | rates overlap | means overlap |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for ks in sorted(set(ga) | set(gb)):
         ta, ra, ma = _cells(ga.get(ks, []))
         tb, rb, mb = _cells(gb.get(ks, []))
@@ -83,8 +90,13 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m analysis.compare", description=__doc__.split("\n")[0])
     p.add_argument("run_a")
     p.add_argument("run_b")
-    p.add_argument("--where", action="append", default=[], metavar="KEY=VALUE",
-                   help="keep only lanes whose parameter KEY has this value (repeatable)")
+    p.add_argument(
+        "--where",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="keep only lanes whose parameter KEY has this value (repeatable)",
+    )
     p.add_argument("--at-step", type=int, default=None, help="count successes within this many learning steps")
     p.add_argument("--out", type=Path, default=None, help="write the table here (markdown) as well")
     args = p.parse_args(argv)

@@ -9,6 +9,7 @@ Reads only the result dictionaries (OUT/<what>.json); imports nothing from the e
 - transfer (Tables 1-2, hardware columns): per experiment, which policies walk 3 m on the proxy;
 - turning-paths (Fig. 14): centre-of-mass paths against the desired circles, fitted radii.
 """
+
 from __future__ import annotations
 
 import json
@@ -22,8 +23,10 @@ from cpgjax import sweep as sweep_mod
 
 def _plt():
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
     return plt
 
 
@@ -51,11 +54,15 @@ def figure(res: dict, path) -> Path:
         if res.get("fit"):
             xs = np.linspace(min(r["x"] for r in rows), max(r["x"] for r in rows), 10)
             f = res["fit"]
-            ax.plot(xs, f["slope"] * xs + f["intercept"], "-", color="0.4",
-                    label=f"fit {f['slope']:.4f} x + {f['intercept']:.3f} (R² {f['r2']:.2f})")
+            ax.plot(
+                xs,
+                f["slope"] * xs + f["intercept"],
+                "-",
+                color="0.4",
+                label=f"fit {f['slope']:.4f} x + {f['intercept']:.3f} (R² {f['r2']:.2f})",
+            )
         ax.axhline(0.075, ls=":", color="0.6", label="intrinsic 0.075 m/s (sec. 4.3)")
-        ax.set_xlabel("k_S (s/m)" if res["x_key"] == "k_S"
-                      else "reference gain k (s/rad; mu = k x roll rate)")
+        ax.set_xlabel("k_S (s/m)" if res["x_key"] == "k_S" else "reference gain k (s/rad; mu = k x roll rate)")
         ax.set_ylabel(f"mean speed over {res['window_s']:g} s (m/s)")
         ax.legend(fontsize=6)
     elif what == "stability":
@@ -66,8 +73,13 @@ def figure(res: dict, path) -> Path:
         lo, hi = min(dn.min(), dn1.min(), ds) - 0.005, max(dn.max(), dn1.max(), ds) + 0.005
         ax.plot([lo, hi], [lo, hi], "-", color="0.7", lw=0.8, label="identity")
         xs = np.array([lo, hi])
-        ax.plot(xs, ds + res["eigenvalue"] * (xs - ds), "-", color="tab:blue",
-                label=f"least squares, eigenvalue {res['eigenvalue']:+.3f}")
+        ax.plot(
+            xs,
+            ds + res["eigenvalue"] * (xs - ds),
+            "-",
+            color="tab:blue",
+            label=f"least squares, eigenvalue {res['eigenvalue']:+.3f}",
+        )
         ax.plot([ds], [ds], "o", mfc="white", mec="k", ms=7, label=f"fixed point {ds * 1000:.1f} mm")
         ax.set_xlabel("d_n: step length after the perturbation (m)")
         ax.set_ylabel("d_n+1: next step length (m)")
@@ -99,8 +111,14 @@ def figure(res: dict, path) -> Path:
         for i, r in enumerate(res["rows"]):  # every path (a colour each, cycling after 10)
             c = f"C{i % 10}"
             xy = np.asarray(r["path"])
-            ax.plot(xy[:, 0], xy[:, 1], "-", color=c, lw=1,
-                    label=f"R_desired {r['R_desired']:g} m: fit {_f(r.get('radius'), '{:.2f}')} m")
+            ax.plot(
+                xy[:, 0],
+                xy[:, 1],
+                "-",
+                color=c,
+                lw=1,
+                label=f"R_desired {r['R_desired']:g} m: fit {_f(r.get('radius'), '{:.2f}')} m",
+            )
             R = r["R_desired"]
             if R is not None:
                 th = np.linspace(0, 2 * np.pi, 200)
@@ -125,21 +143,27 @@ def markdown(res: dict) -> str:
     if what == "velocity":
         lines = [f"| policy | {res['x_key']} | mean speed (m/s) | fell at (s) | a5 rms |", "|---|---|---|---|---|"]
         for r in res["rows"]:
-            lines.append(f"| {r['label']} | {_f(r['x'], '{:g}')} | {_f(r['speed'])} | {_f(r['fell_at'], '{:.2f}')} | "
-                         f"{_f(r['a5_rms'])} |")
+            lines.append(
+                f"| {r['label']} | {_f(r['x'], '{:g}')} | {_f(r['speed'])} | {_f(r['fell_at'], '{:.2f}')} | "
+                f"{_f(r['a5_rms'])} |"
+            )
         f = res.get("fit")
         if f:
             lines += ["", f"Linear fit: speed = {f['slope']:.4f} x + {f['intercept']:.4f} m/s (R² {f['r2']:.3f})."]
         return "\n".join(lines)
     if what == "stability":
-        return "\n".join([
-            "| quantity | ours | paper |", "|---|---|---|",
-            f"| eigenvalue of the return map (through d*) | {res['eigenvalue']:+.4f} | "
-            f"{res['paper_eigenvalue']:+.4f} |",
-            f"| slope with a free intercept | {res['slope_free']:+.4f} | — |",
-            f"| fixed point d* (mean of {res['n_fixed']} unperturbed steps) | {res['d_star'] * 1000:.2f} mm "
-            f"(sd {res['d_star_std'] * 1000:.2f}) | — |",
-            f"| perturbations used / lost / lanes fell | {res['n']} / {res['n_lost']} / {res['n_fell']} | 50 |"])
+        return "\n".join(
+            [
+                "| quantity | ours | paper |",
+                "|---|---|---|",
+                f"| eigenvalue of the return map (through d*) | {res['eigenvalue']:+.4f} | "
+                f"{res['paper_eigenvalue']:+.4f} |",
+                f"| slope with a free intercept | {res['slope_free']:+.4f} | — |",
+                f"| fixed point d* (mean of {res['n_fixed']} unperturbed steps) | {res['d_star'] * 1000:.2f} mm "
+                f"(sd {res['d_star_std'] * 1000:.2f}) | — |",
+                f"| perturbations used / lost / lanes fell | {res['n']} / {res['n_lost']} / {res['n_fell']} | 50 |",
+            ]
+        )
     if what == "slope":
         lines = ["| slope (deg) | walked 3 m / lanes | fell |", "|---|---|---|"]
         for r in res["rows"]:
@@ -158,12 +182,16 @@ def markdown(res: dict) -> str:
         lines += [f"| {k} | {a:g} | {b:g} |" for k, a, b in res["proxy"]]
         return "\n".join(lines)
     if what == "turning-paths":
-        lines = ["| R_desired (m) | fitted radius (m) | rms of fit (m) | turn | heading change (deg) | fell at (s) |",
-                 "|---|---|---|---|---|---|"]
+        lines = [
+            "| R_desired (m) | fitted radius (m) | rms of fit (m) | turn | heading change (deg) | fell at (s) |",
+            "|---|---|---|---|---|---|",
+        ]
         for r in res["rows"]:
-            lines.append(f"| {_f(r['R_desired'], '{:g}')} | {_f(r.get('radius'))} | {_f(r.get('rms'))} | "
-                         f"{r.get('turn', '—')} | {_f(r.get('heading_change_deg'), '{:.0f}')} | "
-                         f"{_f(r['fell_at'], '{:.2f}')} |")
+            lines.append(
+                f"| {_f(r['R_desired'], '{:g}')} | {_f(r.get('radius'))} | {_f(r.get('rms'))} | "
+                f"{r.get('turn', '—')} | {_f(r.get('heading_change_deg'), '{:.0f}')} | "
+                f"{_f(r['fell_at'], '{:.2f}')} |"
+            )
         return "\n".join(lines)
     raise ValueError(f"unknown evaluation {what!r}")
 
@@ -185,10 +213,14 @@ def transfer_by_group(transfer: dict, sweep: dict, key: str = "reward.k_S", pape
             continue
         lane = int(name.split()[1])
         groups.setdefault(float(by_lane[lane]["params"][key]), []).append(
-            e["first_trial"] if e["first"] is not None else None)
-    lines = [f"| {key} | experiments evaluated | transferred to the proxy | "
-             "mean trials of the first walking snapshot | "
-             "hardware, paper (trials) |", "|---|---|---|---|---|"]
+            e["first_trial"] if e["first"] is not None else None
+        )
+    lines = [
+        f"| {key} | experiments evaluated | transferred to the proxy | "
+        "mean trials of the first walking snapshot | "
+        "hardware, paper (trials) |",
+        "|---|---|---|---|---|",
+    ]
     tot, tt = 0, []
     for v in sorted(groups):
         g = groups[v]

@@ -4,6 +4,7 @@ Fig. 9: accumulated reward per trial with its 20-trial running average (one lane
 Fig. 10: the learned policy mean mu(x) over the (roll rate, pitch rate) grid, grey scale, from a
 policy snapshot (.npz with grid_roll, grid_pitch, mu_grid written by the engine).
 """
+
 from __future__ import annotations
 
 import math
@@ -17,8 +18,10 @@ from cpgjax.policy import latest_snapshot, read_npz
 
 def _plt():
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
     return plt
 
 

@@ -8,6 +8,7 @@ per trial and its 20-trial running average, one panel per lane. The table answer
 question, "does it improve within 200 trials": per lane, the mean accumulated reward and the falls
 over the first and the last 20 trials, and the change. Reads only the run directory's files.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -28,14 +29,19 @@ def lane_rows(run: dict) -> list[dict]:
         ret = np.array([r["return"] for r in rows])
         fell = np.array([r["fell"] for r in rows], bool)
         n = min(RUNNING, len(rows))
-        out.append({
-            "lane": ln["lane"], "experiment": ln["experiment"], "seed": ln["seed"],
-            "R_desired": float(ln["params"].get("env.mapper.R_desired", math.inf)),
-            "trials": len(rows),
-            "first_mean": float(ret[:n].mean()) if n else math.nan,
-            "last_mean": float(ret[-n:].mean()) if n else math.nan,
-            "first_falls": int(fell[:n].sum()), "last_falls": int(fell[-n:].sum()),
-        })
+        out.append(
+            {
+                "lane": ln["lane"],
+                "experiment": ln["experiment"],
+                "seed": ln["seed"],
+                "R_desired": float(ln["params"].get("env.mapper.R_desired", math.inf)),
+                "trials": len(rows),
+                "first_mean": float(ret[:n].mean()) if n else math.nan,
+                "last_mean": float(ret[-n:].mean()) if n else math.nan,
+                "first_falls": int(fell[:n].sum()),
+                "last_falls": int(fell[-n:].sum()),
+            }
+        )
     return out
 
 
@@ -46,7 +52,7 @@ def _figure(run: dict, lanes: list[int], title: str, path: Path) -> Path | None:
     cols = min(len(lanes), 5)
     nrow = math.ceil(len(lanes) / cols)
     fig, axes = plt.subplots(nrow, cols, figsize=(2.8 * cols, 2.2 * nrow), squeeze=False, sharey=True)
-    for ax in axes.ravel()[len(lanes):]:
+    for ax in axes.ravel()[len(lanes) :]:
         ax.axis("off")
     for lane, ax in zip(lanes, axes.ravel()):
         ln = run["sweep"]["lanes"][lane]
@@ -68,14 +74,21 @@ def write_report(run_dir) -> Path:
     circle = [r["lane"] for r in rows if math.isfinite(r["R_desired"])]
     f16 = _figure(run, straight, "Fig. 16: online learning, straight walking", d / "fig16.png")
     f17 = _figure(run, circle, "Fig. 17: online learning, circular walking", d / "fig17.png")
-    lines = [f"# Online learning from an initial policy (sec. 4.6, Figs 16-17): sweep `{run['sweep']['name']}`",
-             "", run["sweep"].get("description", ""), "",
-             f"| lane | experiment | seed | trials | mean accumulated reward, first {RUNNING} | last {RUNNING} "
-             f"| change | falls, first {RUNNING} | last {RUNNING} |", "|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        f"# Online learning from an initial policy (sec. 4.6, Figs 16-17): sweep `{run['sweep']['name']}`",
+        "",
+        run["sweep"].get("description", ""),
+        "",
+        f"| lane | experiment | seed | trials | mean accumulated reward, first {RUNNING} | last {RUNNING} "
+        f"| change | falls, first {RUNNING} | last {RUNNING} |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
     for r in rows:
-        lines.append(f"| {r['lane']} | {r['experiment']} | {r['seed']} | {r['trials']} | "
-                     f"{r['first_mean']:.3f} | {r['last_mean']:.3f} | {r['last_mean'] - r['first_mean']:+.3f} | "
-                     f"{r['first_falls']} | {r['last_falls']} |")
+        lines.append(
+            f"| {r['lane']} | {r['experiment']} | {r['seed']} | {r['trials']} | "
+            f"{r['first_mean']:.3f} | {r['last_mean']:.3f} | {r['last_mean'] - r['first_mean']:+.3f} | "
+            f"{r['first_falls']} | {r['last_falls']} |"
+        )
     lines.append("")
     for name, f in (("Fig. 16 (straight)", f16), ("Fig. 17 (circle)", f17)):
         if f is not None:

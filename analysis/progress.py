@@ -19,6 +19,7 @@ from a run's logged trials; a lane not yet at a rule gets a range up to its long
     python -m analysis.progress RUN_DIR --after 20 --give-up 250 --where learner.rate_scale=0.1 \
         --rate 151414 --rate 228969     (lane-steps/s of the batch, to turn steps into wall time)
 """
+
 from __future__ import annotations
 
 import argparse
@@ -29,13 +30,21 @@ from pathlib import Path
 from analysis.rundata import _read_csv, lane_results, load_run, read_runs, success_index
 
 # run.json "versions" keys and how the report names them
-VERSIONS = (("jax", "jax"), ("jaxlib", "jaxlib"), ("mujoco", "mujoco"), ("mujoco_mjx", "mujoco-mjx"),
-            ("numpy", "numpy"), ("optax", "optax"), ("orbax_checkpoint", "orbax-checkpoint"),
-            ("python", "python"), ("cpgjax", "cpgjax"), ("numba", "numba"))
+VERSIONS = (
+    ("jax", "jax"),
+    ("jaxlib", "jaxlib"),
+    ("mujoco", "mujoco"),
+    ("mujoco_mjx", "mujoco-mjx"),
+    ("numpy", "numpy"),
+    ("optax", "optax"),
+    ("orbax_checkpoint", "orbax-checkpoint"),
+    ("python", "python"),
+    ("cpgjax", "cpgjax"),
+    ("numba", "numba"),
+)
 NATIVE_ONLY = ("numba",)  # versions only the native backend records: listed where recorded
 # what must be the same in every invocation for the run to be a single-version result
-PROVENANCE = tuple(k for k, _ in VERSIONS) + ("commit", "cpu", "gpu", "sweep_backend", "backend", "device",
-                                              "n_devices")
+PROVENANCE = tuple(k for k, _ in VERSIONS) + ("commit", "cpu", "gpu", "sweep_backend", "backend", "device", "n_devices")
 _NAMES = dict(VERSIONS)
 _INT_COLUMNS = ("invocation", "chunk", "step", "running", "succeeded", "succeeded_stopped", "trials")
 
@@ -59,8 +68,12 @@ def invocations(run_dir, runs: list[dict] | None = None) -> list[dict]:
         for k in _INT_COLUMNS:
             r[k] = int(r[k])
         prev = groups[-1][-1] if groups else None
-        if (prev is None or r["invocation"] != prev["invocation"] or r["wall_s"] < prev["wall_s"]
-                or r["chunk"] != prev["chunk"] + 1):
+        if (
+            prev is None
+            or r["invocation"] != prev["invocation"]
+            or r["wall_s"] < prev["wall_s"]
+            or r["chunk"] != prev["chunk"] + 1
+        ):
             groups.append([])
         groups[-1].append(r)
     by_number: dict[int, list] = {}
@@ -81,9 +94,15 @@ def _invocation(number: int, entry: dict | None, rows: list[dict]) -> dict:
     e, last = entry or {}, rows[-1] if rows else {}
     wall = e["wall_s"] if e.get("wall_s") is not None else last.get("wall_s")
     comp = e["compile_s"] if e.get("compile_s") is not None else last.get("compile_s")
-    return {"number": number, "entry": entry, "rows": rows, "wall_s": 0.0 if wall is None else float(wall),
-            "compile_s": comp, "killed": entry is None or bool(e.get("killed")),
-            "running": bool(e.get("running"))}
+    return {
+        "number": number,
+        "entry": entry,
+        "rows": rows,
+        "wall_s": 0.0 if wall is None else float(wall),
+        "compile_s": comp,
+        "killed": entry is None or bool(e.get("killed")),
+        "running": bool(e.get("running")),
+    }
 
 
 def read(run_dir, invs: list[dict] | None = None) -> list[dict]:
@@ -107,15 +126,18 @@ def milestones(rows: list[dict], n_lanes: int, total_s: float | None = None) -> 
     proto = None
     if end and end["succeeded"] > 0 and end["succeeded_stopped"] == end["succeeded"]:
         r = next(r for r in rows if r["succeeded_stopped"] == end["succeeded"])
-        proto = {"wall_s": r["wall_total_s"], "step": r["step"], "succeeded": end["succeeded"],
-                 "running": r["running"]}
+        proto = {"wall_s": r["wall_total_s"], "step": r["step"], "succeeded": end["succeeded"], "running": r["running"]}
     allstop = next((r for r in rows if r["running"] == 0), None)
     if total_s is None and end:
         total_s = end["wall_total_s"]
-    return {"first_success_s": first["wall_total_s"] if first else None, "protocol": proto,
-            "succeeded_running": (end["succeeded"] - end["succeeded_stopped"]) if end else 0,
-            "all_stopped_s": allstop["wall_total_s"] if allstop else None,
-            "wall_total_s": total_s, "lanes": n_lanes}
+    return {
+        "first_success_s": first["wall_total_s"] if first else None,
+        "protocol": proto,
+        "succeeded_running": (end["succeeded"] - end["succeeded_stopped"]) if end else 0,
+        "all_stopped_s": allstop["wall_total_s"] if allstop else None,
+        "wall_total_s": total_s,
+        "lanes": n_lanes,
+    }
 
 
 def _n(k: int, what: str) -> str:
@@ -132,19 +154,26 @@ def markdown(run_dir, n_lanes: int, invs: list[dict] | None = None) -> list[str]
     p = m["protocol"]
     f = lambda x: "not reached" if x is None else f"{x:.0f} s"  # noqa: E731
     killed = sum(inv["killed"] for inv in invs)
-    line = (f"Wall time: {f(m['wall_total_s'])}, the sum over {_n(len(invs), 'invocation')} "
-            f"({killed} killed), compile included")
+    line = (
+        f"Wall time: {f(m['wall_total_s'])}, the sum over {_n(len(invs), 'invocation')} "
+        f"({killed} killed), compile included"
+    )
     if not rows:
         return [line + " (no progress.csv: no milestones).", ""]
-    lines = [line + f"; first success at {f(m['first_success_s'])}; all {n_lanes} lanes stopped: "
-             f"{f(m['all_stopped_s'])}."]
+    lines = [
+        line + f"; first success at {f(m['first_success_s'])}; all {n_lanes} lanes stopped: {f(m['all_stopped_s'])}."
+    ]
     if p:
-        lines.append(f"Protocol time: every lane that succeeded ({p['succeeded']} of {n_lanes}) had met its "
-                     f"stop rule at {p['wall_s']:.0f} s (step {p['step']}); {p['running']} lanes without a "
-                     "success were still running then.")
+        lines.append(
+            f"Protocol time: every lane that succeeded ({p['succeeded']} of {n_lanes}) had met its "
+            f"stop rule at {p['wall_s']:.0f} s (step {p['step']}); {p['running']} lanes without a "
+            "success were still running then."
+        )
     elif m["succeeded_running"]:
-        lines.append(f"Protocol time not reached: {m['succeeded_running']} succeeded lanes were still in "
-                     "their trials after success at the end.")
+        lines.append(
+            f"Protocol time not reached: {m['succeeded_running']} succeeded lanes were still in "
+            "their trials after success at the end."
+        )
     return lines + [""]
 
 
@@ -155,8 +184,7 @@ def recorded(entry: dict) -> dict:
     device of a run whose backend was "gpu"); entries written before `versions` hold only jax and
     python."""
     v = entry.get("versions")
-    out = {k: (v.get(k) if v is not None else entry.get(k) if k in ("jax", "python") else None)
-           for k, _ in VERSIONS}
+    out = {k: (v.get(k) if v is not None else entry.get(k) if k in ("jax", "python") else None) for k, _ in VERSIONS}
     out.update({k: entry.get(k) for k in PROVENANCE if k not in out})
     if "gpu" in entry:
         out["gpu"] = entry["gpu"] or "none"
@@ -183,8 +211,10 @@ def provenance_lines(invs: list[dict]) -> list[str]:
         return ["Versions, CPU and GPU: not recorded (no run.json entry).", ""]
     val = lambda k: " / ".join(_values(entries, k)) or "not recorded"  # noqa: E731
     shown = [(k, name) for k, name in VERSIONS if k not in NATIVE_ONLY or _values(entries, k)]
-    return ["Versions: " + ", ".join(f"{name} {val(k)}" for k, name in shown) + f". CPU: {val('cpu')}; "
-            f"GPU: {val('gpu')}.", ""]
+    return [
+        "Versions: " + ", ".join(f"{name} {val(k)}" for k, name in shown) + f". CPU: {val('cpu')}; GPU: {val('gpu')}.",
+        "",
+    ]
 
 
 def provenance_warnings(invs: list[dict]) -> list[str]:
@@ -201,16 +231,22 @@ def provenance_warnings(invs: list[dict]) -> list[str]:
             w += f", {running} still running or killed"
         w += ")"
         if earlier is not None:
-            w += (f"; the first recorded one resumed from step {earlier}: earlier invocations are not "
-                  "recorded and their wall time is missing from the total")
-        w += ("; it equals one uninterrupted run only where every invocation is bit-repeatable and all "
-              "ran the same versions on the same device")
+            w += (
+                f"; the first recorded one resumed from step {earlier}: earlier invocations are not "
+                "recorded and their wall time is missing from the total"
+            )
+        w += (
+            "; it equals one uninterrupted run only where every invocation is bit-repeatable and all "
+            "ran the same versions on the same device"
+        )
         out.append(w + ".")
     diff = differing([inv["entry"] for inv in invs if inv["entry"] is not None])
     if diff:
-        out.append("the invocations differ in " + "; ".join(f"{_NAMES.get(k, k)} ({' / '.join(v)})"
-                                                           for k, v in diff.items())
-                   + ": this run's numbers are not a single-version result.")
+        out.append(
+            "the invocations differ in "
+            + "; ".join(f"{_NAMES.get(k, k)} ({' / '.join(v)})" for k, v in diff.items())
+            + ": this run's numbers are not a single-version result."
+        )
     return out
 
 
@@ -233,15 +269,24 @@ def how_it_ran(run_dir, n_lanes: int, runs: list[dict] | None = None) -> list[st
     lines = ["## How it ran", ""] + provenance_lines(invs) + markdown(run_dir, n_lanes, invs)
     if not invs:
         return lines
-    lines += ["| invocation | started (UTC) | wall s | compile s | steps | device | bit-repeatable | "
-              "commit | ended | command |", "|" + "---|" * 10]
+    lines += [
+        "| invocation | started (UTC) | wall s | compile s | steps | device | bit-repeatable | "
+        "commit | ended | command |",
+        "|" + "---|" * 10,
+    ]
     repeat = {True: "yes", False: "no", None: "not recorded"}
     for inv in invs:
         e, rows = inv["entry"] or {}, inv["rows"]
-        ended = ("killed" if inv["killed"] else "still running, or killed" if inv["running"]
-                 else "complete" if e.get("complete") else "at its cap")
-        steps = (f"{e.get('steps_from', '?')}-{e.get('steps_to', '?')}" if e
-                 else f"?-{rows[-1]['step']}")
+        ended = (
+            "killed"
+            if inv["killed"]
+            else "still running, or killed"
+            if inv["running"]
+            else "complete"
+            if e.get("complete")
+            else "at its cap"
+        )
+        steps = f"{e.get('steps_from', '?')}-{e.get('steps_to', '?')}" if e else f"?-{rows[-1]['step']}"
         if e.get("device") is None:
             device = "—"
         elif e.get("sweep_backend") == "native":
@@ -249,28 +294,48 @@ def how_it_ran(run_dir, n_lanes: int, runs: list[dict] | None = None) -> list[st
         else:
             device = f"{e.get('backend')} {e.get('device')} x{e.get('n_devices')}"
         comp = "—" if inv["compile_s"] is None else inv["compile_s"]
-        lines.append(f"| {inv['number']} | {str(e.get('started_utc') or '—')[:19]} | {inv['wall_s']:.3f} | "
-                     f"{comp} | {steps} | {device} | {repeat[e.get('bit_repeatable')]} | "
-                     f"{e.get('commit', '—')} | {ended} | `{' '.join(e.get('argv') or [])}` |")
+        lines.append(
+            f"| {inv['number']} | {str(e.get('started_utc') or '—')[:19]} | {inv['wall_s']:.3f} | "
+            f"{comp} | {steps} | {device} | {repeat[e.get('bit_repeatable')]} | "
+            f"{e.get('commit', '—')} | {ended} | `{' '.join(e.get('argv') or [])}` |"
+        )
     lines.append("")
-    why = sorted({inv["entry"]["not_repeatable_because"] for inv in invs
-                  if inv["entry"] and inv["entry"].get("bit_repeatable") is False})
+    why = sorted(
+        {
+            inv["entry"]["not_repeatable_because"]
+            for inv in invs
+            if inv["entry"] and inv["entry"].get("bit_repeatable") is False
+        }
+    )
     if why:
-        lines += [f"Not bit-repeatable ({'; '.join(why)}): this run is one sample of its experiments; "
-                  "run again, or resumed, it gives other trials with the same statistics.", ""]
+        lines += [
+            f"Not bit-repeatable ({'; '.join(why)}): this run is one sample of its experiments; "
+            "run again, or resumed, it gives other trials with the same statistics.",
+            "",
+        ]
     return lines
 
 
 def trial_steps_max(params: dict) -> int:
     """The most learning steps one trial takes (a lane's sweep.json params): reset to the switch
     (settle_time + ramp_time + switch_max) plus the walk after it (walk_time), over learner.dt."""
-    t = (params["env.robot.settle_time"] + params["env.robot.ramp_time"] + params["trial.switch_max"]
-         + params["trial.walk_time"])
+    t = (
+        params["env.robot.settle_time"]
+        + params["env.robot.ramp_time"]
+        + params["trial.switch_max"]
+        + params["trial.walk_time"]
+    )
     return math.ceil(t / params["learner.dt"] - 1e-9)  # 1e-9: a whole number of steps stays whole in floats
 
 
-def stop_bounds(trials: list[dict], success_trials: int, trials_after_success: int, give_up: int,
-                trial_steps: int, diverged: bool = False) -> tuple[str, int, int]:
+def stop_bounds(
+    trials: list[dict],
+    success_trials: int,
+    trials_after_success: int,
+    give_up: int,
+    trial_steps: int,
+    diverged: bool = False,
+) -> tuple[str, int, int]:
     """(rule, lo, hi): the learning step at which a lane with these logged trials (dicts with
     `step`, the lane's step count when the trial ended, and `fell`; in trial order) meets the stop
     rules "success (success_trials fall-free trials in a row) + trials_after_success trials" or
@@ -292,29 +357,41 @@ def stop_bounds(trials: list[dict], success_trials: int, trials_after_success: i
     return "open", last, last + (end - len(trials)) * trial_steps
 
 
-def bounds_markdown(run_dir, trials_after_success: int, give_up: int, where: dict | None = None,
-                    rates: tuple[float, ...] = ()) -> str:
+def bounds_markdown(
+    run_dir, trials_after_success: int, give_up: int, where: dict | None = None, rates: tuple[float, ...] = ()
+) -> str:
     """The lanes of a run directory (those whose sweep.json params match `where`) under the stop
     rules: how many meet which, the largest lo and hi steps, and for each batch rate (lane-steps/s
     at this many lanes) the wall time those steps take (stopped lanes cost what running ones do)."""
     run = load_run(run_dir)
     params = {ln["lane"]: ln["params"] for ln in run["sweep"]["lanes"]}
-    lanes = [r for r in lane_results(run)  # one row per experiment (a team's first lane)
-             if all(params[r["lane"]].get(k) == v for k, v in (where or {}).items())]
+    lanes = [
+        r
+        for r in lane_results(run)  # one row per experiment (a team's first lane)
+        if all(params[r["lane"]].get(k) == v for k, v in (where or {}).items())
+    ]
     if not lanes:
         raise ValueError(f"{run_dir}: no lane has the params {where}")
     counts, lo, hi = {}, 0, 0
     for r in lanes:
         p = params[r["lane"]]
-        rule, a, b = stop_bounds(run["trials"][r["lane"]], r["success_trials"], trials_after_success,
-                                 give_up, trial_steps_max(p), r["diverged"])
+        rule, a, b = stop_bounds(
+            run["trials"][r["lane"]],
+            r["success_trials"],
+            trials_after_success,
+            give_up,
+            trial_steps_max(p),
+            r["diverged"],
+        )
         counts[rule] = counts.get(rule, 0) + 1
         lo, hi = max(lo, a), max(hi, b)
     n = len(lanes)
-    out = [f"{n} lanes of {run['dir']} ({where or 'all'}), stop rules: success + {trials_after_success} trials, "
-           f"or {give_up} trials without success.",
-           "Lanes by rule met in the logged trials: " + ", ".join(f"{k} {v}" for k, v in sorted(counts.items())) + ".",
-           f"Learning steps until every lane has stopped: at least {lo:,}, at most {hi:,}."]
+    out = [
+        f"{n} lanes of {run['dir']} ({where or 'all'}), stop rules: success + {trials_after_success} trials, "
+        f"or {give_up} trials without success.",
+        "Lanes by rule met in the logged trials: " + ", ".join(f"{k} {v}" for k, v in sorted(counts.items())) + ".",
+        f"Learning steps until every lane has stopped: at least {lo:,}, at most {hi:,}.",
+    ]
     for rate in rates:
         per = rate / n
         out.append(f"At {rate:,.0f} lane-steps/s ({per:,.0f} steps/s per lane): {lo / per:,.0f}-{hi / per:,.0f} s.")
@@ -326,8 +403,13 @@ def main(argv=None) -> int:
     ap.add_argument("run_dir")
     ap.add_argument("--after", type=int, default=20, help="trials after success (default 20, the Table 1 protocol)")
     ap.add_argument("--give-up", type=int, default=250, help="trials without success (default 250)")
-    ap.add_argument("--where", action="append", default=[], metavar="KEY=NUMBER",
-                    help="only lanes whose sweep.json param KEY equals NUMBER (repeatable)")
+    ap.add_argument(
+        "--where",
+        action="append",
+        default=[],
+        metavar="KEY=NUMBER",
+        help="only lanes whose sweep.json param KEY equals NUMBER (repeatable)",
+    )
     ap.add_argument("--rate", type=float, action="append", default=[], help="batch lane-steps/s (repeatable)")
     a = ap.parse_args(argv)
     where = {}

@@ -1,5 +1,6 @@
 """The `cpgjax report DIR` command (cpgjax/cli.py dispatches here): Table 1 (analysis/table1.py) for
 the straight lanes and Table 2 (analysis/table2.py) for the turning lanes of a run directory."""
+
 from __future__ import annotations
 
 import math

@@ -16,6 +16,7 @@ Definitions (the same as the engine's, recomputed here from the per-trial log as
 - final policy: the evaluation trials of the final weights with no exploration noise and no
   learning; "walks 20 s" = none of them fell.
 """
+
 from __future__ import annotations
 
 import csv
@@ -31,9 +32,38 @@ from cpgjax import sweep as sweep_mod
 RUNNING = 20  # window of the running averages (Fig. 9 and the speed milestone)
 
 # two-sided 95% Student-t quantiles, df = 1..30 (beyond: normal 1.96)
-_T95 = [12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179,
-        2.160, 2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060,
-        2.056, 2.052, 2.048, 2.045, 2.042]
+_T95 = [
+    12.706,
+    4.303,
+    3.182,
+    2.776,
+    2.571,
+    2.447,
+    2.365,
+    2.306,
+    2.262,
+    2.228,
+    2.201,
+    2.179,
+    2.160,
+    2.145,
+    2.131,
+    2.120,
+    2.110,
+    2.101,
+    2.093,
+    2.086,
+    2.080,
+    2.074,
+    2.069,
+    2.064,
+    2.060,
+    2.056,
+    2.052,
+    2.048,
+    2.045,
+    2.042,
+]
 
 
 def t95(df: int) -> float:
@@ -93,8 +123,7 @@ def _read_csv(path: Path) -> list[dict]:
                 else:
                     d[k] = float(v)
         except (TypeError, ValueError):
-            raise ValueError(f"{path}: line {i + 2}: {k}={v!r} is not a number (or the row is "
-                             "short)") from None
+            raise ValueError(f"{path}: line {i + 2}: {k}={v!r} is not a number (or the row is short)") from None
         out.append(d)
     return out
 
@@ -159,8 +188,14 @@ def load_run(run_dir) -> dict:
         rows.sort(key=lambda r: r["trial"])
     if sweep.get("workers", 1) > 1:
         by_lane = _team_rows(sweep, by_lane)
-    return {"dir": d, "sweep": sweep, "trials": by_lane, "eval": evals,
-            "lanes_json": {x["lane"]: x for x in lanes_json}, "runs": runs}
+    return {
+        "dir": d,
+        "sweep": sweep,
+        "trials": by_lane,
+        "eval": evals,
+        "lanes_json": {x["lane"]: x for x in lanes_json},
+        "runs": runs,
+    }
 
 
 def _team_rows(sweep: dict, by_lane: dict) -> dict:
@@ -215,25 +250,34 @@ def lane_results(run: dict) -> list[dict]:
             hit = np.nonzero(running_mean(speed) >= ref_speed)[0]
             milestone = int(rows[hit[0]]["trial"]) if hit.size else None
         lj = run["lanes_json"].get(lane, {})
-        out.append({
-            "lane": lane, "experiment": ln["experiment"], "group": ln["group"], "seed": ln["seed"],
-            "k_S": float(p["reward.k_S"]),
-            "R_desired": float(p.get("env.mapper.R_desired", math.inf)),
-            "variant": ln["experiment"][len(ln["group"]):],
-            "trials": len(rows), "success_trial": success, "success_step": success_step,
-            "falls": int(fell.sum()), "team": team,
-            "nans": int(sum(r["nan"] for r in rows)), "stopped": lj.get("stopped"),
-            "engine_success_trial": lj.get("success_trial"),
-            "ref_speed": ref_speed,
-            "final_speed": float(np.mean([r["speed"] for r in fin])) if fin else float("nan"),
-            "final_walks": (all(not r["fell"] for r in fin) if fin else None),
-            "milestone": milestone,
-            "last_sigma": rows[-1]["sigma"] if rows else float("nan"),
-            # the engine's flag; runs written before it existed show it as a non-finite sigma
-            "diverged": bool(lj.get("diverged") or (rows and not math.isfinite(rows[-1]["sigma"]))),
-            "walk_time": float(p["trial.walk_time"]),
-            "success_trials": need,
-        })
+        out.append(
+            {
+                "lane": lane,
+                "experiment": ln["experiment"],
+                "group": ln["group"],
+                "seed": ln["seed"],
+                "k_S": float(p["reward.k_S"]),
+                "R_desired": float(p.get("env.mapper.R_desired", math.inf)),
+                "variant": ln["experiment"][len(ln["group"]) :],
+                "trials": len(rows),
+                "success_trial": success,
+                "success_step": success_step,
+                "falls": int(fell.sum()),
+                "team": team,
+                "nans": int(sum(r["nan"] for r in rows)),
+                "stopped": lj.get("stopped"),
+                "engine_success_trial": lj.get("success_trial"),
+                "ref_speed": ref_speed,
+                "final_speed": float(np.mean([r["speed"] for r in fin])) if fin else float("nan"),
+                "final_walks": (all(not r["fell"] for r in fin) if fin else None),
+                "milestone": milestone,
+                "last_sigma": rows[-1]["sigma"] if rows else float("nan"),
+                # the engine's flag; runs written before it existed show it as a non-finite sigma
+                "diverged": bool(lj.get("diverged") or (rows and not math.isfinite(rows[-1]["sigma"]))),
+                "walk_time": float(p["trial.walk_time"]),
+                "success_trials": need,
+            }
+        )
     return out
 
 

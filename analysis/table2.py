@@ -16,6 +16,7 @@ are the trials of the policy that first walked on QRIO).
 Fig. 15: the policy mean mu(x) over (roll rate, pitch rate) of the typical lane (trials to success
 nearest the median) of each radius, from its final (else latest) snapshot.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -60,9 +61,12 @@ def hardware_from_transfer(transfer: dict | None, res: list[dict]) -> dict[int, 
 def table2_markdown(res: list[dict], hw: dict[int, int | None] | None = None) -> str:
     """Table 2, ours beside the paper's (simulation; hardware proxy where a transfer result is given)."""
     hw = hw or {}
-    lines = ["| R_desired (m) | experiments (paper / ours) | successes, sim. (paper) | successes, sim. (ours) "
-             "[95% CI of rate] | mean trials (paper) | mean trials (ours) [95% CI] | hardware (paper) | "
-             "hardware proxy (ours): transferred (mean trials) |", "|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "| R_desired (m) | experiments (paper / ours) | successes, sim. (paper) | successes, sim. (ours) "
+        "[95% CI of rate] | mean trials (paper) | mean trials (ours) [95% CI] | hardware (paper) | "
+        "hardware proxy (ours): transferred (mean trials) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     tot = {"n": 0, "k": 0, "t": [], "hw_n": 0, "hw_t": []}
     for R in sorted({r["R_desired"] for r in res}):
         g = [r for r in res if r["R_desired"] == R]
@@ -71,12 +75,17 @@ def table2_markdown(res: list[dict], hw: dict[int, int | None] | None = None) ->
         pe = PAPER_TABLE2.get(round(R, 6))
         covered = [r for r in g if r["success_trial"] is not None and r["lane"] in hw]
         hw_t = [hw[r["lane"]] for r in covered if hw[r["lane"]] is not None]
-        ours_hw = (f"{len(hw_t)} of {len(covered)} ({_f(float(np.mean(hw_t)) if hw_t else None)})"
-                   if covered else "— (no transfer result)")
+        ours_hw = (
+            f"{len(hw_t)} of {len(covered)} ({_f(float(np.mean(hw_t)) if hw_t else None)})"
+            if covered
+            else "— (no transfer result)"
+        )
         paper_hw = f"{pe[3]} ({pe[4]:,})" if pe else "—"
-        lines.append(f"| {R:g} | {pe[0] if pe else '—'} / {len(g)} | {pe[1] if pe else '—'} | "
-                     f"{len(t)} [{lo:.2f}, {hi:.2f}] | {_f(pe[2]) if pe else '—'} | {_ci(*mean_ci(t))} | "
-                     f"{paper_hw} | {ours_hw} |")
+        lines.append(
+            f"| {R:g} | {pe[0] if pe else '—'} / {len(g)} | {pe[1] if pe else '—'} | "
+            f"{len(t)} [{lo:.2f}, {hi:.2f}] | {_f(pe[2]) if pe else '—'} | {_ci(*mean_ci(t))} | "
+            f"{paper_hw} | {ours_hw} |"
+        )
         tot["n"] += len(g)
         tot["k"] += len(t)
         tot["t"] += t
@@ -84,10 +93,15 @@ def table2_markdown(res: list[dict], hw: dict[int, int | None] | None = None) ->
         tot["hw_t"] += hw_t
     lo, hi = wilson(tot["k"], tot["n"])
     rate = tot["k"] / tot["n"] if tot["n"] else float("nan")
-    hw_tot = (f"{len(tot['hw_t'])} of {tot['hw_n']} ({_f(float(np.mean(tot['hw_t'])) if tot['hw_t'] else None)})"
-              if tot["hw_n"] else "—")
-    lines.append(f"| **all** | 45 / {tot['n']} | 35 (78 %) | {tot['k']} ({100 * rate:.0f} %) [{lo:.2f}, {hi:.2f}] | "
-                 f"{_f((11 * 68 + 12 * 73 + 12 * 293) / 35)} | {_ci(*mean_ci(tot['t']))} | 22 | {hw_tot} |")
+    hw_tot = (
+        f"{len(tot['hw_t'])} of {tot['hw_n']} ({_f(float(np.mean(tot['hw_t'])) if tot['hw_t'] else None)})"
+        if tot["hw_n"]
+        else "—"
+    )
+    lines.append(
+        f"| **all** | 45 / {tot['n']} | 35 (78 %) | {tot['k']} ({100 * rate:.0f} %) [{lo:.2f}, {hi:.2f}] | "
+        f"{_f((11 * 68 + 12 * 73 + 12 * 293) / 35)} | {_ci(*mean_ci(tot['t']))} | 22 | {hw_tot} |"
+    )
     return "\n".join(lines)
 
 
@@ -129,24 +143,38 @@ def write_report(run_dir, transfer_path=None) -> Path:
     d = run["dir"]
     f15 = fig15(run, res, d / "fig15.png")
     n_stopped = sum(bool(r["stopped"]) for r in res)
-    lines = [f"# Table 2 (turning walk): sweep `{run['sweep']['name']}`", "",
-             f"{len(res)} turning lanes, {n_stopped} stopped; {sum(r['trials'] for r in res)} trials logged.", ""]
+    lines = [
+        f"# Table 2 (turning walk): sweep `{run['sweep']['name']}`",
+        "",
+        f"{len(res)} turning lanes, {n_stopped} stopped; {sum(r['trials'] for r in res)} trials logged.",
+        "",
+    ]
     lines += progress.warning_lines(run)
     if n_stopped < len(res):
         lines += ["**The run is not complete**: lanes still running count with the trials they have so far.", ""]
-    lines += ["## Table 2, ours beside the paper's", "", table2_markdown(res, hw), "",
-              "Success: 20 successive trials without a fall (sec. 4.2); mean trials over the successful "
-              "experiments. Intervals: Wilson (rate), Student t (mean). Hardware proxy: cpgjax/proxy.py, "
-              "a lane transfers when one of its snapshots walks 3 m on it without falling.", "",
-              "## Per experiment", "",
-              "| lane | experiment | R_desired | trials run | trials to success | falls | final speed (m/s) | "
-              "final walks | speed milestone | proxy: first walking snapshot (trial) |", "|" + "---|" * 10]
+    lines += [
+        "## Table 2, ours beside the paper's",
+        "",
+        table2_markdown(res, hw),
+        "",
+        "Success: 20 successive trials without a fall (sec. 4.2); mean trials over the successful "
+        "experiments. Intervals: Wilson (rate), Student t (mean). Hardware proxy: cpgjax/proxy.py, "
+        "a lane transfers when one of its snapshots walks 3 m on it without falling.",
+        "",
+        "## Per experiment",
+        "",
+        "| lane | experiment | R_desired | trials run | trials to success | falls | final speed (m/s) | "
+        "final walks | speed milestone | proxy: first walking snapshot (trial) |",
+        "|" + "---|" * 10,
+    ]
     for r in res:
         walks = {None: "—", True: "yes", False: "no"}[r["final_walks"]]
         h = "—" if r["lane"] not in hw else _f(hw[r["lane"]]) if hw[r["lane"]] is not None else "none"
-        lines.append(f"| {r['lane']} | {r['experiment']} | {r['R_desired']:g} | "
-                     f"{r['trials']} | {_f(r['success_trial'])} | "
-                     f"{r['falls']} | {_f(r['final_speed'], '{:.3f}')} | {walks} | {_f(r['milestone'])} | {h} |")
+        lines.append(
+            f"| {r['lane']} | {r['experiment']} | {r['R_desired']:g} | "
+            f"{r['trials']} | {_f(r['success_trial'])} | "
+            f"{r['falls']} | {_f(r['final_speed'], '{:.3f}')} | {walks} | {_f(r['milestone'])} | {h} |"
+        )
     lines.append("")
     if f15 is not None:
         lines += ["## Fig. 15", "", f"Learned policy mean per radius (typical lane): ![fig15]({f15.name})", ""]

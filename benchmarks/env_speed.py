@@ -8,6 +8,7 @@ taken after a warm-up call (compile excluded and reported separately).
 
     python benchmarks/env_speed.py --batches 1,16,64 --steps 50 --out reports/env_speed_cpu.json
 """
+
 from __future__ import annotations
 
 import argparse
@@ -48,12 +49,14 @@ def bench(batch: int, steps: int, model, params) -> dict:
     def env_rollout(model, lane_params, states):
         def body(s, _):
             return jax.vmap(robot.step, in_axes=(None, 0, 0, None))(model, lane_params, s, 0.0), None
+
         return jax.lax.scan(body, states, None, length=steps)[0].data.qpos
 
     @jax.jit
     def bare_rollout(model, data):
         def body(d, _):
             return jax.vmap(mjx.step, in_axes=(None, 0))(model, d), None
+
         return jax.lax.scan(body, data, None, length=steps * substeps)[0].qpos
 
     env_first, env_t = _time(env_rollout, model, lane_params, states)
@@ -83,8 +86,13 @@ def main() -> None:
         commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     except OSError:
         commit = "unknown"
-    header = {"device": str(jax.devices()[0].device_kind), "backend": jax.default_backend(),
-              "jax": jax.__version__, "host": platform.node(), "commit": commit}
+    header = {
+        "device": str(jax.devices()[0].device_kind),
+        "backend": jax.default_backend(),
+        "jax": jax.__version__,
+        "host": platform.node(),
+        "commit": commit,
+    }
     rows = []
     print(f"# {header}")
     print("| batch | env steps/s | bare steps/s | env/bare | env compile s | realtime x per lane |")
@@ -92,9 +100,11 @@ def main() -> None:
     for b in (int(x) for x in args.batches.split(",")):
         r = bench(b, args.steps, model, params)
         rows.append(r)
-        print(f"| {b} | {r['env_learning_steps_per_s']:.0f} | {r['bare_learning_steps_per_s']:.0f} | "
-              f"{r['ratio_env_over_bare']:.2f} | {r['env_compile_s']:.1f} | {r['realtime_factor_per_lane']:.2f} |",
-              flush=True)
+        print(
+            f"| {b} | {r['env_learning_steps_per_s']:.0f} | {r['bare_learning_steps_per_s']:.0f} | "
+            f"{r['ratio_env_over_bare']:.2f} | {r['env_compile_s']:.1f} | {r['realtime_factor_per_lane']:.2f} |",
+            flush=True,
+        )
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps({"header": header, "rows": rows}, indent=1))

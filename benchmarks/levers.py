@@ -44,6 +44,7 @@ its inverse in microseconds (one learning step of one lane, 4 physics steps).
     python benchmarks/levers.py options --batches 1,4 --steps 5 --json /tmp/opt.json
     python benchmarks/levers.py attrib --impl warp --batches 27,720,16384 --json $OUT/attrib_warp.json
 """
+
 from __future__ import annotations
 
 import argparse
@@ -60,9 +61,9 @@ import numpy as np
 from mujoco import mjx
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import pipeline_speed  # noqa: E402  (benchmarks/ is not a package)
+import pipeline_speed
 
-from cpgjax import batch, robot, trial  # noqa: E402
+from cpgjax import batch, robot, trial
 
 # name -> changes to the MjModel (attribute of m.opt -> value, or "disable" -> mjtDisableBit names)
 OPTION_VARIANTS = {
@@ -100,9 +101,11 @@ def variant_model(mj: mujoco.MjModel, change: dict) -> mujoco.MjModel:
 def standing_data(model, qpos: jax.Array):
     """Data of the JAX `model` for each lane's standing pose `qpos` (L, nq), controls = the legs'
     pose, after mjx.forward (allocated inside jit: JAX only)."""
+
     def make(q):
         d = mjx.make_data(model).replace(qpos=q, ctrl=q[7:])
         return mjx.forward(model, d)
+
     return jax.jit(jax.vmap(make))(qpos)
 
 
@@ -115,9 +118,13 @@ def bare(model, data, steps: int, repeats: int, step=mjx.step) -> dict:
     exe, compile_s = pipeline_speed.compile_timed(pipeline_speed.bare_rollout(steps * n_sub, step=step), model, data)
     _, wall, d = pipeline_speed.time_calls(exe, (model, data), repeats, 1)
     finite = bool(np.all(np.isfinite(np.asarray(d.qpos))))
-    return {"lane_steps_per_s": n * steps * repeats / wall, "compile_s": compile_s,
-            "ms_per_physics_step": 1e3 * wall / (steps * repeats * n_sub),
-            "finite": finite, "pelvis_z_mean": float(np.mean(np.asarray(d.qpos)[:, 2]))}
+    return {
+        "lane_steps_per_s": n * steps * repeats / wall,
+        "compile_s": compile_s,
+        "ms_per_physics_step": 1e3 * wall / (steps * repeats * n_sub),
+        "finite": finite,
+        "pelvis_z_mean": float(np.mean(np.asarray(d.qpos)[:, 2])),
+    }
 
 
 def controller_only(model, P, S, steps: int, repeats: int, physics=robot.NOMINAL) -> dict:
@@ -129,7 +136,9 @@ def controller_only(model, P, S, steps: int, repeats: int, physics=robot.NOMINAL
     def rollout(model, env_p, env):
         def body(e, _):
             return jax.vmap(lambda p, x: robot.step(model, p, x, 0.0, physics))(env_p, e), None
+
         return jax.lax.scan(body, env, None, length=steps)[0]
+
     exe, compile_s = pipeline_speed.compile_timed(rollout, model, P.env, S.env)
     _, wall, _ = pipeline_speed.time_calls(exe, (model, P.env, S.env), repeats, 2)
     return {"lane_steps_per_s": n * steps * repeats / wall, "compile_s": compile_s}
@@ -146,6 +155,7 @@ def cond_reset_step(model, P, S, physics=robot.NOMINAL):
     def reset(n):
         fresh = jax.vmap(lambda p, e, k: robot.reset(model, p.env, k, e.data))(P, n.env, k_reset)
         return n._replace(env=robot.select(need, fresh, n.env))
+
     new = jax.lax.cond(jnp.any(need), reset, lambda n: n, new)
     return robot.select(S.stopped, S, new), rec._replace(ended=need)
 
@@ -164,8 +174,14 @@ def pipeline_variant(model, P, S, steps: int, repeats: int, variant: str, physic
         lay = batch.lane_layout(n, jax.devices()[:1])
         exe, compile_s = batch.compiled_chunk(model, P, S, steps, lay.mesh, physics=physics)
     else:
-        unroll = {"jit(scan)": 1, "unroll 2": 2, "unroll 8": 8, "donate": 1, "reset under lax.cond": 1,
-                  "standing every step": 1}[variant]
+        unroll = {
+            "jit(scan)": 1,
+            "unroll 2": 2,
+            "unroll 8": 8,
+            "donate": 1,
+            "reset under lax.cond": 1,
+            "standing every step": 1,
+        }[variant]
 
         def chunk(model, P, S):
             if variant == "reset under lax.cond":
@@ -174,12 +190,16 @@ def pipeline_variant(model, P, S, steps: int, repeats: int, variant: str, physic
                 standing = None if variant == "standing every step" else trial.standing_batch(model, P, S)
                 step = partial(trial.step_batch, model, P, physics=physics, standing=standing)
             return jax.lax.scan(lambda s, _: step(s), S, None, length=steps, unroll=unroll)
+
         donate = (2,) if variant == "donate" else ()
         exe, compile_s = pipeline_speed.compile_timed(chunk, model, P, S, donate_argnums=donate)
     S = jax.tree.map(jnp.copy, S)  # a donated call consumes its input
     _, wall, (S2, rec) = pipeline_speed.time_calls(exe, (model, P, S), repeats, 2, chunk=True)
-    return {"lane_steps_per_s": n * steps * repeats / wall, "compile_s": compile_s,
-            "trials_ended": int(np.asarray(rec.ended).sum())}
+    return {
+        "lane_steps_per_s": n * steps * repeats / wall,
+        "compile_s": compile_s,
+        "trials_ended": int(np.asarray(rec.ended).sum()),
+    }
 
 
 def timestep_variant(P, keys, timestep: float, steps: int, repeats: int, impl: str = "jax") -> dict:
@@ -188,16 +208,18 @@ def timestep_variant(P, keys, timestep: float, steps: int, repeats: int, impl: s
     ph = robot.physics(timestep, impl=impl)
     mj, mv = robot.load_model(physics=ph)
     S = batch.init_batch(mv, P, keys, like=robot.lane_data(mj, ph, int(keys.shape[0])))
-    return {**pipeline_variant(mv, P, S, steps, repeats, "jit(scan)", ph),
-            "physics_steps_per_learning_step": ph.n_substeps}
+    return {
+        **pipeline_variant(mv, P, S, steps, repeats, "jit(scan)", ph),
+        "physics_steps_per_learning_step": ph.n_substeps,
+    }
 
 
 def learn_at_timestep(sweep_file: Path, out: Path, timestep: float, max_seconds: float | None):
     """Run a sweep at another physics timestep (`--set sweep.physics_dt`), to compare what the
     learner does with the nominal 4 ms run of the same sweep file (`cpgjax report` on both)."""
     from cpgjax import sweep
-    return batch.run_sweep(sweep.load(sweep_file, {"sweep.physics_dt": timestep}), out,
-                           max_seconds=max_seconds)
+
+    return batch.run_sweep(sweep.load(sweep_file, {"sweep.physics_dt": timestep}), out, max_seconds=max_seconds)
 
 
 SHAPE_VARIANTS = ("engine", "jit(scan)", "unroll 2", "donate", "timestep 8 ms")  # the shape part's default
@@ -211,30 +233,36 @@ ATTRIB_PARTS = ("bare physics", "+ controller (robot.step)", "+ learner and prot
 def impl_refusal(args) -> str | None:
     """Why `args.part` cannot run on `args.impl`; None if it can (attrib and shape run on both)."""
     if args.impl == "warp" and args.part == "options":
-        return ("options builds its model variants' Data with mjx.make_data inside jit, which MJX's Warp "
-                "implementation cannot allocate: run options with --impl jax")
+        return (
+            "options builds its model variants' Data with mjx.make_data inside jit, which MJX's Warp "
+            "implementation cannot allocate: run options with --impl jax"
+        )
     if args.impl == "warp" and args.part == "learn":
-        return "learn runs on its sweep file's own [sweep] physics_impl: set physics_impl = \"warp\" there"
+        return 'learn runs on its sweep file\'s own [sweep] physics_impl: set physics_impl = "warp" there'
     return None
 
 
 def _header(args, model) -> dict:
-    return pipeline_speed.device_header(model, args.impl, part=args.part, steps_per_call=args.steps,
-                                        repeats=args.repeats)
+    return pipeline_speed.device_header(
+        model, args.impl, part=args.part, steps_per_call=args.steps, repeats=args.repeats
+    )
 
 
 def run(args) -> list[dict]:
     """The rows of `args.part` for each of `args.batches` on `args.impl`, printed as a table as
     they come (`args.json` rewritten after each batch). ValueError where the part cannot run on
     the implementation (impl_refusal)."""
-    if (why := impl_refusal(args)):
+    if why := impl_refusal(args):
         raise ValueError(why)
     physics = robot.physics(impl=args.impl)
     mj, model = robot.load_model(physics=physics)
     header = _header(args, model)
     print(f"# {header}")
-    print("| lanes | variant | lane-steps/s | us per lane-step (over previous) | compile s | other |\n"
-          "| ---: | --- | ---: | ---: | ---: | --- |", flush=True)
+    print(
+        "| lanes | variant | lane-steps/s | us per lane-step (over previous) | compile s | other |\n"
+        "| ---: | --- | ---: | ---: | ---: | --- |",
+        flush=True,
+    )
     if args.part == "options":
         names = args.variants.split(";") if args.variants else list(OPTION_VARIANTS)
     elif args.part == "shape":
@@ -249,8 +277,11 @@ def run(args) -> list[dict]:
         for name in names:
             if args.part == "options":
                 mv = mjx.put_model(variant_model(mj, OPTION_VARIANTS[name]))
-                step = robot.physics_step(physics._replace(  # stock mjx.step unless the variant says "fixed"
-                    solver_loop=OPTION_VARIANTS[name].get("solver_loop", "while")))
+                step = robot.physics_step(
+                    physics._replace(  # stock mjx.step unless the variant says "fixed"
+                        solver_loop=OPTION_VARIANTS[name].get("solver_loop", "while")
+                    )
+                )
                 d0 = standing_data(mv, S.env.data.qpos)
                 r = bare(mv, d0, args.steps, args.repeats, step)
                 r["nefc"] = int(d0._impl.efc_J.shape[-2])  # constraint rows per lane (JAX's DataJAX)
@@ -261,8 +292,9 @@ def run(args) -> list[dict]:
             elif name == ATTRIB_PARTS[1]:
                 r = controller_only(model, P, S, args.steps, args.repeats, physics)
             else:  # a shape variant or the pipeline of attrib
-                r = pipeline_variant(model, P, S, args.steps, args.repeats,
-                                     "engine" if name == ATTRIB_PARTS[2] else name, physics)
+                r = pipeline_variant(
+                    model, P, S, args.steps, args.repeats, "engine" if name == ATTRIB_PARTS[2] else name, physics
+                )
             r = {"batch": n, "variant": name, **r, "us_per_lane_step": 1e6 / r["lane_steps_per_s"]}
             if args.part == "attrib":
                 r["us_over_previous"], prev_us = r["us_per_lane_step"] - prev_us, r["us_per_lane_step"]
@@ -277,12 +309,17 @@ def run(args) -> list[dict]:
 
 
 def _print(r: dict):
-    extra = {k: (round(v, 4) if isinstance(v, float) else v) for k, v in r.items()
-             if k not in ("batch", "variant", "lane_steps_per_s", "compile_s", "us_per_lane_step",
-                          "us_over_previous")}
+    extra = {
+        k: (round(v, 4) if isinstance(v, float) else v)
+        for k, v in r.items()
+        if k not in ("batch", "variant", "lane_steps_per_s", "compile_s", "us_per_lane_step", "us_over_previous")
+    }
     over = f" ({r['us_over_previous']:+,.1f})" if "us_over_previous" in r else ""
-    print(f"| {r['batch']} | {r['variant']} | {r['lane_steps_per_s']:,.0f} | {r['us_per_lane_step']:,.1f}{over} | "
-          f"{r['compile_s']:.1f} | {extra} |", flush=True)
+    print(
+        f"| {r['batch']} | {r['variant']} | {r['lane_steps_per_s']:,.0f} | {r['us_per_lane_step']:,.1f}{over} | "
+        f"{r['compile_s']:.1f} | {extra} |",
+        flush=True,
+    )
 
 
 def main(argv=None) -> int:
@@ -292,15 +329,19 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, default=100, help="learning steps (16 ms) per timed call")
     ap.add_argument("--repeats", type=int, default=2, help="timed calls per variant")
     ap.add_argument("--variants", default="", help="';'-separated variant names (default: all of the part)")
-    ap.add_argument("--impl", choices=robot.IMPLS, default="jax",
-                    help="MJX implementation of attrib and shape (robot.Physics.impl; warp needs warp-lang)")
+    ap.add_argument(
+        "--impl",
+        choices=robot.IMPLS,
+        default="jax",
+        help="MJX implementation of attrib and shape (robot.Physics.impl; warp needs warp-lang)",
+    )
     ap.add_argument("--json", type=Path, default=None, help="write the rows here (rewritten after each batch)")
     ap.add_argument("--sweep", type=Path, default=None, help="learn: the sweep file")
     ap.add_argument("--out", type=Path, default=None, help="learn: the run directory")
     ap.add_argument("--timestep", type=float, default=0.008, help="learn: physics timestep, s")
     ap.add_argument("--max-seconds", type=float, default=None, help="learn: wall-time cap")
     args = ap.parse_args(argv)
-    if (why := impl_refusal(args)):
+    if why := impl_refusal(args):
         ap.error(f"{args.part} on --impl {args.impl}: {why}")
     try:
         robot.physics(impl=args.impl)

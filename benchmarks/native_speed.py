@@ -28,6 +28,7 @@ warming up (process start, model load, numba's compile or cache load and warm-up
 first trial end of a process also loads a few compiled functions, a one-off that the median
 over rounds leaves out).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -61,9 +62,14 @@ def write_benchmark_policy(path) -> Path:
     15 x 15 NGnet) with learner.init's weights. Imports JAX (the workers never do)."""
     from cpgjax import export, learner, ngnet, reward, robot, startup, trial
 
-    lp = trial.LaneParams(env=robot.env_params(), learner=learner.kimura_params(rate_scale=0.1),
-                          reward=reward.reward_params(k_S=1.0), startup=startup.startup_params(),
-                          trial=trial.trial_params(), net=ngnet.ngnet_grid())
+    lp = trial.LaneParams(
+        env=robot.env_params(),
+        learner=learner.kimura_params(rate_scale=0.1),
+        reward=reward.reward_params(k_S=1.0),
+        startup=startup.startup_params(),
+        trial=trial.trial_params(),
+        net=ngnet.ngnet_grid(),
+    )
     return export.export_policy(path, learner.init(lp.net), lp, {"benchmark": "benchmarks/native_speed.py"})
 
 
@@ -86,8 +92,16 @@ def bare_physics_seconds(lanes: list, steps: int, compiled_loop: bool = False) -
     return seconds
 
 
-def time_lanes(policy: native.Policy, n_lanes: int, steps: int, warmup: int, repeats: int, seed: int = 0,
-               barrier=None, team: int = 1) -> dict:
+def time_lanes(
+    policy: native.Policy,
+    n_lanes: int,
+    steps: int,
+    warmup: int,
+    repeats: int,
+    seed: int = 0,
+    barrier=None,
+    team: int = 1,
+) -> dict:
     """The timing of one process (module docstring): {"kernel_us", "bare_us", "bare_loop_us",
     "ratio", "ratio_loop" (medians over the rounds, us per lane-step), "rounds": [(kernel_us,
     bare_us, bare_loop_us), ...], "kernel_seconds", "lane_steps", "trials_ended", "finite"}.
@@ -95,7 +109,7 @@ def time_lanes(policy: native.Policy, n_lanes: int, steps: int, warmup: int, rep
     if team < 1 or n_lanes % team:
         raise ValueError(f"{n_lanes} lanes do not form teams of {team}")
     lanes = [native.Lane(policy, seed=seed + i, lane=i) for i in range(n_lanes)]
-    units = lanes if team == 1 else [Team(lanes[i:i + team]) for i in range(0, n_lanes, team)]
+    units = lanes if team == 1 else [Team(lanes[i : i + team]) for i in range(0, n_lanes, team)]
 
     def run(unit, n):  # the trials ended
         return len(unit.run(n).records) if team == 1 else sum(len(r.records) for r in unit.run(n))
@@ -115,19 +129,45 @@ def time_lanes(policy: native.Policy, n_lanes: int, steps: int, warmup: int, rep
         bl = bare_physics_seconds(lanes, steps, compiled_loop=True)
         rounds.append(tuple(x / (n_lanes * steps) * 1e6 for x in (k, b, bl)))
     k_us, b_us, bl_us = (statistics.median(r[i] for r in rounds) for i in range(3))
-    return {"kernel_us": k_us, "bare_us": b_us, "bare_loop_us": bl_us, "ratio": b_us / k_us,
-            "ratio_loop": bl_us / k_us, "rounds": rounds, "kernel_seconds": kernel_s,
-            "lane_steps": [int(ln.ctr[CTR_STEP]) for ln in lanes], "trials_ended": ended,
-            "finite": all(np.isfinite(ln.lw).all() and np.isfinite(ln.env.data.qpos).all() for ln in lanes)}
+    return {
+        "kernel_us": k_us,
+        "bare_us": b_us,
+        "bare_loop_us": bl_us,
+        "ratio": b_us / k_us,
+        "ratio_loop": bl_us / k_us,
+        "rounds": rounds,
+        "kernel_seconds": kernel_s,
+        "lane_steps": [int(ln.ctr[CTR_STEP]) for ln in lanes],
+        "trials_ended": ended,
+        "finite": all(np.isfinite(ln.lw).all() and np.isfinite(ln.env.data.qpos).all() for ln in lanes),
+    }
 
 
-def _worker(rank: int, policy_path: str, n_lanes: int, steps: int, warmup: int, repeats: int, seed: int,
-            barrier, out, team: int = 1) -> None:
+def _worker(
+    rank: int,
+    policy_path: str,
+    n_lanes: int,
+    steps: int,
+    warmup: int,
+    repeats: int,
+    seed: int,
+    barrier,
+    out,
+    team: int = 1,
+) -> None:
     try:
-        res = time_lanes(native.Policy.from_file(policy_path), n_lanes, steps, warmup, repeats,
-                         seed=seed + 1000 * rank, barrier=barrier, team=team)
+        res = time_lanes(
+            native.Policy.from_file(policy_path),
+            n_lanes,
+            steps,
+            warmup,
+            repeats,
+            seed=seed + 1000 * rank,
+            barrier=barrier,
+            team=team,
+        )
         out.put({"rank": rank, **res})
-    except BaseException:  # noqa: BLE001 - report any failure to the parent, never hang it
+    except BaseException:
         barrier.abort()
         out.put({"rank": rank, "error": traceback.format_exc()})
 
@@ -142,13 +182,24 @@ def _cpu_model() -> str:
     return platform.processor() or "unknown"
 
 
-def run_config(policy_path, workers: int, lanes_per_worker: int, steps: int, warmup: int = 20,
-               repeats: int = 3, seed: int = 0, timeout_s: float = 1800.0, team: int = 1) -> dict:
+def run_config(
+    policy_path,
+    workers: int,
+    lanes_per_worker: int,
+    steps: int,
+    warmup: int = 20,
+    repeats: int = 3,
+    seed: int = 0,
+    timeout_s: float = 1800.0,
+    team: int = 1,
+) -> dict:
     """Time W = `workers` processes of B = `lanes_per_worker` lanes, in teams of `team`
     (module docstring); one row."""
     if workers < 1 or lanes_per_worker < 1 or steps < 1 or warmup < 0 or repeats < 1:
-        raise ValueError(f"need workers, lanes_per_worker, steps, repeats >= 1 and warmup >= 0, got"
-                         f" {workers}, {lanes_per_worker}, {steps}, {repeats}, {warmup}")
+        raise ValueError(
+            f"need workers, lanes_per_worker, steps, repeats >= 1 and warmup >= 0, got"
+            f" {workers}, {lanes_per_worker}, {steps}, {repeats}, {warmup}"
+        )
     if team < 1 or lanes_per_worker % team:
         raise ValueError(f"--lanes-per-worker {lanes_per_worker} does not form teams of {team}")
     here = str(Path(__file__).resolve().parent)  # spawned workers import this module by name
@@ -160,9 +211,14 @@ def run_config(policy_path, workers: int, lanes_per_worker: int, steps: int, war
     for k in BLAS_THREAD_VARS:
         os.environ.setdefault(k, "1")
     try:
-        procs = [ctx.Process(target=_worker, args=(r, str(policy_path), lanes_per_worker, steps, warmup,
-                                                   repeats, seed, barrier, out, team), daemon=True)
-                 for r in range(workers)]
+        procs = [
+            ctx.Process(
+                target=_worker,
+                args=(r, str(policy_path), lanes_per_worker, steps, warmup, repeats, seed, barrier, out, team),
+                daemon=True,
+            )
+            for r in range(workers)
+        ]
         for p in procs:
             p.start()
     finally:
@@ -190,37 +246,53 @@ def run_config(policy_path, workers: int, lanes_per_worker: int, steps: int, war
     lanes = workers * lanes_per_worker
     per_lane_s = statistics.median(r["kernel_us"] for r in results) * 1e-6
     return {
-        "workers": workers, "lanes_per_worker": lanes_per_worker, "team": team, "lanes": lanes, "steps": steps,
-        "warmup": warmup, "repeats": repeats,
+        "workers": workers,
+        "lanes_per_worker": lanes_per_worker,
+        "team": team,
+        "lanes": lanes,
+        "steps": steps,
+        "warmup": warmup,
+        "repeats": repeats,
         "kernel_us_per_lane_step": per_lane_s * 1e6,
         "bare_us_per_lane_step": statistics.median(r["bare_us"] for r in results),
         "bare_loop_us_per_lane_step": statistics.median(r["bare_loop_us"] for r in results),
         "ratio": statistics.median(r["ratio"] for r in results),
         "ratio_loop": statistics.median(r["ratio_loop"] for r in results),
-        "per_worker": [{k: r[k] for k in ("rank", "kernel_us", "bare_us", "bare_loop_us", "ratio",
-                                          "ratio_loop", "rounds")} for r in results],
+        "per_worker": [
+            {k: r[k] for k in ("rank", "kernel_us", "bare_us", "bare_loop_us", "ratio", "ratio_loop", "rounds")}
+            for r in results
+        ],
         "lane_steps_per_s": workers / per_lane_s,  # a worker steps its lanes in turn
         "realtime_x_per_lane": LEARN_DT / (per_lane_s * lanes_per_worker),
         "lane_steps_min": min(min(r["lane_steps"]) for r in results),
         "lane_steps_max": max(max(r["lane_steps"]) for r in results),
-        "trials_ended": sum(r["trials_ended"] for r in results), "finite": all(r["finite"] for r in results),
+        "trials_ended": sum(r["trials_ended"] for r in results),
+        "finite": all(r["finite"] for r in results),
         "compiled": native.COMPILED,
-        "host": platform.node(), "cpu_model": _cpu_model(), "cpu_count": os.cpu_count(),
-        "mujoco": mujoco.__version__, "numpy": np.__version__, "python": platform.python_version(),
+        "host": platform.node(),
+        "cpu_model": _cpu_model(),
+        "cpu_count": os.cpu_count(),
+        "mujoco": mujoco.__version__,
+        "numpy": np.__version__,
+        "python": platform.python_version(),
     }
 
 
 def markdown_table(rows: list[dict]) -> str:
     """The result rows as a markdown table."""
-    lines = ["| workers | lanes/worker | team | steps x repeats | kernel us/lane-step | bare physics us/lane-step"
-             " (Python, compiled loop) | ratio (Python, loop) | lane-steps/s |",
-             "| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+    lines = [
+        "| workers | lanes/worker | team | steps x repeats | kernel us/lane-step | bare physics us/lane-step"
+        " (Python, compiled loop) | ratio (Python, loop) | lane-steps/s |",
+        "| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+    ]
     for r in rows:
-        lines.append(f"| {r['workers']} | {r['lanes_per_worker']} | {r.get('team', 1)} |"
-                     f" {r['steps']} x {r['repeats']} |"
-                     f" {r['kernel_us_per_lane_step']:.1f} | {r['bare_us_per_lane_step']:.1f},"
-                     f" {r['bare_loop_us_per_lane_step']:.1f} | {r['ratio']:.2f}, {r['ratio_loop']:.2f} |"
-                     f" {r['lane_steps_per_s']:,.0f} |")
+        lines.append(
+            f"| {r['workers']} | {r['lanes_per_worker']} | {r.get('team', 1)} |"
+            f" {r['steps']} x {r['repeats']} |"
+            f" {r['kernel_us_per_lane_step']:.1f} | {r['bare_us_per_lane_step']:.1f},"
+            f" {r['bare_loop_us_per_lane_step']:.1f} | {r['ratio']:.2f}, {r['ratio_loop']:.2f} |"
+            f" {r['lane_steps_per_s']:,.0f} |"
+        )
     return "\n".join(lines)
 
 
@@ -238,13 +310,20 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--workers", type=_ints, default=[1], help="comma-separated worker-process counts")
     ap.add_argument("--lanes-per-worker", type=_ints, default=[1], help="comma-separated lanes per worker")
-    ap.add_argument("--steps", type=int, default=300,
-                    help="timed learning steps (16 ms each) per lane per round")
+    ap.add_argument("--steps", type=int, default=300, help="timed learning steps (16 ms each) per lane per round")
     ap.add_argument("--repeats", type=int, default=5, help="timed rounds (kernel, then bare physics)")
-    ap.add_argument("--warmup", type=int, default=100,
-                    help="untimed learning steps before the timed ones (100: past the 1.3 s settle and ramp)")
-    ap.add_argument("--team", type=_ints, default=[1],
-                    help="comma-separated lanes per team sharing one learner (each divides --lanes-per-worker)")
+    ap.add_argument(
+        "--warmup",
+        type=int,
+        default=100,
+        help="untimed learning steps before the timed ones (100: past the 1.3 s settle and ramp)",
+    )
+    ap.add_argument(
+        "--team",
+        type=_ints,
+        default=[1],
+        help="comma-separated lanes per team sharing one learner (each divides --lanes-per-worker)",
+    )
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", type=Path, default=None, help="write the result rows here")
     args = ap.parse_args(argv)
@@ -256,17 +335,21 @@ def main(argv=None) -> int:
             for b in args.lanes_per_worker:
                 for m in args.team:
                     try:
-                        row = run_config(policy_path, w, b, args.steps, args.warmup, args.repeats, args.seed,
-                                         team=m)
+                        row = run_config(policy_path, w, b, args.steps, args.warmup, args.repeats, args.seed, team=m)
                     except ValueError as e:
                         ap.error(str(e))
                     rows.append(row)
-                    print(f"workers {w} lanes/worker {b} team {m}: kernel {row['kernel_us_per_lane_step']:.1f}"
-                          f" us/lane-step, bare physics {row['bare_us_per_lane_step']:.1f} us"
-                          f" ({row['bare_loop_us_per_lane_step']:.1f} us in a compiled loop), ratio"
-                          f" {row['ratio']:.2f} ({row['ratio_loop']:.2f})", flush=True)
-    print(f"\nhost {rows[0]['host']} ({rows[0]['cpu_model']}), os.cpu_count() = {rows[0]['cpu_count']},"
-          f" mujoco {rows[0]['mujoco']}, numpy {rows[0]['numpy']}, compiled kernel {rows[0]['compiled']}\n")
+                    print(
+                        f"workers {w} lanes/worker {b} team {m}: kernel {row['kernel_us_per_lane_step']:.1f}"
+                        f" us/lane-step, bare physics {row['bare_us_per_lane_step']:.1f} us"
+                        f" ({row['bare_loop_us_per_lane_step']:.1f} us in a compiled loop), ratio"
+                        f" {row['ratio']:.2f} ({row['ratio_loop']:.2f})",
+                        flush=True,
+                    )
+    print(
+        f"\nhost {rows[0]['host']} ({rows[0]['cpu_model']}), os.cpu_count() = {rows[0]['cpu_count']},"
+        f" mujoco {rows[0]['mujoco']}, numpy {rows[0]['numpy']}, compiled kernel {rows[0]['compiled']}\n"
+    )
     print(markdown_table(rows))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)

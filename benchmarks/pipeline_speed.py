@@ -26,6 +26,7 @@ steps the pipeline's final Warp data. Run it once per impl on the same machine t
     python benchmarks/pipeline_speed.py --batches 1,16,64 --steps 100 --json reports/pipeline_speed_cpu.json
     python benchmarks/pipeline_speed.py --impl warp --batches 1,27,1024,16384 --json $OUT/pipeline_warp.json
 """
+
 from __future__ import annotations
 
 import argparse
@@ -100,8 +101,14 @@ def bare_rollout(physics_steps: int, unroll: int = 1, step=mjx.step):
         raise ValueError(f"physics_steps and unroll must be >= 1, got {physics_steps}, {unroll}")
 
     def rollout(model, data):
-        return jax.lax.scan(lambda d, _: (jax.vmap(step, in_axes=(None, 0))(model, d), None), data, None,
-                            length=physics_steps, unroll=unroll)[0]
+        return jax.lax.scan(
+            lambda d, _: (jax.vmap(step, in_axes=(None, 0))(model, d), None),
+            data,
+            None,
+            length=physics_steps,
+            unroll=unroll,
+        )[0]
+
     return rollout
 
 
@@ -134,14 +141,26 @@ def bench_pipeline(model, n: int, steps: int, repeats: int, physics=None, like=N
     (None = nominal); like: robot.lane_data for the n lanes (Warp; None for JAX)."""
     exe, compile_s, (model_d, P_d, S) = engine_chunk(model, n, steps, physics, like)
     ended = []
-    first_s, wall, (S, _) = time_calls(exe, (model_d, P_d, S), repeats, 2, chunk=True,
-                                       each=lambda out: ended.append(int(np.asarray(out[1].ended).sum())))
-    return {"batch": n, "learning_steps": steps * repeats, "pipeline_wall_s": wall,
-            "pipeline_lane_steps_per_s": n * steps * repeats / wall,
-            "pipeline_trials_per_s": sum(ended) / wall,
-            "pipeline_compile_s": compile_s, "pipeline_first_call_s": compile_s + first_s,  # as before: both
-            "pipeline_bytes": _memory(exe), "realtime_x_per_lane": steps * repeats * robot.LEARN_DT / wall,
-            "_data": S.env.data}
+    first_s, wall, (S, _) = time_calls(
+        exe,
+        (model_d, P_d, S),
+        repeats,
+        2,
+        chunk=True,
+        each=lambda out: ended.append(int(np.asarray(out[1].ended).sum())),
+    )
+    return {
+        "batch": n,
+        "learning_steps": steps * repeats,
+        "pipeline_wall_s": wall,
+        "pipeline_lane_steps_per_s": n * steps * repeats / wall,
+        "pipeline_trials_per_s": sum(ended) / wall,
+        "pipeline_compile_s": compile_s,
+        "pipeline_first_call_s": compile_s + first_s,  # as before: both
+        "pipeline_bytes": _memory(exe),
+        "realtime_x_per_lane": steps * repeats * robot.LEARN_DT / wall,
+        "_data": S.env.data,
+    }
 
 
 def bench_bare(model, data, n: int, steps: int, repeats: int, step=mjx.step) -> dict:
@@ -149,20 +168,31 @@ def bench_bare(model, data, n: int, steps: int, repeats: int, step=mjx.step) -> 
     step: the physics step function (bare_rollout)."""
     exe, compile_s = compile_timed(bare_rollout(steps * substeps(model), step=step), model, data)
     _, wall, _ = time_calls(exe, (model, data), repeats, 1)
-    return {"bare_lane_steps_per_s": n * steps * repeats / wall, "bare_compile_s": compile_s,
-            "bare_bytes": _memory(exe)}
+    return {
+        "bare_lane_steps_per_s": n * steps * repeats / wall,
+        "bare_compile_s": compile_s,
+        "bare_bytes": _memory(exe),
+    }
 
 
 def device_header(model, impl: str, **extra) -> dict:
     """A benchmark's JSON header: the device, backend, jax, mujoco, host, commit, XLA_FLAGS, UTC
     date and MJX implementation, for Warp its version and graph mode (of `model`), then `extra`."""
     d = jax.devices()[0]
-    h = {"device": getattr(d, "device_kind", str(d)), "backend": jax.default_backend(),
-         "jax": jax.__version__, "mujoco": mujoco.__version__, "host": platform.node(),
-         "commit": batch.source_commit(), "xla_flags": os.environ.get("XLA_FLAGS", ""),
-         "date_utc": time.strftime("%Y-%m-%d %H:%M", time.gmtime()), "physics_impl": impl}
+    h = {
+        "device": getattr(d, "device_kind", str(d)),
+        "backend": jax.default_backend(),
+        "jax": jax.__version__,
+        "mujoco": mujoco.__version__,
+        "host": platform.node(),
+        "commit": batch.source_commit(),
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
+        "date_utc": time.strftime("%Y-%m-%d %H:%M", time.gmtime()),
+        "physics_impl": impl,
+    }
     if impl == "warp":
         import mujoco.mjx.warp as mjxw
+
         h["warp"] = mjxw.warp.__version__
         h["warp_graph_mode"] = mjxw.types.GraphMode(int(model.opt._impl.graph_mode)).name
     return {**h, **extra}
@@ -185,19 +215,34 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, default=100, help="learning steps (16 ms) per timed call")
     ap.add_argument("--repeats", type=int, default=2, help="timed calls per batch size")
     ap.add_argument("--no-bare", action="store_true", help="skip the bare MJX ceiling")
-    ap.add_argument("--bare-step", choices=("pipeline", "mjx"), default="pipeline",
-                    help="the ceiling's physics step: the pipeline's own (robot.physics_step) or stock mjx.step")
-    ap.add_argument("--impl", choices=robot.IMPLS, default="jax",
-                    help="MJX implementation of both (robot.Physics.impl; warp needs warp-lang)")
+    ap.add_argument(
+        "--bare-step",
+        choices=("pipeline", "mjx"),
+        default="pipeline",
+        help="the ceiling's physics step: the pipeline's own (robot.physics_step) or stock mjx.step",
+    )
+    ap.add_argument(
+        "--impl",
+        choices=robot.IMPLS,
+        default="jax",
+        help="MJX implementation of both (robot.Physics.impl; warp needs warp-lang)",
+    )
     ap.add_argument("--json", type=Path, default=None, help="write the rows here")
     args = ap.parse_args(argv)
     physics, mj, model = impl_model(ap, args.impl)
     bare_step = robot.physics_step(physics) if args.bare_step == "pipeline" else mjx.step
-    header = device_header(model, args.impl, steps_per_call=args.steps, repeats=args.repeats,
-                           bare_step=f"{bare_step.__module__}.{bare_step.__name__}")
+    header = device_header(
+        model,
+        args.impl,
+        steps_per_call=args.steps,
+        repeats=args.repeats,
+        bare_step=f"{bare_step.__module__}.{bare_step.__name__}",
+    )
     print(f"# {header}")
-    print("| lanes | pipeline lane-steps/s | bare lane-steps/s | pipeline / bare | trials/s | "
-          "x real time per lane | compile s (pipeline, bare) | MiB per lane (pipeline) |")
+    print(
+        "| lanes | pipeline lane-steps/s | bare lane-steps/s | pipeline / bare | trials/s | "
+        "x real time per lane | compile s (pipeline, bare) | MiB per lane (pipeline) |"
+    )
     print("| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |", flush=True)
     rows = []
     for n in (int(x) for x in args.batches.split(",")):
@@ -208,11 +253,14 @@ def main(argv=None) -> int:
             r["ratio_pipeline_over_bare"] = r["pipeline_lane_steps_per_s"] / r["bare_lane_steps_per_s"]
         rows.append(r)
         mib = "—" if r["pipeline_bytes"] is None else f"{r['pipeline_bytes'] / n / 2**20:.3f}"
-        print(f"| {n} | {r['pipeline_lane_steps_per_s']:,.0f} | "
-              f"{r.get('bare_lane_steps_per_s', float('nan')):,.0f} | "
-              f"{r.get('ratio_pipeline_over_bare', float('nan')):.2f} | {r['pipeline_trials_per_s']:.1f} | "
-              f"{r['realtime_x_per_lane']:.2f} | {r['pipeline_compile_s']:.0f}, "
-              f"{r.get('bare_compile_s', float('nan')):.0f} | {mib} |", flush=True)
+        print(
+            f"| {n} | {r['pipeline_lane_steps_per_s']:,.0f} | "
+            f"{r.get('bare_lane_steps_per_s', float('nan')):,.0f} | "
+            f"{r.get('ratio_pipeline_over_bare', float('nan')):.2f} | {r['pipeline_trials_per_s']:.1f} | "
+            f"{r['realtime_x_per_lane']:.2f} | {r['pipeline_compile_s']:.0f}, "
+            f"{r.get('bare_compile_s', float('nan')):.0f} | {mib} |",
+            flush=True,
+        )
         write_rows(args.json, header, rows)
     return 0
 

@@ -24,6 +24,7 @@ threads; the split is an indication there, as every CPU number in reports/perfor
 
     python benchmarks/profile_step.py --impl warp --batches 27,720,16384 --json $OUT/profile_warp.json
 """
+
 from __future__ import annotations
 
 import argparse
@@ -38,9 +39,9 @@ import jax
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import pipeline_speed  # noqa: E402  (benchmarks/ is not a package)
+import pipeline_speed
 
-from cpgjax import robot  # noqa: E402
+from cpgjax import robot
 
 PARTS = ("physics", "controller", "learner", "protocol", "other")
 _CONTROLLER = ("robot", "oscillator", "mapper", "kinematics", "feedback", "startup", "reward")
@@ -49,10 +50,10 @@ _PROTOCOL = ("trial", "batch")
 # an HLO instruction line: `%name = type op(...), ..., metadata={...}`; its source is either
 # `source_file="..."` or `stack_frame_id=N` into the StackFrames / FileLocations / FileNames tables
 # printed after the module (newer XLA)
-_INSTR = re.compile(r'^\s*(?:ROOT\s+)?%?([\w.\-]+)\s*=.*?metadata=\{([^}]*)\}')
+_INSTR = re.compile(r"^\s*(?:ROOT\s+)?%?([\w.\-]+)\s*=.*?metadata=\{([^}]*)\}")
 _SOURCE = re.compile(r'source_file="([^"]*)"')
-_FRAME = re.compile(r'stack_frame_id=(\d+)')
-_TABLE_ROW = re.compile(r'^(\d+) (.*)$')
+_FRAME = re.compile(r"stack_frame_id=(\d+)")
+_TABLE_ROW = re.compile(r"^(\d+) (.*)$")
 
 
 def part_of(source_file: str | None) -> str:
@@ -114,13 +115,16 @@ def device_events(xplane_pb: str) -> list[tuple[str, float]]:
     """(hlo_op, duration in us) of every innermost event tagged with an HLO instruction in a
     trace: on the GPU planes where the trace has any, else on the host's (CPU backend)."""
     from jax.profiler import ProfileData
+
     pd = ProfileData.from_file(xplane_pb)
     found: dict[bool, list] = {True: [], False: []}
     for plane in pd.planes:
         on_gpu = plane.name.startswith("/device:GPU")
         for line in plane.lines:
-            evs = sorted(((ev.start_ns, ev.duration_ns, dict(ev.stats).get("hlo_op")) for ev in line.events),
-                         key=lambda e: (e[0], -e[1]))
+            evs = sorted(
+                ((ev.start_ns, ev.duration_ns, dict(ev.stats).get("hlo_op")) for ev in line.events),
+                key=lambda e: (e[0], -e[1]),
+            )
             evs = [e for e in evs if e[2]]
             for i, (t0, d, op) in enumerate(evs):
                 # a CPU thunk of a while or conditional holds its body's thunks: count the leaves only
@@ -142,11 +146,13 @@ def split(events, sources: dict[str, str], steps: int) -> dict:
         if not f:
             unattributed[op] += d
     top = lambda tab: sorted(tab.items(), key=lambda kv: -kv[1])[:12]  # noqa: E731
-    return {"us_per_step": {p: us[p] / steps for p in PARTS},
-            "events_per_step": {p: n[p] / steps for p in PARTS},
-            "busy_us_per_step": sum(us.values()) / steps,
-            "top_files_us_per_step": {Path(f).name if f != "(none)" else f: t / steps for f, t in top(by_file)},
-            "top_unattributed_us_per_step": {op: t / steps for op, t in top(unattributed)}}
+    return {
+        "us_per_step": {p: us[p] / steps for p in PARTS},
+        "events_per_step": {p: n[p] / steps for p in PARTS},
+        "busy_us_per_step": sum(us.values()) / steps,
+        "top_files_us_per_step": {Path(f).name if f != "(none)" else f: t / steps for f, t in top(by_file)},
+        "top_unattributed_us_per_step": {op: t / steps for op, t in top(unattributed)},
+    }
 
 
 def profile(model, n: int, steps: int, repeats: int, physics, like) -> dict:
@@ -162,9 +168,14 @@ def profile(model, n: int, steps: int, repeats: int, physics, like) -> dict:
         if not pbs:
             raise RuntimeError(f"the profiler wrote no trace under {d}")
         events = device_events(pbs[0])
-    row = {"batch": n, "steps": steps, "compile_s": compile_s,
-           "wall_us_per_step": wall / (repeats * steps) * 1e6,
-           "trials_ended": int(np.asarray(rec.ended).sum()), "events": len(events)}
+    row = {
+        "batch": n,
+        "steps": steps,
+        "compile_s": compile_s,
+        "wall_us_per_step": wall / (repeats * steps) * 1e6,
+        "trials_ended": int(np.asarray(rec.ended).sum()),
+        "events": len(events),
+    }
     row.update(split(events, hlo_sources(exe.as_text()), steps))
     row["wait_us_per_step"] = row["wall_us_per_step"] - row["busy_us_per_step"]
     return row

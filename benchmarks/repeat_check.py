@@ -12,6 +12,7 @@ that belongs to no lane, robot._shared) is left out of the comparison; every per
 
     python benchmarks/repeat_check.py --impl warp --batches 27 --steps 400 --json $OUT/repeat_warp.json
 """
+
 from __future__ import annotations
 
 import argparse
@@ -24,9 +25,9 @@ import numpy as np
 from mujoco import mjx
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import pipeline_speed  # noqa: E402  (benchmarks/ is not a package)
+import pipeline_speed
 
-from cpgjax import robot  # noqa: E402
+from cpgjax import robot
 
 
 def _lane_leaves(tree) -> dict[str, np.ndarray]:
@@ -41,6 +42,7 @@ def _lane_leaves(tree) -> dict[str, np.ndarray]:
                     out[jax.tree_util.keystr(path + p)] = np.asarray(a)
         elif x is not None:
             out[jax.tree_util.keystr(path)] = np.asarray(x)
+
     jax.tree_util.tree_map_with_path(walk, tree, is_leaf=lambda x: isinstance(x, mjx.Data))
     return out
 
@@ -86,9 +88,16 @@ def run_twice(model, n: int, steps: int, chunks: int, physics, like) -> dict:
         recs.append(rr)
     state, records = compare(finals[0], finals[1]), compare(recs[0], recs[1])
     ended = int(sum(np.asarray(r.ended).sum() for r in recs[0]))
-    return {"batch": n, "steps": steps * chunks, "compile_s": compile_s, "trials_ended": ended,
-            "state": state, "records": records, "digest": digest((finals[0], recs[0])),
-            "identical": state["identical"] and records["identical"]}
+    return {
+        "batch": n,
+        "steps": steps * chunks,
+        "compile_s": compile_s,
+        "trials_ended": ended,
+        "state": state,
+        "records": records,
+        "digest": digest((finals[0], recs[0])),
+        "identical": state["identical"] and records["identical"],
+    }
 
 
 def main(argv=None) -> int:
@@ -104,18 +113,21 @@ def main(argv=None) -> int:
     physics, mj, model = pipeline_speed.impl_model(ap, args.impl)
     header = pipeline_speed.device_header(model, args.impl)
     print(f"# {header}")
-    print("| lanes | learning steps | trials ended | state leaves differing | records differing | "
-          "max abs diff | digest |")
+    print(
+        "| lanes | learning steps | trials ended | state leaves differing | records differing | max abs diff | digest |"
+    )
     print("| ---: | ---: | ---: | ---: | ---: | ---: | --- |", flush=True)
     rows = []
     for n in (int(x) for x in args.batches.split(",")):
         r = run_twice(model, n, args.steps, args.chunks, physics, robot.lane_data(mj, physics, n))
         rows.append(r)
         s, c = r["state"], r["records"]
-        print(f"| {n} | {r['steps']} | {r['trials_ended']} | {len(s['differing'])} of {s['leaves']} | "
-              f"{len(c['differing'])} of {c['leaves']} | {max(s['max_abs_diff'], c['max_abs_diff']):.3g} | "
-              f"{r['digest'][:16]} |",
-              flush=True)
+        print(
+            f"| {n} | {r['steps']} | {r['trials_ended']} | {len(s['differing'])} of {s['leaves']} | "
+            f"{len(c['differing'])} of {c['leaves']} | {max(s['max_abs_diff'], c['max_abs_diff']):.3g} | "
+            f"{r['digest'][:16]} |",
+            flush=True,
+        )
         pipeline_speed.write_rows(args.json, header, rows)
     return 0
 

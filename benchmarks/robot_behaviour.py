@@ -21,6 +21,7 @@ run on CPU MJX from `robot.reset`'s standing start:
 
 Prints one markdown table per experiment (the numbers quoted in reports/robot.md).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -84,11 +85,24 @@ def rollout(mx, m, P, S, n_steps, push_t=None, push_f=None, push_dur=0.016, time
             q = st.data.qpos
             yaw = jnp.arctan2(2 * (q[3] * q[6] + q[4] * q[5]), 1 - 2 * (q[5] ** 2 + q[6] ** 2))
             bottom = st.data.geom_xpos[geoms, 2].min(-1) - radius  # (2,) lowest sphere bottom per foot
-            rec = dict(t=st.t, h1=st.h1, roll=st.theta_roll, fz=st.f_z, obs=st.obs, v_x=st.v_x,
-                       xy=q[:2], yaw=yaw, dqz=osc.pair_output(st.cpg), dqx=osc.quad_outputs(st.cpg)[1],
-                       clear=bottom, fell=st.fell, nan=st.nan, a5=a5,
-                       tau=jnp.abs(st.data.actuator_force).max(),
-                       margin=margin(q))
+            rec = dict(
+                t=st.t,
+                h1=st.h1,
+                roll=st.theta_roll,
+                fz=st.f_z,
+                obs=st.obs,
+                v_x=st.v_x,
+                xy=q[:2],
+                yaw=yaw,
+                dqz=osc.pair_output(st.cpg),
+                dqx=osc.quad_outputs(st.cpg)[1],
+                clear=bottom,
+                fell=st.fell,
+                nan=st.nan,
+                a5=a5,
+                tau=jnp.abs(st.data.actuator_force).max(),
+                margin=margin(q),
+            )
             return st, rec
 
         return jax.lax.scan(body, st, None, length=n_steps)[1]
@@ -160,8 +174,21 @@ def table(rows, cols):
     return "\n".join(lines)
 
 
-MET = ["fell_at", "period", "period_std", "roll_amp_deg", "h1_mean", "h1_min", "clearance_mm", "v_x",
-       "drift_xy_m", "drift_yaw_deg", "max_torque", "x_lead_cycles", "a5_rms"]
+MET = [
+    "fell_at",
+    "period",
+    "period_std",
+    "roll_amp_deg",
+    "h1_mean",
+    "h1_min",
+    "clearance_mm",
+    "v_x",
+    "drift_xy_m",
+    "drift_yaw_deg",
+    "max_torque",
+    "x_lead_cycles",
+    "a5_rms",
+]
 
 
 STEP_GRID = (
@@ -175,8 +202,10 @@ def summarise(tr, idx):
     """Survivors out of lanes idx, and the mean of each metric over the surviving lanes."""
     ms = [metrics(tr, i) for i in idx]
     alive = [m for m in ms if m["fell_at"] is None]
-    out = dict(survived=f"{len(alive)}/{len(ms)}",
-               first_fall=min((m["fell_at"] for m in ms if m["fell_at"] is not None), default=None))
+    out = dict(
+        survived=f"{len(alive)}/{len(ms)}",
+        first_fall=min((m["fell_at"] for m in ms if m["fell_at"] is not None), default=None),
+    )
     for k in MET[1:]:
         vals = [m[k] for m in alive if m.get(k) is not None]
         if vals and isinstance(vals[0], list):
@@ -234,8 +263,17 @@ def _grid_run(mx, m, duration, grid, k5s, seeds, noise):
     return rows, ["setting", "survived", "first_fall"] + MET[1:], wall
 
 
-def exp_push(mx, m, duration, impulses=(0.5, 0.75, 1.0, 1.25, 1.5, 2.0), n_phase=32, push_dur=0.016, settings=({},),
-             base=(("A_x", 0.0),), k5=0.0):
+def exp_push(
+    mx,
+    m,
+    duration,
+    impulses=(0.5, 0.75, 1.0, 1.25, 1.5, 2.0),
+    n_phase=32,
+    push_dur=0.016,
+    settings=({},),
+    base=(("A_x", 0.0),),
+    k5=0.0,
+):
     """Stepping in place; one lateral push per lane: impulse J (N s) as a constant force J / push_dur
     on the pelvis COM for push_dur, at a uniformly random time in [6, 12] s; half the lanes to the
     left (+y), half to the right. Phase: fraction of the CPG cycle (upward zero crossing of q1 - q2
@@ -243,8 +281,12 @@ def exp_push(mx, m, duration, impulses=(0.5, 0.75, 1.0, 1.25, 1.5, 2.0), n_phase
     gains to compare (each gets the same push times). base, k5: the gait (default stepping in place)."""
     rng = np.random.default_rng(0)
     times = {(J, k): float(rng.uniform(6.0, 12.0)) for J in impulses for k in range(n_phase)}  # same for all settings
-    lanes = [(si, J, 1.0 if k % 2 == 0 else -1.0, times[J, k])
-             for si in range(len(settings)) for J in impulses for k in range(n_phase)]
+    lanes = [
+        (si, J, 1.0 if k % 2 == 0 else -1.0, times[J, k])
+        for si in range(len(settings))
+        for J in impulses
+        for k in range(n_phase)
+    ]
     P = stack([robot.env_params(**dict(base), **settings[si]) for si, _, _, _ in lanes])
     S = stack([startup.startup_params(k5=k5)] * len(lanes))
     push_t = jnp.array([pt for _, _, _, pt in lanes], jnp.float32)
@@ -267,12 +309,26 @@ def exp_push(mx, m, duration, impulses=(0.5, 0.75, 1.0, 1.25, 1.5, 2.0), n_phase
                 if fell:
                     fallen_phases.append(phase)
             name = " ".join(f"{k}={v:g}" for k, v in setting.items()) or "model default (h_ER=0.2 h_VSR=1.8)"
-            rows.append(dict(setting=name, impulse_Ns=J, dv_mps=J / 7.0, force_N=J / push_dur,
-                             survived_left_push=f"{sum(res[1.0])}/{len(res[1.0])}",
-                             survived_right_push=f"{sum(res[-1.0])}/{len(res[-1.0])}",
-                             phases_of_falls=" ".join(f"{p:.2f}" for p in sorted(fallen_phases))))
-    cols = ["setting", "impulse_Ns", "dv_mps", "force_N", "survived_left_push", "survived_right_push",
-            "phases_of_falls"]
+            rows.append(
+                dict(
+                    setting=name,
+                    impulse_Ns=J,
+                    dv_mps=J / 7.0,
+                    force_N=J / push_dur,
+                    survived_left_push=f"{sum(res[1.0])}/{len(res[1.0])}",
+                    survived_right_push=f"{sum(res[-1.0])}/{len(res[-1.0])}",
+                    phases_of_falls=" ".join(f"{p:.2f}" for p in sorted(fallen_phases)),
+                )
+            )
+    cols = [
+        "setting",
+        "impulse_Ns",
+        "dv_mps",
+        "force_N",
+        "survived_left_push",
+        "survived_right_push",
+        "phases_of_falls",
+    ]
     return rows, cols, wall
 
 
@@ -283,8 +339,9 @@ def exp_pushwalk(mx, m, duration):
 
 def exp_pushcmp(mx, m, duration):
     """The same pushes with and without the reflexes of eq 14."""
-    return exp_push(mx, m, duration, impulses=(0.75, 1.0, 1.5), n_phase=32,
-                    settings=({}, dict(h_ER=0.0), dict(h_ER=0.0, h_VSR=0.0)))
+    return exp_push(
+        mx, m, duration, impulses=(0.75, 1.0, 1.5), n_phase=32, settings=({}, dict(h_ER=0.0), dict(h_ER=0.0, h_VSR=0.0))
+    )
 
 
 MODEL_VARIANTS = {
@@ -292,8 +349,12 @@ MODEL_VARIANTS = {
     "wide sole": [(' 0.03 -0.03"/>', ' 0.04 -0.03"/>'), (' -0.03 -0.03"/>', ' -0.04 -0.03"/>')],
     # legs 1.45 kg instead of 1.10 (thigh 0.50, shank 0.40, foot 0.35), trunk 1.70 instead of 2.40:
     # same 7.0 kg, centre of mass lower
-    "heavy legs": [('mass="0.35"', 'mass="0.50"'), ('mass="0.30"', 'mass="0.40"'),
-                   ('mass="0.25"', 'mass="0.35"'), ('mass="2.40"', 'mass="1.70"')],
+    "heavy legs": [
+        ('mass="0.35"', 'mass="0.50"'),
+        ('mass="0.30"', 'mass="0.40"'),
+        ('mass="0.25"', 'mass="0.35"'),
+        ('mass="2.40"', 'mass="1.70"'),
+    ],
 }
 
 
@@ -318,10 +379,25 @@ def exp_variants(duration, seeds=4, noise=0.05):
         wall += w
         for i, g in enumerate(grid):
             idx = [j for j, (gi, _) in enumerate(lanes) if gi == i]
-            rows.append(dict(model=f"{name} ({m.body_mass.sum():.2f} kg)", setting=f"h_ER={g['h_ER']:g}",
-                             **summarise(tr, idx)))
-    return rows, ["model", "setting", "survived", "first_fall", "period", "roll_amp_deg", "h1_mean", "clearance_mm",
-                  "drift_xy_m", "max_torque"], wall
+            rows.append(
+                dict(model=f"{name} ({m.body_mass.sum():.2f} kg)", setting=f"h_ER={g['h_ER']:g}", **summarise(tr, idx))
+            )
+    return (
+        rows,
+        [
+            "model",
+            "setting",
+            "survived",
+            "first_fall",
+            "period",
+            "roll_amp_deg",
+            "h1_mean",
+            "clearance_mm",
+            "drift_xy_m",
+            "max_torque",
+        ],
+        wall,
+    )
 
 
 def _variant_model(timestep, iterations):
@@ -344,10 +420,29 @@ def exp_options(duration, variants=((0.004, 1), (0.004, 2), (0.004, 3), (0.002, 
         n = int(round(duration / robot.LEARN_DT))
         tr, wall = rollout(mx, m, P, S, n, timed=True, physics=ph)
         for i, name in enumerate(("stepping", "walking k5=1")):
-            rows.append(dict(timestep=ts, iterations=it, run=name, wall_s=wall,
-                             ms_per_learning_step=1e3 * wall / n, **metrics(tr, i)))
-    cols = ["timestep", "iterations", "run", "fell_at", "period", "roll_amp_deg", "h1_mean", "v_x", "drift_xy_m",
-            "drift_yaw_deg", "ms_per_learning_step"]
+            rows.append(
+                dict(
+                    timestep=ts,
+                    iterations=it,
+                    run=name,
+                    wall_s=wall,
+                    ms_per_learning_step=1e3 * wall / n,
+                    **metrics(tr, i),
+                )
+            )
+    cols = [
+        "timestep",
+        "iterations",
+        "run",
+        "fell_at",
+        "period",
+        "roll_amp_deg",
+        "h1_mean",
+        "v_x",
+        "drift_xy_m",
+        "drift_yaw_deg",
+        "ms_per_learning_step",
+    ]
     return rows, cols, None
 
 
@@ -368,16 +463,25 @@ def exp_limits(mx, m, duration, seeds=4, noise=0.05):
         mg = np.concatenate([tr["margin"][j][u] for j, u in zip(idx, up)])  # (steps, 12)
         rows.append(_margin_row(name, f"{sum(u.all() for u in up)}/{len(idx)}", mg, names))
     rows.append(_learning_limits(mx, m, int(round(duration / robot.LEARN_DT)), names))
-    return rows, ["run", "survived", "steps", "at_limit_share", "closest_joint", "closest_margin_deg",
-                  "margins_deg"], wall
+    return (
+        rows,
+        ["run", "survived", "steps", "at_limit_share", "closest_joint", "closest_margin_deg", "margins_deg"],
+        wall,
+    )
 
 
 def _margin_row(run, survived, mg, names):
     """exp_limits' row of margins mg (steps, 12) rad."""
     worst = mg.min(0)
-    return dict(run=run, survived=survived, steps=len(mg), at_limit_share=float(np.mean(mg.min(1) <= 0.0)),
-                closest_joint=names[int(worst.argmin())], closest_margin_deg=float(np.degrees(worst.min())),
-                margins_deg=[float(v) for v in np.degrees(worst)])
+    return dict(
+        run=run,
+        survived=survived,
+        steps=len(mg),
+        at_limit_share=float(np.mean(mg.min(1) <= 0.0)),
+        closest_joint=names[int(worst.argmin())],
+        closest_margin_deg=float(np.degrees(worst.min())),
+        margins_deg=[float(v) for v in np.degrees(worst)],
+    )
 
 
 def _learning_limits(mx, m, n_steps, names):
@@ -399,23 +503,45 @@ def _learning_limits(mx, m, n_steps, names):
         def body(S, _):
             S2, rec = trial.step_batch(mx, P, S, standing=standing)
             return S2, (margin(S.env.data.qpos), rec.ended, rec.fell)
+
         return jax.lax.scan(body, S, None, length=n_steps)
 
     S, (mg, ended, fell) = jax.tree.map(np.asarray, run(S))
-    return _margin_row(f"learning (Table 1 lanes; {int(ended.sum())} trials, {int(fell.sum())} falls)", "-",
-                       mg.reshape(-1, mg.shape[-1]), names)
+    return _margin_row(
+        f"learning (Table 1 lanes; {int(ended.sum())} trials, {int(fell.sum())} falls)",
+        "-",
+        mg.reshape(-1, mg.shape[-1]),
+        names,
+    )
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("experiment", choices=["stepping", "a5zero", "walking", "slope", "push", "pushcmp", "pushwalk",
-                                           "variants", "options", "limits", "all"])
+    ap.add_argument(
+        "experiment",
+        choices=[
+            "stepping",
+            "a5zero",
+            "walking",
+            "slope",
+            "push",
+            "pushcmp",
+            "pushwalk",
+            "variants",
+            "options",
+            "limits",
+            "all",
+        ],
+    )
     ap.add_argument("--duration", type=float, default=20.0, help="s per run (options uses min(duration, 10))")
     ap.add_argument("--json", type=Path, help="also write the rows as JSON here")
     args = ap.parse_args(argv)
     jax.config.update("jax_compilation_cache_dir", str(Path(__file__).resolve().parent.parent / ".jax_cache"))
-    names = (["stepping", "a5zero", "walking", "slope", "push", "pushcmp", "pushwalk", "variants", "options", "limits"]
-             if args.experiment == "all" else [args.experiment])
+    names = (
+        ["stepping", "a5zero", "walking", "slope", "push", "pushcmp", "pushwalk", "variants", "options", "limits"]
+        if args.experiment == "all"
+        else [args.experiment]
+    )
     results = {}
     for name in names:
         if name == "options":
@@ -424,9 +550,16 @@ def main(argv=None):
             rows, cols, wall = exp_variants(args.duration)
         else:
             m, mx = robot.load_model()
-            rows, cols, wall = {"stepping": exp_stepping, "a5zero": exp_a5zero, "walking": exp_walking,
-                                "slope": exp_slope, "push": exp_push, "pushcmp": exp_pushcmp, "pushwalk": exp_pushwalk,
-                                "limits": exp_limits}[name](mx, m, args.duration)
+            rows, cols, wall = {
+                "stepping": exp_stepping,
+                "a5zero": exp_a5zero,
+                "walking": exp_walking,
+                "slope": exp_slope,
+                "push": exp_push,
+                "pushcmp": exp_pushcmp,
+                "pushwalk": exp_pushwalk,
+                "limits": exp_limits,
+            }[name](mx, m, args.duration)
         print(f"\n## {name} ({args.duration:g} s" + (f", batch wall time {wall:.1f} s incl. compile)" if wall else ")"))
         print(table(rows, cols))
         sys.stdout.flush()

@@ -48,6 +48,7 @@ times the pipeline).
     python benchmarks/warp_speed.py --batches 1,4 --steps 5 --json /tmp/warp_speed_cpu.json
     PYTHONPATH=/tmp/site:$PWD python benchmarks/warp_speed.py --json $OUT/warp_speed_gpu.json
 """
+
 from __future__ import annotations
 
 import argparse
@@ -67,7 +68,7 @@ import mujoco.mjx.warp as mjxw
 from cpgjax import batch, robot
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import pipeline_speed  # noqa: E402  (benchmarks/ is not a package)
+import pipeline_speed
 
 IMPLS = ("jax", "warp")
 GRAPH_MODES = ("NONE", "JAX", "WARP", "WARP_STAGED", "WARP_STAGED_EX")
@@ -102,12 +103,20 @@ def warp_unavailable(backend: str | None = None) -> str | None:
 def environment() -> dict:
     """Versions and devices of the JAX and Warp stacks."""
     d = jax.devices()[0]
-    env = {"device": getattr(d, "device_kind", str(d)), "backend": jax.default_backend(),
-           "jax": jax.__version__, "jaxlib": _version("jaxlib"), "mujoco": mujoco.__version__,
-           "mujoco_mjx": _version("mujoco-mjx"), "warp": None, "warp_devices": None,
-           "mujoco_warp_used": "mujoco.mjx.third_party.mujoco_warp (vendored in mujoco-mjx)",
-           "mujoco_warp_standalone": _version("mujoco_warp"), "host": platform.node(),
-           "commit": batch.source_commit()}
+    env = {
+        "device": getattr(d, "device_kind", str(d)),
+        "backend": jax.default_backend(),
+        "jax": jax.__version__,
+        "jaxlib": _version("jaxlib"),
+        "mujoco": mujoco.__version__,
+        "mujoco_mjx": _version("mujoco-mjx"),
+        "warp": None,
+        "warp_devices": None,
+        "mujoco_warp_used": "mujoco.mjx.third_party.mujoco_warp (vendored in mujoco-mjx)",
+        "mujoco_warp_standalone": _version("mujoco_warp"),
+        "host": platform.node(),
+        "commit": batch.source_commit(),
+    }
     if mjxw.WARP_INSTALLED:
         mjxw.warp.init()
         env["warp"] = mjxw.warp.__version__
@@ -180,25 +189,44 @@ def overflow_names(data: mjx.Data) -> list[str] | None:
     return [f.name for f in mjxw.mjwp_types.OverflowType if f.name != "ALL" and f.value and bits & f.value]
 
 
-def bench(mj_model: mujoco.MjModel, model: mjx.Model, n: int, steps: int, repeats: int,
-          qpos_noise: float = 0.01, unroll: int = 1, compiler_options: dict | None = None) -> dict:
+def bench(
+    mj_model: mujoco.MjModel,
+    model: mjx.Model,
+    n: int,
+    steps: int,
+    repeats: int,
+    qpos_noise: float = 0.01,
+    unroll: int = 1,
+    compiler_options: dict | None = None,
+) -> dict:
     """One timing row: `repeats` calls of `steps` learning steps of n lanes (see the module doc)."""
     if steps < 1 or repeats < 1:
         raise ValueError(f"steps and repeats must be >= 1, got {steps}, {repeats}")
     impl = "warp" if model.impl == mjx.Impl.WARP else "jax"
     physics = steps * robot.N_SUBSTEPS
     data = initial_data(mj_model, model, n, qpos_noise)
-    exe, compile_s = pipeline_speed.compile_timed(pipeline_speed.bare_rollout(physics, unroll), model, data,
-                                                  compiler_options=compiler_options)
+    exe, compile_s = pipeline_speed.compile_timed(
+        pipeline_speed.bare_rollout(physics, unroll), model, data, compiler_options=compiler_options
+    )
     first_s, wall, d = pipeline_speed.time_calls(exe, (model, data), repeats, 1)
     lane_steps = n * steps * repeats / wall
-    return {"impl": impl, "batch": n, "graph_mode": graph_mode_name(model), "learning_steps": steps * repeats,
-            "physics_steps": physics * repeats, "wall_s": wall, "lane_steps_per_s": lane_steps,
-            "physics_steps_per_s": robot.N_SUBSTEPS * lane_steps,
-            "ms_per_physics_step": 1e3 * wall / (physics * repeats), "compile_s": compile_s,
-            "first_call_s": first_s, "xla_bytes": pipeline_speed._memory(exe),
-            "finite": bool(np.all(np.isfinite(np.asarray(d.qpos)))), "overflow": overflow_names(d),
-            **({"naconmax": int(d._impl.naconmax), "njmax": int(d._impl.njmax)} if impl == "warp" else {})}
+    return {
+        "impl": impl,
+        "batch": n,
+        "graph_mode": graph_mode_name(model),
+        "learning_steps": steps * repeats,
+        "physics_steps": physics * repeats,
+        "wall_s": wall,
+        "lane_steps_per_s": lane_steps,
+        "physics_steps_per_s": robot.N_SUBSTEPS * lane_steps,
+        "ms_per_physics_step": 1e3 * wall / (physics * repeats),
+        "compile_s": compile_s,
+        "first_call_s": first_s,
+        "xla_bytes": pipeline_speed._memory(exe),
+        "finite": bool(np.all(np.isfinite(np.asarray(d.qpos)))),
+        "overflow": overflow_names(d),
+        **({"naconmax": int(d._impl.naconmax), "njmax": int(d._impl.njmax)} if impl == "warp" else {}),
+    }
 
 
 def warp_contact_counts(data: mjx.Data) -> jax.Array:
@@ -221,9 +249,11 @@ def contact_counts(model: mjx.Model, data: mjx.Data) -> jax.Array:
     return jnp.sum(data._impl.contact.dist < 0, -1)
 
 
-def trajectory(mj_model: mujoco.MjModel, model: mjx.Model, n: int, physics_steps: int,
-               qpos_noise: float = 0.01) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def trajectory(
+    mj_model: mujoco.MjModel, model: mjx.Model, n: int, physics_steps: int, qpos_noise: float = 0.01
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(qpos (T, n, nq), f_z (T, n, 2) N, penetrating contacts (T, n)) after each of T physics steps."""
+
     def body(d, _):
         d = _step_batch(model, d)
         return d, (d.qpos, foot_forces(model, d), contact_counts(model, d))
@@ -238,16 +268,21 @@ def agreement(mj_model: mujoco.MjModel, models: dict, n: int, physics_steps: int
         raise ValueError(f"physics_steps must be >= 1, got {physics_steps}")
     (qj, fj, cj), (qw, fw, cw) = (trajectory(mj_model, models[i], n, physics_steps, qpos_noise) for i in IMPLS)
     dq = np.abs(qj - qw)
-    return {"lanes": n, "physics_steps": physics_steps, "graph_mode": graph_mode_name(models["warp"]),
-            "qpos_max_abs_diff_step1": float(dq[0].max()), "qpos_max_abs_diff_final": float(dq[-1].max()),
-            "pelvis_pos_max_abs_diff_final_m": float(dq[-1][:, :3].max()),
-            "leg_max_abs_diff_final_rad": float(dq[-1][:, robot.LEG_QPOS].max()),
-            "f_z_max_abs_diff_final_N": float(np.abs(fj[-1] - fw[-1]).max()),
-            "f_z_total_mean_N": {"jax": float(fj.sum(-1).mean()), "warp": float(fw.sum(-1).mean())},
-            "f_z_final_N": {"jax": fj[-1].tolist(), "warp": fw[-1].tolist()},
-            "contacts_final": {"jax": cj[-1].tolist(), "warp": cw[-1].tolist()},
-            "contact_count_mismatch_fraction": float(np.mean(cj != cw)),
-            "finite": bool(np.isfinite(qj).all() and np.isfinite(qw).all())}
+    return {
+        "lanes": n,
+        "physics_steps": physics_steps,
+        "graph_mode": graph_mode_name(models["warp"]),
+        "qpos_max_abs_diff_step1": float(dq[0].max()),
+        "qpos_max_abs_diff_final": float(dq[-1].max()),
+        "pelvis_pos_max_abs_diff_final_m": float(dq[-1][:, :3].max()),
+        "leg_max_abs_diff_final_rad": float(dq[-1][:, robot.LEG_QPOS].max()),
+        "f_z_max_abs_diff_final_N": float(np.abs(fj[-1] - fw[-1]).max()),
+        "f_z_total_mean_N": {"jax": float(fj.sum(-1).mean()), "warp": float(fw.sum(-1).mean())},
+        "f_z_final_N": {"jax": fj[-1].tolist(), "warp": fw[-1].tolist()},
+        "contacts_final": {"jax": cj[-1].tolist(), "warp": cw[-1].tolist()},
+        "contact_count_mismatch_fraction": float(np.mean(cj != cw)),
+        "finite": bool(np.isfinite(qj).all() and np.isfinite(qw).all()),
+    }
 
 
 def _fmt(r: dict | None, key: str, spec: str) -> str:
@@ -260,14 +295,26 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, default=200, help="learning steps (x4 physics steps) per timed call")
     ap.add_argument("--repeats", type=int, default=2, help="timed calls per batch size and impl")
     ap.add_argument("--impls", default="jax,warp", help="comma-separated subset of jax,warp")
-    ap.add_argument("--graph-mode", choices=GRAPH_MODES, default=None,
-                    help="Warp CUDA graph mode (default: MJX's, WARP on GPU, JAX on CPU)")
-    ap.add_argument("--xla-gpu-graph-min-size", type=int, default=None,
-                    help="XLA's xla_gpu_graph_min_graph_size for both impls (GPU only; MJX's testspeed uses 1)")
+    ap.add_argument(
+        "--graph-mode",
+        choices=GRAPH_MODES,
+        default=None,
+        help="Warp CUDA graph mode (default: MJX's, WARP on GPU, JAX on CPU)",
+    )
+    ap.add_argument(
+        "--xla-gpu-graph-min-size",
+        type=int,
+        default=None,
+        help="XLA's xla_gpu_graph_min_graph_size for both impls (GPU only; MJX's testspeed uses 1)",
+    )
     ap.add_argument("--unroll", type=int, default=1, help="lax.scan unroll of the physics steps")
     ap.add_argument("--qpos-noise", type=float, default=0.01, help="std of the per-lane leg-joint perturbation, rad")
-    ap.add_argument("--agree-lanes", type=int, default=4,
-                    help="lanes of the agreement check (0: skip it; runs only with both impls)")
+    ap.add_argument(
+        "--agree-lanes",
+        type=int,
+        default=4,
+        help="lanes of the agreement check (0: skip it; runs only with both impls)",
+    )
     ap.add_argument("--agree-steps", type=int, default=100, help="physics steps of the agreement check")
     ap.add_argument("--json", type=Path, default=None, help="write header, rows and agreement here")
     args = ap.parse_args(argv)
@@ -284,16 +331,23 @@ def main(argv=None) -> int:
         ap.error(f"impl 'warp' cannot run here: {why}; pass --impls jax")
     if args.xla_gpu_graph_min_size is not None and jax.default_backend() != "gpu":
         ap.error("--xla-gpu-graph-min-size applies to a GPU backend only")
-    options = (None if args.xla_gpu_graph_min_size is None
-               else {"xla_gpu_graph_min_graph_size": args.xla_gpu_graph_min_size})
+    options = (
+        None if args.xla_gpu_graph_min_size is None else {"xla_gpu_graph_min_graph_size": args.xla_gpu_graph_min_size}
+    )
 
     mj_model, _ = robot.load_model()
     models = {i: physics_model(mj_model, i, args.graph_mode) for i in impls}
-    header = {**environment(), "impls": list(impls),
-              "graph_mode": graph_mode_name(models["warp"]) if "warp" in models else None,
-              "xla_gpu_graph_min_graph_size": args.xla_gpu_graph_min_size, "steps_per_call": args.steps,
-              "physics_steps_per_call": args.steps * robot.N_SUBSTEPS, "repeats": args.repeats,
-              "unroll": args.unroll, "qpos_noise": args.qpos_noise}
+    header = {
+        **environment(),
+        "impls": list(impls),
+        "graph_mode": graph_mode_name(models["warp"]) if "warp" in models else None,
+        "xla_gpu_graph_min_graph_size": args.xla_gpu_graph_min_size,
+        "steps_per_call": args.steps,
+        "physics_steps_per_call": args.steps * robot.N_SUBSTEPS,
+        "repeats": args.repeats,
+        "unroll": args.unroll,
+        "qpos_noise": args.qpos_noise,
+    }
     print(f"# {header}")
     out = {"header": header, "rows": [], "agreement": None}
 
@@ -302,16 +356,19 @@ def main(argv=None) -> int:
             args.json.parent.mkdir(parents=True, exist_ok=True)
             args.json.write_text(json.dumps(out, indent=1))
 
-    print("| lanes | jax lane-steps/s | warp lane-steps/s | warp / jax | jax physics steps/s | "
-          "warp physics steps/s | ms per physics step (jax, warp) | compile s (jax, warp) | "
-          "first call s (jax, warp) | warp overflow |")
+    print(
+        "| lanes | jax lane-steps/s | warp lane-steps/s | warp / jax | jax physics steps/s | "
+        "warp physics steps/s | ms per physics step (jax, warp) | compile s (jax, warp) | "
+        "first call s (jax, warp) | warp overflow |"
+    )
     print("| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- |", flush=True)
     for n in batches:
         got = {}
         for impl in impls:
             try:
-                got[impl] = bench(mj_model, models[impl], n, args.steps, args.repeats, args.qpos_noise,
-                                  args.unroll, options)
+                got[impl] = bench(
+                    mj_model, models[impl], n, args.steps, args.repeats, args.qpos_noise, args.unroll, options
+                )
             except Exception as e:  # record and go on: one failing size must not lose the others
                 got[impl] = None
                 out["rows"].append({"impl": impl, "batch": n, "error": f"{type(e).__name__}: {e}"[:2000]})
@@ -321,28 +378,38 @@ def main(argv=None) -> int:
             w["ratio_warp_over_jax"] = w["lane_steps_per_s"] / j["lane_steps_per_s"]
         out["rows"].extend(r for r in (j, w) if r)
         over = "—" if not w else (",".join(w["overflow"]) or "none")
-        print(f"| {n} | {_fmt(j, 'lane_steps_per_s', ',.0f')} | {_fmt(w, 'lane_steps_per_s', ',.0f')} | "
-              f"{_fmt(w, 'ratio_warp_over_jax', '.2f')} | {_fmt(j, 'physics_steps_per_s', ',.0f')} | "
-              f"{_fmt(w, 'physics_steps_per_s', ',.0f')} | {_fmt(j, 'ms_per_physics_step', '.3f')}, "
-              f"{_fmt(w, 'ms_per_physics_step', '.3f')} | {_fmt(j, 'compile_s', '.1f')}, "
-              f"{_fmt(w, 'compile_s', '.1f')} | {_fmt(j, 'first_call_s', '.1f')}, "
-              f"{_fmt(w, 'first_call_s', '.1f')} | {over} |", flush=True)
+        print(
+            f"| {n} | {_fmt(j, 'lane_steps_per_s', ',.0f')} | {_fmt(w, 'lane_steps_per_s', ',.0f')} | "
+            f"{_fmt(w, 'ratio_warp_over_jax', '.2f')} | {_fmt(j, 'physics_steps_per_s', ',.0f')} | "
+            f"{_fmt(w, 'physics_steps_per_s', ',.0f')} | {_fmt(j, 'ms_per_physics_step', '.3f')}, "
+            f"{_fmt(w, 'ms_per_physics_step', '.3f')} | {_fmt(j, 'compile_s', '.1f')}, "
+            f"{_fmt(w, 'compile_s', '.1f')} | {_fmt(j, 'first_call_s', '.1f')}, "
+            f"{_fmt(w, 'first_call_s', '.1f')} | {over} |",
+            flush=True,
+        )
         write()
 
     if args.agree_lanes > 0 and set(impls) == set(IMPLS):
         a = agreement(mj_model, models, args.agree_lanes, args.agree_steps, args.qpos_noise)
         out["agreement"] = a
-        print(f"\nAgreement, {a['lanes']} lanes after {a['physics_steps']} physics steps "
-              f"(graph mode {a['graph_mode']}):\n")
-        print("| max abs qpos diff, step 1 | final | pelvis pos final, m | legs final, rad | "
-              "f_z final diff, N | mean total f_z (jax, warp), N | contacts final (jax; warp) | "
-              "contact-count mismatch |")
+        print(
+            f"\nAgreement, {a['lanes']} lanes after {a['physics_steps']} physics steps "
+            f"(graph mode {a['graph_mode']}):\n"
+        )
+        print(
+            "| max abs qpos diff, step 1 | final | pelvis pos final, m | legs final, rad | "
+            "f_z final diff, N | mean total f_z (jax, warp), N | contacts final (jax; warp) | "
+            "contact-count mismatch |"
+        )
         print("| ---: | ---: | ---: | ---: | ---: | ---: | --- | ---: |")
-        print(f"| {a['qpos_max_abs_diff_step1']:.2e} | {a['qpos_max_abs_diff_final']:.2e} | "
-              f"{a['pelvis_pos_max_abs_diff_final_m']:.2e} | {a['leg_max_abs_diff_final_rad']:.2e} | "
-              f"{a['f_z_max_abs_diff_final_N']:.2e} | {a['f_z_total_mean_N']['jax']:.2f}, "
-              f"{a['f_z_total_mean_N']['warp']:.2f} | {a['contacts_final']['jax']}; {a['contacts_final']['warp']} | "
-              f"{a['contact_count_mismatch_fraction']:.3f} |", flush=True)
+        print(
+            f"| {a['qpos_max_abs_diff_step1']:.2e} | {a['qpos_max_abs_diff_final']:.2e} | "
+            f"{a['pelvis_pos_max_abs_diff_final_m']:.2e} | {a['leg_max_abs_diff_final_rad']:.2e} | "
+            f"{a['f_z_max_abs_diff_final_N']:.2e} | {a['f_z_total_mean_N']['jax']:.2f}, "
+            f"{a['f_z_total_mean_N']['warp']:.2f} | {a['contacts_final']['jax']}; {a['contacts_final']['warp']} | "
+            f"{a['contact_count_mismatch_fraction']:.3f} |",
+            flush=True,
+        )
         write()
     return 0
 

@@ -11,6 +11,7 @@ deployment side, never imports JAX)::
     policy = cpgjax.load_policy("policy.npz")         # cpgjax.native.Policy: a `cpgjax export` file, NumPy side
     walk = cpgjax.run_policy(policy, walk_time=10.0)  # cpgjax.numpy_controller.run_policy: walk it in MuJoCo
 """
+
 from importlib import import_module as _import_module
 from importlib import metadata as _metadata
 

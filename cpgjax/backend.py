@@ -21,6 +21,7 @@ default) decides, in this order:
 An explicit backend that conflicts with the run directory's, or "native" for a sweep the engine
 refuses, is a ValueError naming both.
 """
+
 from __future__ import annotations
 
 import json
@@ -69,8 +70,9 @@ def run_dir_backend(out) -> str | None:
     return "mjx"
 
 
-def choose(sw: sweep_mod.Sweep, requested: str | None, out, accelerator: str | None = None,
-           cores: int | None = None) -> Choice:
+def choose(
+    sw: sweep_mod.Sweep, requested: str | None, out, accelerator: str | None = None, cores: int | None = None
+) -> Choice:
     """The engine for sweep `sw` into run directory `out` (module docstring). requested: "auto",
     "mjx", "native" or None (the sweep's `[sweep] backend`); accelerator: JAX's default backend
     (None: ask JAX); cores: usable CPU cores (None: this process's)."""
@@ -81,8 +83,10 @@ def choose(sw: sweep_mod.Sweep, requested: str | None, out, accelerator: str | N
     why_not = refusal(sw)
     if want != "auto":
         if have is not None and have != want:
-            raise ValueError(f"{out} was learned on the {have} backend (its checkpoints): resume it with "
-                             f"--backend {have}, or start in another --out directory")
+            raise ValueError(
+                f"{out} was learned on the {have} backend (its checkpoints): resume it with "
+                f"--backend {have}, or start in another --out directory"
+            )
         if want == "native" and why_not:
             raise ValueError(f"{sw.path}: the native backend cannot run this sweep: {why_not}")
         return Choice(want, f"asked for ({'--backend' if requested is not None else '[sweep] backend'})")
@@ -97,16 +101,30 @@ def choose(sw: sweep_mod.Sweep, requested: str | None, out, accelerator: str | N
     cores = default_processes(1 << 30) if cores is None else cores
     limit = CROSSOVER_LANES_PER_CORE * cores
     if sw.n_lanes <= limit:
-        return Choice("native", f"{sw.n_lanes} lanes <= {CROSSOVER_LANES_PER_CORE} per core x {cores} cores "
-                      f"on a {accelerator} host")
-    return Choice("mjx", f"{sw.n_lanes} lanes > {CROSSOVER_LANES_PER_CORE} per core x {cores} cores: the "
-                  f"{accelerator} batch is faster")
+        return Choice(
+            "native",
+            f"{sw.n_lanes} lanes <= {CROSSOVER_LANES_PER_CORE} per core x {cores} cores on a {accelerator} host",
+        )
+    return Choice(
+        "mjx",
+        f"{sw.n_lanes} lanes > {CROSSOVER_LANES_PER_CORE} per core x {cores} cores: the {accelerator} batch is faster",
+    )
 
 
-def run_sweep(sw: sweep_mod.Sweep, out, backend: str | None = None, *, chunk_steps: int | None = None,
-              max_steps: int | None = None, max_seconds: float | None = None, checkpoint_every: int = 20,
-              keep: int = 3, progress: bool = True, finish: bool = False,
-              processes: int | None = None) -> batch.RunResult:
+def run_sweep(
+    sw: sweep_mod.Sweep,
+    out,
+    backend: str | None = None,
+    *,
+    chunk_steps: int | None = None,
+    max_steps: int | None = None,
+    max_seconds: float | None = None,
+    checkpoint_every: int = 20,
+    keep: int = 3,
+    progress: bool = True,
+    finish: bool = False,
+    processes: int | None = None,
+) -> batch.RunResult:
     """Run (or resume) sweep `sw` into run directory `out` on the engine `choose` picks for
     `backend` (None: the sweep's `[sweep] backend`), after checking that it fits: the native
     engine's host memory (cpgjax.native.engine.host_bytes); on mjx the chunk's snapshot ring
@@ -122,13 +140,23 @@ def run_sweep(sw: sweep_mod.Sweep, out, backend: str | None = None, *, chunk_ste
     chunk = chunk_steps or CHUNK_STEPS[choice.backend]
     if progress:
         print(f"[{sw.name}] backend {choice.backend}: {choice.reason}", file=sys.stderr, flush=True)
-    kw = dict(chunk_steps=chunk, max_steps=max_steps, max_seconds=max_seconds, checkpoint_every=checkpoint_every,
-              keep=keep, progress=progress, finish=finish, choice=choice.reason)
+    kw = dict(
+        chunk_steps=chunk,
+        max_steps=max_steps,
+        max_seconds=max_seconds,
+        checkpoint_every=checkpoint_every,
+        keep=keep,
+        progress=progress,
+        finish=finish,
+        choice=choice.reason,
+    )
     if choice.backend == "native":
         need, have = engine.host_bytes(sw), footprint.host_available()
         if have is not None and need > have:
-            raise ValueError(f"{sw.path}: the sweep does not fit: its {sw.n_lanes} lanes need an estimated "
-                             f"{footprint.size(need)} of host memory, {footprint.size(have)} available: fewer lanes")
+            raise ValueError(
+                f"{sw.path}: the sweep does not fit: its {sw.n_lanes} lanes need an estimated "
+                f"{footprint.size(need)} of host memory, {footprint.size(have)} available: fewer lanes"
+            )
         return engine.run_native(sw, out, processes=processes, **kw)
     sweep_mod.check_chunk(sw, chunk)
     devices, accel = jax.devices(), jax.default_backend()  # those batch.run_sweep splits the lanes over

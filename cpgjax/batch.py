@@ -119,6 +119,7 @@ lane-steps/s (11.7 x real time), 4 lanes 2122, 16 lanes 3115, 27 lanes 3705 (137
 of the batch initialiser 20-75 s. 25-step chunks cost about 0.09 s more each than their share of
 a 100-step chunk would (4 lanes): keep chunks at hundreds of steps.
 """
+
 from __future__ import annotations
 
 import datetime
@@ -142,8 +143,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from cpgjax import checkpoint, ngnet, proxy, robot, rundir, sweep as sweep_mod, trial
 
-TRIAL_COLUMNS = ("lane", "trial", "step", "return", "length", "switch_time", "fell", "nan", "speed",
-                 "sigma")
+TRIAL_COLUMNS = ("lane", "trial", "step", "return", "length", "switch_time", "fell", "nan", "speed", "sigma")
 GRID_N = 41  # policy-mean grid for figures (Fig. 10), points per axis
 
 
@@ -160,12 +160,12 @@ class RunResult(NamedTuple):
     compile_s: float
 
 
-def _run_chunk(model, P, S, n_steps: int, workers: int = 1, worker_update: str = "sum",
-               physics=None):
+def _run_chunk(model, P, S, n_steps: int, workers: int = 1, worker_update: str = "sum", physics=None):
     standing = trial.standing_batch(model, P, S)  # the resets' costly part, once per chunk
 
     def body(s, _):
         return trial.step_batch(model, P, s, workers, worker_update, physics, standing)
+
     return jax.lax.scan(body, S, None, length=n_steps)
 
 
@@ -177,8 +177,7 @@ robot.Physics the model was built with, None = nominal) are static."""
 
 def _init_batch(model, P, keys, init=None, n_delay: int = 0, like=None):
     robot.check_lanes(like, int(np.shape(keys)[0]))
-    return jax.vmap(partial(trial.init_lane, n_delay=n_delay, like=like), in_axes=(None, 0, 0, 0))(
-        model, P, keys, init)
+    return jax.vmap(partial(trial.init_lane, n_delay=n_delay, like=like), in_axes=(None, 0, 0, 0))(model, P, keys, init)
 
 
 init_batch = jax.jit(_init_batch, static_argnames=("n_delay",))
@@ -201,9 +200,13 @@ def sweep_mj_model(sw: sweep_mod.Sweep):
     if sw.proxy is not None:
         mj = proxy.proxy_mj_model(mj, sw.proxy)
     sha = hashlib.sha256(robot.DEFAULT_XML.read_text().encode()).hexdigest()
-    return mj, {"model_sha256": sha, "proxy": sw.proxy._asdict() if sw.proxy is not None else None,
-                "physics_dt": sw.physics.physics_dt, "physics_impl": sw.physics.impl,
-                "solver_loop": sw.physics.solver_loop}
+    return mj, {
+        "model_sha256": sha,
+        "proxy": sw.proxy._asdict() if sw.proxy is not None else None,
+        "physics_dt": sw.physics.physics_dt,
+        "physics_impl": sw.physics.impl,
+        "solver_loop": sw.physics.solver_loop,
+    }
 
 
 def sweep_model(sw: sweep_mod.Sweep):
@@ -225,8 +228,7 @@ def lane_mesh(devices=None) -> Mesh:
     return Mesh(np.array(list(jax.devices() if devices is None else devices)), (LANE_AXIS,))
 
 
-def sharded_chunk(mesh: Mesh, n_steps: int, workers: int = 1, worker_update: str = "sum",
-                  physics=None):
+def sharded_chunk(mesh: Mesh, n_steps: int, workers: int = 1, worker_update: str = "sum", physics=None):
     """run_chunk split over `mesh`: jit(shard_map(scan of step_batch)).
 
     P and S (leading lane axis) are split into contiguous blocks of L / n_devices lanes, the model
@@ -237,13 +239,17 @@ def sharded_chunk(mesh: Mesh, n_steps: int, workers: int = 1, worker_update: str
     trial.share_weights) a device's block must hold whole teams (`lane_layout` pads so).
     physics: the robot.Physics the model was built with (None = nominal)."""
     lanes, rep = PartitionSpec(LANE_AXIS), PartitionSpec()
-    f = jax.shard_map(partial(_run_chunk, n_steps=n_steps, workers=workers, worker_update=worker_update,
-                              physics=physics),
-                      mesh=mesh, in_specs=(rep, lanes, lanes),
-                      out_specs=(lanes, PartitionSpec(None, LANE_AXIS)), check_vma=False)
+    f = jax.shard_map(
+        partial(_run_chunk, n_steps=n_steps, workers=workers, worker_update=worker_update, physics=physics),
+        mesh=mesh,
+        in_specs=(rep, lanes, lanes),
+        out_specs=(lanes, PartitionSpec(None, LANE_AXIS)),
+        check_vma=False,
+    )
     sh = lambda spec: NamedSharding(mesh, spec)  # noqa: E731
-    return jax.jit(f, in_shardings=(sh(rep), sh(lanes), sh(lanes)),
-                   out_shardings=(sh(lanes), sh(PartitionSpec(None, LANE_AXIS))))
+    return jax.jit(
+        f, in_shardings=(sh(rep), sh(lanes), sh(lanes)), out_shardings=(sh(lanes), sh(PartitionSpec(None, LANE_AXIS)))
+    )
 
 
 _COMPILED: dict = {}
@@ -255,8 +261,9 @@ def release_compiled() -> None:
     _COMPILED.clear()
 
 
-def compiled_chunk(model, P, S, n_steps: int, mesh: Mesh | None = None, workers: int = 1,
-                   worker_update: str = "sum", physics=None):
+def compiled_chunk(
+    model, P, S, n_steps: int, mesh: Mesh | None = None, workers: int = 1, worker_update: str = "sum", physics=None
+):
     """(executable, compile seconds) of `sharded_chunk(mesh, n_steps, workers, worker_update,
     physics)` for
     these argument shapes, compiled once per process (0 s when cached; the persistent compilation cache speeds the first
@@ -266,14 +273,24 @@ def compiled_chunk(model, P, S, n_steps: int, mesh: Mesh | None = None, workers:
     mesh = lane_mesh() if mesh is None else mesh
     n_lanes, n_dev = int(np.shape(S.stopped)[0]), mesh.devices.size
     if n_lanes % (n_dev * workers):
-        raise ValueError(f"{n_lanes} lanes cannot be split evenly over {n_dev} devices in teams of "
-                         f"{workers}: pad the batch (run_sweep does) or use another mesh")
+        raise ValueError(
+            f"{n_lanes} lanes cannot be split evenly over {n_dev} devices in teams of "
+            f"{workers}: pad the batch (run_sweep does) or use another mesh"
+        )
 
     def sig(x):
         return f"{np.shape(x)}{np.dtype(x.dtype if hasattr(x, 'dtype') else np.asarray(x).dtype).str}"
+
     spec = jax.tree.map(sig, (model, P, S))
-    key = (n_steps, workers, worker_update, physics, tuple(d.id for d in mesh.devices.flat),
-           jax.tree.structure((model, P, S)), tuple(jax.tree.leaves(spec)))
+    key = (
+        n_steps,
+        workers,
+        worker_update,
+        physics,
+        tuple(d.id for d in mesh.devices.flat),
+        jax.tree.structure((model, P, S)),
+        tuple(jax.tree.leaves(spec)),
+    )
     if key in _COMPILED:
         return _COMPILED[key], 0.0
     t0 = time.time()
@@ -311,8 +328,7 @@ def place_lanes(lay: LaneLayout, tree, stopped_phantoms: bool = False):
     (they cost what a real lane costs, like any stopped lane)."""
     k = lay.n_padded - lay.n_lanes
     if k:
-        tree = jax.tree.map(lambda x: np.concatenate([np.asarray(x), np.repeat(np.asarray(x)[:1], k, 0)]),
-                            tree)
+        tree = jax.tree.map(lambda x: np.concatenate([np.asarray(x), np.repeat(np.asarray(x)[:1], k, 0)]), tree)
         if stopped_phantoms:
             tree = tree._replace(stopped=np.arange(lay.n_padded) >= lay.n_lanes)
     return jax.device_put(tree, NamedSharding(lay.mesh, PartitionSpec(LANE_AXIS)))
@@ -329,8 +345,12 @@ def real_lanes(lay: LaneLayout, tree):
 def _counters(lay: LaneLayout, S):
     """S's per-lane counters (step, trial, stopped, success_trial, snap_count, n_falls, n_nan,
     diverged) of the real lanes on host; the env, learner and snapshot ring stay on device (None)."""
-    return real_lanes(lay, S._replace(env=None, learner=None, snap_w_mu=None, snap_w_c=None,
-                                      snap_w_sigma=None, snap_trial=None, obs_buf=None))
+    return real_lanes(
+        lay,
+        S._replace(
+            env=None, learner=None, snap_w_mu=None, snap_w_c=None, snap_w_sigma=None, snap_trial=None, obs_buf=None
+        ),
+    )
 
 
 def _save_npz(path: Path, **arrays) -> None:
@@ -354,9 +374,21 @@ def record_rows(rec: trial.TrialRecord) -> list[tuple]:
     """Rows (TRIAL_COLUMNS) of the trials that ended in a chunk, in (step, lane) order."""
     r = jax.tree.map(np.asarray, rec)
     steps, lanes = np.nonzero(r.ended)
-    return [(int(lane), int(r.trial[s, lane]), int(r.step[s, lane]), r.ret[s, lane], r.length[s, lane],
-             r.switch_time[s, lane], bool(r.fell[s, lane]), bool(r.nan[s, lane]), r.speed[s, lane],
-             r.sigma[s, lane]) for s, lane in zip(steps, lanes)]
+    return [
+        (
+            int(lane),
+            int(r.trial[s, lane]),
+            int(r.step[s, lane]),
+            r.ret[s, lane],
+            r.length[s, lane],
+            r.switch_time[s, lane],
+            bool(r.fell[s, lane]),
+            bool(r.nan[s, lane]),
+            r.speed[s, lane],
+            r.sigma[s, lane],
+        )
+        for s, lane in zip(steps, lanes)
+    ]
 
 
 def rows_text(rows, prefix: str = "") -> str:
@@ -383,11 +415,19 @@ class SnapshotWriter:
     def save(self, path: Path, lane: int, n_trial: int, w_mu, w_c, w_sigma) -> None:
         w_mu, w_c = np.asarray(w_mu, np.float32), np.asarray(w_c, np.float32)
         w_sigma = np.float32(w_sigma)
-        _save_npz(path, lane=np.int32(lane), trial=np.int32(n_trial), w_mu=w_mu, w_c=w_c,
-                  w_sigma=w_sigma, sigma=np.float32(1.0 / (1.0 + np.exp(-float(w_sigma)))),
-                  grid_roll=self.roll, grid_pitch=self.pitch,
-                  mu_grid=(self.B @ w_mu.astype(np.float64)).reshape(GRID_N, GRID_N).astype(np.float32),
-                  **self.net)
+        _save_npz(
+            path,
+            lane=np.int32(lane),
+            trial=np.int32(n_trial),
+            w_mu=w_mu,
+            w_c=w_c,
+            w_sigma=w_sigma,
+            sigma=np.float32(1.0 / (1.0 + np.exp(-float(w_sigma)))),
+            grid_roll=self.roll,
+            grid_pitch=self.pitch,
+            mu_grid=(self.B @ w_mu.astype(np.float64)).reshape(GRID_N, GRID_N).astype(np.float32),
+            **self.net,
+        )
 
 
 def lane_dir(out: Path, lane: int) -> Path:
@@ -400,17 +440,24 @@ def _write_snapshots(out: Path, pol: SnapshotWriter, S, written: np.ndarray) -> 
     count = np.asarray(S.snap_count)[: len(written)]
     if np.any(count - written > trial.SNAPSHOT_SLOTS):
         lane = int(np.argmax(count - written))
-        raise RuntimeError(f"lane {lane} took {int(count[lane] - written[lane])} policy snapshots in "
-                           f"one chunk, more than the {trial.SNAPSHOT_SLOTS} slots: use a smaller "
-                           "--chunk-steps (or a larger trial.snapshot_every)")
+        raise RuntimeError(
+            f"lane {lane} took {int(count[lane] - written[lane])} policy snapshots in "
+            f"one chunk, more than the {trial.SNAPSHOT_SLOTS} slots: use a smaller "
+            "--chunk-steps (or a larger trial.snapshot_every)"
+        )
     if np.any(count > written):
-        w_mu, w_c, w_sig, tr = (np.asarray(a) for a in (S.snap_w_mu, S.snap_w_c, S.snap_w_sigma,
-                                                        S.snap_trial))
+        w_mu, w_c, w_sig, tr = (np.asarray(a) for a in (S.snap_w_mu, S.snap_w_c, S.snap_w_sigma, S.snap_trial))
         for lane in np.nonzero(count > written)[0]:
             for c in range(int(written[lane]), int(count[lane])):
                 k = c % trial.SNAPSHOT_SLOTS
-                pol.save(lane_dir(out, lane) / f"trial_{int(tr[lane, k]):06d}.npz", int(lane),
-                         int(tr[lane, k]), w_mu[lane, k], w_c[lane, k], w_sig[lane, k])
+                pol.save(
+                    lane_dir(out, lane) / f"trial_{int(tr[lane, k]):06d}.npz",
+                    int(lane),
+                    int(tr[lane, k]),
+                    w_mu[lane, k],
+                    w_c[lane, k],
+                    w_sig[lane, k],
+                )
     return count.copy()
 
 
@@ -420,28 +467,47 @@ def _write_policies(out: Path, pol: SnapshotWriter, S, lanes, name: str) -> None
     L = jax.tree.map(np.asarray, S.learner)
     tr = np.asarray(S.trial)
     for lane in lanes:
-        pol.save(lane_dir(out, lane) / f"{name}.npz", int(lane), int(tr[lane]), L.w_mu[lane],
-                 L.w_c[lane], L.w_sigma[lane])
+        pol.save(
+            lane_dir(out, lane) / f"{name}.npz", int(lane), int(tr[lane]), L.w_mu[lane], L.w_c[lane], L.w_sigma[lane]
+        )
 
 
 def lane_summary(S) -> list[dict]:
     """Per-lane counters of a batch state as JSON-able dicts."""
-    a = {k: np.asarray(getattr(S, k)) for k in ("trial", "success_trial", "stopped", "n_falls",
-                                                 "n_nan", "diverged", "step")}
-    return [{"lane": i, "trials": int(a["trial"][i]),
-             "success_trial": (int(a["success_trial"][i]) if a["success_trial"][i] >= 0 else None),
-             "stopped": bool(a["stopped"][i]), "falls": int(a["n_falls"][i]),
-             "nans": int(a["n_nan"][i]), "diverged": bool(a["diverged"][i]),
-             "steps": int(a["step"][i])}
-            for i in range(len(a["trial"]))]
+    a = {
+        k: np.asarray(getattr(S, k))
+        for k in ("trial", "success_trial", "stopped", "n_falls", "n_nan", "diverged", "step")
+    }
+    return [
+        {
+            "lane": i,
+            "trials": int(a["trial"][i]),
+            "success_trial": (int(a["success_trial"][i]) if a["success_trial"][i] >= 0 else None),
+            "stopped": bool(a["stopped"][i]),
+            "falls": int(a["n_falls"][i]),
+            "nans": int(a["n_nan"][i]),
+            "diverged": bool(a["diverged"][i]),
+            "steps": int(a["step"][i]),
+        }
+        for i in range(len(a["trial"]))
+    ]
 
 
 def source_commit() -> str:
     """`git describe`-style commit of the source tree (with -dirty), or '?' outside git."""
     import subprocess
+
     try:
-        return subprocess.run(["git", "describe", "--always", "--dirty"], capture_output=True,
-                              text=True, timeout=5, cwd=Path(__file__).parent).stdout.strip() or "?"
+        return (
+            subprocess.run(
+                ["git", "describe", "--always", "--dirty"],
+                capture_output=True,
+                text=True,
+                timeout=5,
+                cwd=Path(__file__).parent,
+            ).stdout.strip()
+            or "?"
+        )
     except (OSError, subprocess.SubprocessError):
         return "?"
 
@@ -484,14 +550,23 @@ def _not_repeatable_here(lay: LaneLayout, physics_impl: str) -> str | None:
 def _device_info(lay: LaneLayout, commit: str, physics_impl: str) -> dict:
     d = lay.mesh.devices.flat[0]
     why = _not_repeatable_here(lay, physics_impl)
-    return {"commit": commit, "backend": jax.default_backend(), "xla_flags": os.environ.get("XLA_FLAGS", ""),
-            "bit_repeatable": why is None, "not_repeatable_because": why,
-            "device": getattr(d, "device_kind", str(d)),
-            "n_devices": int(lay.mesh.devices.size), "lanes_padded": lay.n_padded,
-            "host": socket.gethostname(),
-            "platform": platform.platform(), "python": sys.version.split()[0],
-            "jax": jax.__version__, "versions": package_versions(), "cpu": cpu_model(),
-            "gpu": getattr(d, "device_kind", None) if d.platform == "gpu" else None}
+    return {
+        "commit": commit,
+        "backend": jax.default_backend(),
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
+        "bit_repeatable": why is None,
+        "not_repeatable_because": why,
+        "device": getattr(d, "device_kind", str(d)),
+        "n_devices": int(lay.mesh.devices.size),
+        "lanes_padded": lay.n_padded,
+        "host": socket.gethostname(),
+        "platform": platform.platform(),
+        "python": sys.version.split()[0],
+        "jax": jax.__version__,
+        "versions": package_versions(),
+        "cpu": cpu_model(),
+        "gpu": getattr(d, "device_kind", None) if d.platform == "gpu" else None,
+    }
 
 
 VERSIONED = ("jax", "jaxlib", "mujoco", "mujoco-mjx", "numpy", "optax", "orbax-checkpoint", "cpgjax")
@@ -520,15 +595,26 @@ def cpu_model() -> str:
     return platform.processor() or platform.machine()
 
 
-PROGRESS_COLUMNS = ("invocation", "chunk", "step", "wall_s", "compile_s", "running", "succeeded",
-                    "succeeded_stopped", "trials")
+PROGRESS_COLUMNS = (
+    "invocation",
+    "chunk",
+    "step",
+    "wall_s",
+    "compile_s",
+    "running",
+    "succeeded",
+    "succeeded_stopped",
+    "trials",
+)
 
 
 def progress_row(invocation: int, chunks: int, wall: float, compile_s: float, H) -> str:
     ok = H.success_trial >= 0
-    return (f"{invocation},{chunks},{int(H.step.max())},{wall:.3f},{compile_s:.3f},"
-            f"{int(np.sum(~H.stopped))},{int(np.sum(ok))},{int(np.sum(ok & H.stopped))},"
-            f"{int(H.trial.sum())}\n")
+    return (
+        f"{invocation},{chunks},{int(H.step.max())},{wall:.3f},{compile_s:.3f},"
+        f"{int(np.sum(~H.stopped))},{int(np.sum(ok))},{int(np.sum(ok & H.stopped))},"
+        f"{int(H.trial.sum())}\n"
+    )
 
 
 def remaining_steps(H, stop: trial.TrialParams, max_steps: int | None, workers: int = 1) -> int | None:
@@ -544,8 +630,7 @@ def remaining_steps(H, stop: trial.TrialParams, max_steps: int | None, workers: 
     if not run.any():
         return 0
     n = H.trial.reshape(-1, workers).sum(1).repeat(workers)  # the team's trial count (its own, M = 1)
-    bound = np.where(H.success_trial >= 0, H.success_trial + stop.trials_after_success,
-                     stop.max_trials_without_success)
+    bound = np.where(H.success_trial >= 0, H.success_trial + stop.trials_after_success, stop.max_trials_without_success)
     bound = np.minimum(bound, stop.max_trials)
     if np.any(H.trial[run] == 0):
         return None
@@ -559,8 +644,20 @@ def duration(s: float) -> str:
     return f"{s // 3600}h{s % 3600 // 60:02d}m" if s >= 3600 else f"{s // 60}m{s % 60:02d}s"
 
 
-def progress_line(name, dt, trials, steps_run, wall, H, L, left, max_seconds, elapsed,
-                  lane_steps: float | None = None, where: str = ""):
+def progress_line(
+    name,
+    dt,
+    trials,
+    steps_run,
+    wall,
+    H,
+    L,
+    left,
+    max_seconds,
+    elapsed,
+    lane_steps: float | None = None,
+    where: str = "",
+):
     """The progress line: trials, successes, lanes running, speed, share done and time left.
 
     steps_run: learning steps one running lane advanced in `wall` s (the ETA's rate); lane_steps:
@@ -576,23 +673,35 @@ def progress_line(name, dt, trials, steps_run, wall, H, L, left, max_seconds, el
         if max_seconds is not None:
             t_left = min(t_left, max(max_seconds - elapsed, 0.0))
         eta = f" | {100 * step / max(step + left, 1):.0f} % (est.), {duration(t_left)} left"
-    print(f"[{name}] step {step} ({step * dt:.0f} s/lane) | trials {int(H.trial.sum())} "
-          f"({trials / max(wall, 1e-9):.1f}/s) | successes {succ}/{L} | running "
-          f"{L - int(H.stopped.sum())}/{L} | {total:.0f} lane-steps/s{where}{eta}", file=sys.stderr, flush=True)
+    print(
+        f"[{name}] step {step} ({step * dt:.0f} s/lane) | trials {int(H.trial.sum())} "
+        f"({trials / max(wall, 1e-9):.1f}/s) | successes {succ}/{L} | running "
+        f"{L - int(H.stopped.sum())}/{L} | {total:.0f} lane-steps/s{where}{eta}",
+        file=sys.stderr,
+        flush=True,
+    )
 
 
 def _eval_params(P, eval_trials: int, use_policy: float):
     L = P.trial.learn.shape[0]
     f = lambda v: jnp.full((L,), v, jnp.float32)  # noqa: E731
     i = lambda v: jnp.full((L,), v, jnp.int32)  # noqa: E731
-    return P._replace(trial=P.trial._replace(
-        use_policy=f(use_policy), learn=f(0.0), noise_scale=f(0.0), max_trials=i(eval_trials),
-        max_trials_without_success=i(eval_trials), success_trials=i(eval_trials + 1),
-        snapshot_every=i(2**30)))
+    return P._replace(
+        trial=P.trial._replace(
+            use_policy=f(use_policy),
+            learn=f(0.0),
+            noise_scale=f(0.0),
+            max_trials=i(eval_trials),
+            max_trials_without_success=i(eval_trials),
+            success_trials=i(eval_trials + 1),
+            snapshot_every=i(2**30),
+        )
+    )
 
 
-def _evaluate(lay: LaneLayout, model, model_d, compiled, P, keys, lm, eval_trials,
-              n_delay: int, like=None) -> list[tuple]:
+def _evaluate(
+    lay: LaneLayout, model, model_d, compiled, P, keys, lm, eval_trials, n_delay: int, like=None
+) -> list[tuple]:
     """Rows (phase, *TRIAL_COLUMNS) of the reference and final-policy evaluation phases.
 
     lm: the real lanes' final learner state. Both phases use the same keys (fold_in(lane key,
@@ -613,10 +722,20 @@ def _evaluate(lay: LaneLayout, model, model_d, compiled, P, keys, lm, eval_trial
     return rows
 
 
-def run_sweep(sw: sweep_mod.Sweep, out, chunk_steps: int = 500, max_steps: int | None = None,
-              max_seconds: float | None = None, checkpoint_every: int = 20, keep: int = 3,
-              progress: bool = True, model=None, devices=None, finish: bool = False,
-              choice: str = "") -> RunResult:
+def run_sweep(
+    sw: sweep_mod.Sweep,
+    out,
+    chunk_steps: int = 500,
+    max_steps: int | None = None,
+    max_seconds: float | None = None,
+    checkpoint_every: int = 20,
+    keep: int = 3,
+    progress: bool = True,
+    model=None,
+    devices=None,
+    finish: bool = False,
+    choice: str = "",
+) -> RunResult:
     """Run (or resume) sweep `sw` in directory `out` until every lane stops, or a cap is hit.
 
     chunk_steps: learning steps per jitted chunk (16 ms each). max_steps: stop once the lanes'
@@ -634,31 +753,57 @@ def run_sweep(sw: sweep_mod.Sweep, out, chunk_steps: int = 500, max_steps: int |
     """
     t_start = time.time()
     commit = source_commit()  # of the code this process runs (taken now: the tree may change meanwhile)
-    for name, v, lo in (("chunk_steps", chunk_steps, 1), ("checkpoint_every", checkpoint_every, 1),
-                        ("keep", keep, 1)):
+    for name, v, lo in (("chunk_steps", chunk_steps, 1), ("checkpoint_every", checkpoint_every, 1), ("keep", keep, 1)):
         if not isinstance(v, int) or v < lo:
             raise ValueError(f"{name} must be an integer >= {lo}, got {v!r}")
     if model is not None and sw.proxy is not None:
-        raise ValueError(f"{sw.path}: a sweep with a [proxy] section learns on the proxy model "
-                         "(batch.sweep_model); run_sweep does not take another model for it")
+        raise ValueError(
+            f"{sw.path}: a sweep with a [proxy] section learns on the proxy model "
+            "(batch.sweep_model); run_sweep does not take another model for it"
+        )
     if model is not None and sw.physics.impl != "jax":
-        raise ValueError(f"{sw.path}: a sweep with physics_impl {sw.physics.impl!r} builds its own model "
-                         "(its lanes' Data comes from the MjModel); run_sweep does not take one")
+        raise ValueError(
+            f"{sw.path}: a sweep with physics_impl {sw.physics.impl!r} builds its own model "
+            "(its lanes' Data comes from the MjModel); run_sweep does not take one"
+        )
     mj = None
     if model is None:
         mj, model_info = sweep_mj_model(sw)
         model = robot.put_model(mj, sw.physics)
     else:  # a caller's own model is not a file we can name
-        model_info = {"model_sha256": None, "proxy": None, "physics_dt": sw.physics.physics_dt,
-                      "physics_impl": sw.physics.impl, "solver_loop": sw.physics.solver_loop}
+        model_info = {
+            "model_sha256": None,
+            "proxy": None,
+            "physics_dt": sw.physics.physics_dt,
+            "physics_impl": sw.physics.impl,
+            "solver_loop": sw.physics.solver_loop,
+        }
     if abs(float(model.opt.timestep) - sw.physics.physics_dt) > 1e-7:  # float32 in MJX
-        raise ValueError(f"{sw.path}: the model's timestep {float(model.opt.timestep):.6g} s is not the "
-                         f"sweep's physics_dt {sw.physics.physics_dt} s (robot.load_model(physics=...))")
+        raise ValueError(
+            f"{sw.path}: the model's timestep {float(model.opt.timestep):.6g} s is not the "
+            f"sweep's physics_dt {sw.physics.physics_dt} s (robot.load_model(physics=...))"
+        )
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     with rundir.RunLock(out):
-        return _run_locked(sw, out, model, mj, model_info, t_start, commit, chunk_steps, max_steps,
-                           max_seconds, checkpoint_every, keep, progress, devices, finish, choice)
+        return _run_locked(
+            sw,
+            out,
+            model,
+            mj,
+            model_info,
+            t_start,
+            commit,
+            chunk_steps,
+            max_steps,
+            max_seconds,
+            checkpoint_every,
+            keep,
+            progress,
+            devices,
+            finish,
+            choice,
+        )
 
 
 def open_run_dir(sw: sweep_mod.Sweep, out: Path) -> dict:
@@ -669,18 +814,35 @@ def open_run_dir(sw: sweep_mod.Sweep, out: Path) -> dict:
     if sj.exists():
         old = json.loads(sj.read_text())
         if old.get("sweep_id") != res["sweep_id"]:
-            raise ValueError(f"{out} holds a different sweep ({old.get('name')!r}, id "
-                             f"{old.get('sweep_id')}) than {sw.path} ({sw.name!r}, id "
-                             f"{res['sweep_id']}): use another --out directory")
+            raise ValueError(
+                f"{out} holds a different sweep ({old.get('name')!r}, id "
+                f"{old.get('sweep_id')}) than {sw.path} ({sw.name!r}, id "
+                f"{res['sweep_id']}): use another --out directory"
+            )
     else:
         rundir.atomic_write(out / "sweep.toml", sw.source.encode())
         rundir.write_json(sj, res)
     return res
 
 
-def _run_locked(sw, out: Path, model, mj, model_info: dict, t_start: float, commit: str, chunk_steps: int,
-                max_steps, max_seconds, checkpoint_every: int, keep: int, progress: bool, devices,
-                finish: bool, choice: str = "") -> RunResult:
+def _run_locked(
+    sw,
+    out: Path,
+    model,
+    mj,
+    model_info: dict,
+    t_start: float,
+    commit: str,
+    chunk_steps: int,
+    max_steps,
+    max_seconds,
+    checkpoint_every: int,
+    keep: int,
+    progress: bool,
+    devices,
+    finish: bool,
+    choice: str = "",
+) -> RunResult:
     """run_sweep's work once it holds the run directory's lock."""
     res = open_run_dir(sw, out)
 
@@ -696,9 +858,11 @@ def _run_locked(sw, out: Path, model, mj, model_info: dict, t_start: float, comm
     lay = lane_layout(L, devices, sw.workers)
     n_dev = int(lay.mesh.devices.size)
     if n_dev > 1 and sw.physics.impl == "warp":
-        raise ValueError(f"{sw.path}: physics_impl 'warp' runs on one device (all lanes share one "
-                         f"contact pool), got {n_dev}: pass devices=[one] or make one visible "
-                         "(e.g. CUDA_VISIBLE_DEVICES=0)")
+        raise ValueError(
+            f"{sw.path}: physics_impl 'warp' runs on one device (all lanes share one "
+            f"contact pool), got {n_dev}: pass devices=[one] or make one visible "
+            "(e.g. CUDA_VISIBLE_DEVICES=0)"
+        )
     like = robot.lane_data(mj, sw.physics, lay.n_padded) if mj is not None else None
     model_d, P_d = place_model(lay, model), place_lanes(lay, P)
     template = jax.eval_shape(partial(init_batch, n_delay=n_delay), model, P, keys, like=like)
@@ -706,8 +870,7 @@ def _run_locked(sw, out: Path, model, mj, model_info: dict, t_start: float, comm
     if resumed_from is not None:
         S, meta, _ = checkpoint.restore(ckdir, template)
         if meta.get("sweep_id") != res["sweep_id"]:
-            raise ValueError(f"{ckdir}: checkpoint of sweep id {meta.get('sweep_id')}, expected "
-                             f"{res['sweep_id']}")
+            raise ValueError(f"{ckdir}: checkpoint of sweep id {meta.get('sweep_id')}, expected {res['sweep_id']}")
         with open(log, "r+b") as f:
             f.truncate(int(meta["log_bytes"]))
         chunks = int(meta["chunks"])
@@ -719,12 +882,17 @@ def _run_locked(sw, out: Path, model, mj, model_info: dict, t_start: float, comm
         chunks = 0
     S = place_lanes(lay, S, stopped_phantoms=True)
     if progress:
-        print(f"[{sw.name}] {L} lanes on {n_dev} {jax.default_backend()} device(s), "
-              f"{lay.n_padded // n_dev} per device ({lay.n_padded - L} stopped phantom lanes)",
-              file=sys.stderr)
+        print(
+            f"[{sw.name}] {L} lanes on {n_dev} {jax.default_backend()} device(s), "
+            f"{lay.n_padded // n_dev} per device ({lay.n_padded - L} stopped phantom lanes)",
+            file=sys.stderr,
+        )
         if why := _not_repeatable_here(lay, sw.physics.impl):
-            print(f"[{sw.name}] note: this run does not repeat bit for bit ({why}); a resume goes on "
-                  "from its checkpoint but will not equal an uninterrupted run", file=sys.stderr)
+            print(
+                f"[{sw.name}] note: this run does not repeat bit for bit ({why}); a resume goes on "
+                "from its checkpoint but will not equal an uninterrupted run",
+                file=sys.stderr,
+            )
 
     compile_s = 0.0
     exe = []  # compiled lazily: a complete run directory needs no compile
@@ -733,10 +901,12 @@ def _run_locked(sw, out: Path, model, mj, model_info: dict, t_start: float, comm
         nonlocal compile_s
         if not exe:
             if progress:
-                print(f"[{sw.name}] compiling the chunk program ({lay.n_padded} lanes x {chunk_steps} "
-                      "steps) ...", file=sys.stderr, flush=True)
-            fn, compile_s = compiled_chunk(m, p, s, chunk_steps, lay.mesh, sw.workers, sw.worker_update,
-                                           sw.physics)
+                print(
+                    f"[{sw.name}] compiling the chunk program ({lay.n_padded} lanes x {chunk_steps} steps) ...",
+                    file=sys.stderr,
+                    flush=True,
+                )
+            fn, compile_s = compiled_chunk(m, p, s, chunk_steps, lay.mesh, sw.workers, sw.worker_update, sw.physics)
             if progress:
                 print(f"[{sw.name}] compiled in {compile_s:.1f} s", file=sys.stderr, flush=True)
             exe.append(fn)
@@ -749,9 +919,18 @@ def _run_locked(sw, out: Path, model, mj, model_info: dict, t_start: float, comm
     runs = invocations(out)
     invocation = max((r["invocation"] for r in runs), default=-1) + 1
     step0 = int(H.step.max())
-    started = {"invocation": invocation, "running": True, "started_utc": utc(t_start),
-               "steps_from": step0, "resumed_from": resumed_from, "argv": sys.argv, **model_info,
-               "sweep_backend": "mjx", "backend_choice": choice, **_device_info(lay, commit, sw.physics.impl)}
+    started = {
+        "invocation": invocation,
+        "running": True,
+        "started_utc": utc(t_start),
+        "steps_from": step0,
+        "resumed_from": resumed_from,
+        "argv": sys.argv,
+        **model_info,
+        "sweep_backend": "mjx",
+        "backend_choice": choice,
+        **_device_info(lay, commit, sw.physics.impl),
+    }
     rundir.write_json(out / "run.json", runs + [started])  # a killed invocation stays on record
     written = H.snap_count.copy()
     was_stopped = H.stopped.copy()
@@ -782,8 +961,18 @@ def _run_locked(sw, out: Path, model, mj, model_info: dict, t_start: float, comm
             _checkpoint(ckdir, real_lanes(lay, S), res, log, chunks, keep)
         if progress:
             wall = time.time() - t_loop - compile_s
-            progress_line(sw.name, dt, int(H.trial.sum()) - trials0, ran * chunk_steps, wall, H, L,
-                      remaining_steps(H, stop, max_steps, sw.workers), max_seconds, time.time() - t_start)
+            progress_line(
+                sw.name,
+                dt,
+                int(H.trial.sum()) - trials0,
+                ran * chunk_steps,
+                wall,
+                H,
+                L,
+                remaining_steps(H, stop, max_steps, sw.workers),
+                max_seconds,
+                time.time() - t_start,
+            )
     if ran % checkpoint_every != 0 or (ran == 0 and resumed_from is None):
         _checkpoint(ckdir, real_lanes(lay, S), res, log, chunks, keep)
     _write_policies(out, pol, S, range(L), "last")
@@ -791,21 +980,29 @@ def _run_locked(sw, out: Path, model, mj, model_info: dict, t_start: float, comm
     complete = bool(np.all(H.stopped))
     if (complete or finish) and not (out / "eval.csv").exists() and sw.eval_trials > 0:
         if progress:
-            print(f"[{sw.name}] evaluating the final policies ({sw.eval_trials} trials per lane and phase)",
-                  file=sys.stderr, flush=True)
-        rows = _evaluate(lay, model, model_d, call, P, keys, real_lanes(lay, S.learner),
-                         sw.eval_trials, n_delay, like)
+            print(
+                f"[{sw.name}] evaluating the final policies ({sw.eval_trials} trials per lane and phase)",
+                file=sys.stderr,
+                flush=True,
+            )
+        rows = _evaluate(lay, model, model_d, call, P, keys, real_lanes(lay, S.learner), sw.eval_trials, n_delay, like)
         rundir.atomic_write(out / "eval.csv", csv_text(("phase",) + TRIAL_COLUMNS, rows).encode())
     wall = time.time() - t_start
     steps = int(H.step.max())
-    info = {**{k: v for k, v in started.items() if k != "running"},
-            "wall_s": round(wall, 3), "compile_s": round(compile_s, 3), "chunk_steps": chunk_steps,
-            "steps_to": steps, "chunks_run": ran, "lanes": L,
-            "trials": int(H.trial.sum()), "complete": complete,
-            "evaluated_at_cap": bool(finish and not complete and (out / "eval.csv").exists())}
+    info = {
+        **{k: v for k, v in started.items() if k != "running"},
+        "wall_s": round(wall, 3),
+        "compile_s": round(compile_s, 3),
+        "chunk_steps": chunk_steps,
+        "steps_to": steps,
+        "chunks_run": ran,
+        "lanes": L,
+        "trials": int(H.trial.sum()),
+        "complete": complete,
+        "evaluated_at_cap": bool(finish and not complete and (out / "eval.csv").exists()),
+    }
     rundir.write_json(out / "run.json", runs + [info])
-    return RunResult(out, steps, chunks, int(H.trial.sum()), complete, resumed_from,
-                     wall, compile_s)
+    return RunResult(out, steps, chunks, int(H.trial.sum()), complete, resumed_from, wall, compile_s)
 
 
 def utc(t: float) -> str:
@@ -834,21 +1031,36 @@ def invocations(out: Path) -> list[dict]:
         r = {**r, "invocation": r.get("invocation", i)}
         if r.pop("running", False):
             row = last.get(r["invocation"])
-            r.update(killed=True, wall_s=float(row["wall_s"]) if row else None,
-                     compile_s=float(row["compile_s"]) if row else None,
-                     steps_to=int(row["step"]) if row else None,
-                     chunks_run=None)
+            r.update(
+                killed=True,
+                wall_s=float(row["wall_s"]) if row else None,
+                compile_s=float(row["compile_s"]) if row else None,
+                steps_to=int(row["step"]) if row else None,
+                chunks_run=None,
+            )
         out_runs.append(r)
     known = {r["invocation"] for r in out_runs}
     for n in sorted(set(last) - known):
         row = last[n]
-        out_runs.append({"invocation": n, "killed": True, "wall_s": float(row["wall_s"]),
-                         "compile_s": float(row["compile_s"]), "steps_to": int(row["step"])})
+        out_runs.append(
+            {
+                "invocation": n,
+                "killed": True,
+                "wall_s": float(row["wall_s"]),
+                "compile_s": float(row["compile_s"]),
+                "steps_to": int(row["step"]),
+            }
+        )
     out_runs.sort(key=lambda r: r["invocation"])
     return out_runs
 
 
 def _checkpoint(ckdir: Path, S, res: dict, log: Path, chunks: int, keep: int) -> None:
     step = int(np.asarray(S.step).max())
-    checkpoint.save(ckdir, step, S, {"sweep_id": res["sweep_id"], "chunks": chunks,
-                                     "log_bytes": log.stat().st_size, "step": step}, keep=keep)
+    checkpoint.save(
+        ckdir,
+        step,
+        S,
+        {"sweep_id": res["sweep_id"], "chunks": chunks, "log_bytes": log.stat().st_size, "step": step},
+        keep=keep,
+    )

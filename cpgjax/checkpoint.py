@@ -17,6 +17,7 @@ what orbax wrote of that step is removed (its temporary directory is otherwise l
 space, until the step is saved again). A checkpoint that cannot be read is a `CheckpointError`
 naming it and the step directory to delete to resume from the one before.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -40,16 +41,14 @@ class CheckpointError(ValueError):
 
 def _manager(directory, keep: int = 3, create: bool = True):
     import orbax.checkpoint as ocp
-    opts = ocp.CheckpointManagerOptions(max_to_keep=keep, create=create,
-                                        enable_async_checkpointing=False)
-    return ocp.CheckpointManager(Path(directory).resolve(), options=opts,
-                                 item_names=("state", "meta"))
+
+    opts = ocp.CheckpointManagerOptions(max_to_keep=keep, create=create, enable_async_checkpointing=False)
+    return ocp.CheckpointManager(Path(directory).resolve(), options=opts, item_names=("state", "meta"))
 
 
 def _flat(tree) -> dict[str, np.ndarray]:
     """Non-empty leaves by index (orbax refuses zero-size arrays; those come from the template)."""
-    return {f"leaf_{i:05d}": np.asarray(x) for i, x in enumerate(jax.tree.leaves(tree))
-            if np.size(x) > 0}
+    return {f"leaf_{i:05d}": np.asarray(x) for i, x in enumerate(jax.tree.leaves(tree)) if np.size(x) > 0}
 
 
 def _errno(exc: BaseException) -> int | None:
@@ -90,8 +89,10 @@ class _NoLostWriteErrors(logging.Filter):
 
     def filter(self, record: logging.LogRecord) -> bool:
         msg = str(record.msg)
-        return not (msg.startswith(("Task exception was never retrieved", "Future exception was never retrieved"))
-                    and "orbax" in msg)
+        return not (
+            msg.startswith(("Task exception was never retrieved", "Future exception was never retrieved"))
+            and "orbax" in msg
+        )
 
 
 _LOST_WRITES = _NoLostWriteErrors()
@@ -143,14 +144,18 @@ def save(directory, step: int, state, meta: dict, keep: int = 3) -> None:
     step is removed first: the previous checkpoint stays the latest, and a rerun resumes from it.
     """
     import orbax.checkpoint as ocp
+
     d, step = Path(directory).resolve(), int(step)
     existed = (d / str(step)).exists()
     with _quiet_orbax():
         try:
             mngr = _manager(d, keep)
             try:
-                mngr.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(_flat(state)),
-                                                         meta=ocp.args.JsonSave(meta)), force=True)
+                mngr.save(
+                    step,
+                    args=ocp.args.Composite(state=ocp.args.StandardSave(_flat(state)), meta=ocp.args.JsonSave(meta)),
+                    force=True,
+                )
                 mngr.wait_until_finished()
             finally:
                 mngr.close()
@@ -166,8 +171,10 @@ def save(directory, step: int, state, meta: dict, keep: int = 3) -> None:
     older = _steps(d)
     left = [str(p) for p in partial if p.exists()]
     now = f"the latest checkpoint is still step {older[-1]}" if older else "no checkpoint is saved"
-    err = OSError(f"{d}: cannot save checkpoint {step}: {os.strerror(code)}; {now}"
-                  + (f" (remove {', '.join(left)}, which could not be deleted)" if left else ""))
+    err = OSError(
+        f"{d}: cannot save checkpoint {step}: {os.strerror(code)}; {now}"
+        + (f" (remove {', '.join(left)}, which could not be deleted)" if left else "")
+    )
     err.errno = code
     raise err from None
 
@@ -188,6 +195,7 @@ def read_meta(directory, step: int | None = None) -> tuple[dict, int]:
     """(meta, step) of checkpoint `step` (default: latest), without its arrays. CheckpointError
     as `restore`."""
     import orbax.checkpoint as ocp
+
     d = Path(directory)
     step = latest_step(d) if step is None else int(step)
     if step is None:
@@ -197,8 +205,10 @@ def read_meta(directory, step: int | None = None) -> tuple[dict, int]:
         out = mngr.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))
         return dict(out["meta"]), step
     except Exception as exc:  # orbax/tensorstore raise many types for damaged files
-        raise CheckpointError(f"{d}: checkpoint {step} is unreadable or corrupt ({_one_line(exc)}); delete "
-                              f"{d / str(step)} to resume from an older one, or start in a new directory") from None
+        raise CheckpointError(
+            f"{d}: checkpoint {step} is unreadable or corrupt ({_one_line(exc)}); delete "
+            f"{d / str(step)} to resume from an older one, or start in a new directory"
+        ) from None
     finally:
         mngr.close()
 
@@ -212,6 +222,7 @@ def restore(directory, template, step: int | None = None):
     and the older step a rerun then resumes from), or when its leaves do not match the template.
     """
     import orbax.checkpoint as ocp
+
     d = Path(directory)
     step = latest_step(d) if step is None else int(step)
     if step is None:
@@ -219,27 +230,34 @@ def restore(directory, template, step: int | None = None):
     leaves, treedef = jax.tree.flatten(template)
     mngr = _manager(d, create=False)
     try:
-        out = mngr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(),
-                                                          meta=ocp.args.JsonRestore()))
+        out = mngr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(), meta=ocp.args.JsonRestore()))
         flat, meta = dict(out["state"]), dict(out["meta"])
     except Exception as exc:  # orbax/tensorstore raise many types for damaged files
         older = [s for s in _steps(d) if s < step]
-        todo = (f"delete {d / str(step)} to resume from checkpoint {older[-1]}" if older else
-                f"there is no older checkpoint: delete {d / str(step)} to start over")
-        raise CheckpointError(f"{d}: checkpoint {step} is unreadable or corrupt ({_one_line(exc)}); "
-                              f"{todo}, or start in a new directory") from None
+        todo = (
+            f"delete {d / str(step)} to resume from checkpoint {older[-1]}"
+            if older
+            else f"there is no older checkpoint: delete {d / str(step)} to start over"
+        )
+        raise CheckpointError(
+            f"{d}: checkpoint {step} is unreadable or corrupt ({_one_line(exc)}); {todo}, or start in a new directory"
+        ) from None
     finally:
         mngr.close()
     want = {f"leaf_{i:05d}" for i, ref in enumerate(leaves) if int(np.prod(ref.shape)) > 0}
     if set(flat) != want:
-        raise CheckpointError(f"{d}: checkpoint {step} holds {len(flat)} arrays, the state needs "
-                              f"{len(want)}: it was written by a different program version")
+        raise CheckpointError(
+            f"{d}: checkpoint {step} holds {len(flat)} arrays, the state needs "
+            f"{len(want)}: it was written by a different program version"
+        )
     restored = []
     for i, ref in enumerate(leaves):
         name = f"leaf_{i:05d}"
         arr = np.asarray(flat[name]) if name in flat else np.zeros(ref.shape, ref.dtype)
         if arr.shape != tuple(ref.shape) or arr.dtype != np.dtype(ref.dtype):
-            raise CheckpointError(f"{d}: checkpoint {step} array {i} is {arr.dtype}{list(arr.shape)}, "
-                                  f"expected {np.dtype(ref.dtype)}{list(ref.shape)}")
+            raise CheckpointError(
+                f"{d}: checkpoint {step} array {i} is {arr.dtype}{list(arr.shape)}, "
+                f"expected {np.dtype(ref.dtype)}{list(ref.shape)}"
+            )
         restored.append(arr)
     return jax.tree.unflatten(treedef, restored), meta, step

@@ -3,6 +3,7 @@
 Every parameter constructor calls these so a bad value fails with a clear ValueError naming the
 parameter and the allowed range, instead of a NaN deep inside a traced program.
 """
+
 from __future__ import annotations
 
 import numpy as np

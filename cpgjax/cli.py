@@ -3,6 +3,7 @@ its arguments); this file only builds the parser and dispatches.
 
 Errors a user can fix (ValueError, every OSError, zipfile.BadZipFile) print one line,
 `cpgjax CMD: error: ...`, naming the file and the cause where the error knows them, and exit 2."""
+
 from __future__ import annotations
 
 import argparse
@@ -18,10 +19,14 @@ from cpgjax import __version__, render
 SUBCOMMANDS = {
     "demo": ("cpgjax.demo", "run the small CPU demo and write its figures"),
     "sweep": ("cpgjax.commands.sweep", "run (or resume) a sweep of learning experiments into a run directory"),
-    "report": ("analysis.report", "write DIR/report.md (Table 1, Figs 9-10) and, for turning lanes, "
-                                  "DIR/table2.md (Table 2, Fig. 15)"),
-    "evaluate": ("cpgjax.commands.evaluate", "evaluate policies: velocity, stability, slope, transfer to the hardware "
-                                    "proxy, turning paths"),
+    "report": (
+        "analysis.report",
+        "write DIR/report.md (Table 1, Figs 9-10) and, for turning lanes, DIR/table2.md (Table 2, Fig. 15)",
+    ),
+    "evaluate": (
+        "cpgjax.commands.evaluate",
+        "evaluate policies: velocity, stability, slope, transfer to the hardware proxy, turning paths",
+    ),
     "render": ("cpgjax.render", "render a rollout (GIF/MP4) and the CPG entrainment figure"),
     "export": ("cpgjax.commands.export", "export one lane's saved policy as a versioned cpgjax-policy .npz file"),
 }
@@ -35,6 +40,7 @@ def _enable_compilation_cache() -> None:
     if where == "0":
         return
     import jax
+
     jax.config.update("jax_compilation_cache_dir", where)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
@@ -72,8 +78,9 @@ def build_parser() -> argparse.ArgumentParser:
     """The `cpgjax` parser: --version and every subcommand with its module's arguments (this imports
     every subcommand's module, mujoco included)."""
     parser = argparse.ArgumentParser(prog="cpgjax", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--version", action="version", version=f"cpgjax {__version__}",
-                        help="print cpgjax's version and exit")
+    parser.add_argument(
+        "--version", action="version", version=f"cpgjax {__version__}", help="print cpgjax's version and exit"
+    )
     sub = parser.add_subparsers(dest="command", required=True)
     for name, (module, help_text) in SUBCOMMANDS.items():
         p = sub.add_parser(name, help=help_text, description=help_text)

@@ -8,6 +8,7 @@
    (OUT/sweep/report.md with Table 1 beside the paper's, Figs 9-10).
    Rerunning resumes (or, once complete, only rewrites the report). `--no-sweep` skips it.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -107,10 +108,16 @@ def oscillator_figures(out_dir: Path) -> dict:
     ax.plot(t_in, a1, "--", color="tab:gray", label="$a_1$ (input)")
     ax.plot(t, y, color="tab:blue", label="$q_1 - q_2$ (output)")
     ax.axvspan(FORCE_START, FORCE_START + FORCE_DURATION, color="tab:orange", alpha=0.08)
-    ax.set(xlabel="time (s)", ylabel="signal (dimensionless)", xlim=(0, T_RUN),
-           title=(f"Fig. 4: entrainment (tau={osc.PARAM_SETS['fig4'][0]}, tau'={osc.PARAM_SETS['fig4'][1]}, "
-                  f"c={osc.PARAM_SETS['fig4'][2]}); free {1 / nums['fig4']['pair_period_s']:.3f} Hz, "
-                  f"locked {nums['fig4_entrained']['output_frequency_hz']:.4f} Hz"))
+    ax.set(
+        xlabel="time (s)",
+        ylabel="signal (dimensionless)",
+        xlim=(0, T_RUN),
+        title=(
+            f"Fig. 4: entrainment (tau={osc.PARAM_SETS['fig4'][0]}, tau'={osc.PARAM_SETS['fig4'][1]}, "
+            f"c={osc.PARAM_SETS['fig4'][2]}); free {1 / nums['fig4']['pair_period_s']:.3f} Hz, "
+            f"locked {nums['fig4_entrained']['output_frequency_hz']:.4f} Hz"
+        ),
+    )
     ax.legend(loc="lower left", ncol=2, fontsize=8, framealpha=0.9)
     fig.tight_layout()
     fig.savefig(out_dir / "fig4_entrainment.png", dpi=120)
@@ -122,9 +129,12 @@ def oscillator_figures(out_dir: Path) -> dict:
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 3.4), gridspec_kw={"width_ratios": [2.2, 1]})
     ax1.plot(t[show], d34[show], label="$q_3 - q_4$")
     ax1.plot(t[show], d56[show], label="$q_5 - q_6$")
-    ax1.set(xlabel="time (s)", ylabel="output (dimensionless)",
-            title=f"quad element, walking set, free-running: $q_5-q_6$ lags by "
-                  f"{nums['walking']['quad_lag_rad'] / np.pi:.3f} $\\pi$")
+    ax1.set(
+        xlabel="time (s)",
+        ylabel="output (dimensionless)",
+        title=f"quad element, walking set, free-running: $q_5-q_6$ lags by "
+        f"{nums['walking']['quad_lag_rad'] / np.pi:.3f} $\\pi$",
+    )
     ax1.legend(loc="upper left", bbox_to_anchor=(1.0, 1.0), fontsize=8)
     ax2.plot(d34[settled], d56[settled], color="tab:purple")
     ax2.set(xlabel="$q_3 - q_4$ (dimensionless)", ylabel="$q_5 - q_6$ (dimensionless)", aspect="equal")
@@ -141,14 +151,18 @@ def run(args: argparse.Namespace) -> int:
     nums = oscillator_figures(args.out)
     for name in ("walking", "fig4"):
         m = nums[name]
-        print(f"{name:8s} pair: period {m['pair_period_s']:.4f} s (Matsuoka 2011 formula "
-              f"{m['pair_period_formula_s']:.4f} s), amplitude of q1-q2 {m['pair_amplitude']:.3f}; "
-              f"quad: period {m['quad_period_s']:.4f} s, (q5-q6) lags (q3-q4) by "
-              f"{m['quad_lag_rad']:.3f} rad = {m['quad_lag_rad'] / np.pi:.3f} pi")
+        print(
+            f"{name:8s} pair: period {m['pair_period_s']:.4f} s (Matsuoka 2011 formula "
+            f"{m['pair_period_formula_s']:.4f} s), amplitude of q1-q2 {m['pair_amplitude']:.3f}; "
+            f"quad: period {m['quad_period_s']:.4f} s, (q5-q6) lags (q3-q4) by "
+            f"{m['quad_lag_rad']:.3f} rad = {m['quad_lag_rad'] / np.pi:.3f} pi"
+        )
     e = nums["fig4_entrained"]
-    print(f"Fig. 4 entrainment: output {e['output_frequency_hz']:.4f} Hz for a {e['input_frequency_hz']} Hz input, "
-          f"input phase at output up-crossing {e['input_phase_at_output_upcrossing_rad']:.3f} rad "
-          f"(spread {e['phase_spread_rad']:.4f} rad), amplitude {e['amplitude']:.3f}")
+    print(
+        f"Fig. 4 entrainment: output {e['output_frequency_hz']:.4f} Hz for a {e['input_frequency_hz']} Hz input, "
+        f"input phase at output up-crossing {e['input_phase_at_output_upcrossing_rad']:.3f} rad "
+        f"(spread {e['phase_spread_rad']:.4f} rad), amplitude {e['amplitude']:.3f}"
+    )
     print(f"figures and numbers in {args.out}/")
     if args.no_sweep:
         return 0

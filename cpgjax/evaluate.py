@@ -62,6 +62,7 @@ Definitions used by the analyses (host side, from the per-step `Trace`):
 CLI: `cpgjax evaluate --what {velocity,stability,slope,transfer,turning-paths} ...`
 (cpgjax/commands/evaluate.py) writes OUT/<what>.json and its figure via analysis/evaluations.py.
 """
+
 from __future__ import annotations
 
 import math
@@ -72,8 +73,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cpgjax import (export, mapper, ngnet, oscillator as osc, proxy, robot, startup as startup_mod, sweep as sweep_mod,
-                    trial)
+from cpgjax import (
+    export,
+    mapper,
+    ngnet,
+    oscillator as osc,
+    proxy,
+    robot,
+    startup as startup_mod,
+    sweep as sweep_mod,
+    trial,
+)
 from cpgjax.policy import latest_snapshot, read_snapshot
 
 CHUNK = 64  # learning steps per jitted call (1.024 s); any duration reuses the same program
@@ -128,9 +138,15 @@ def reference_policy(k: float = 2.0, env=None, net=None, label: str | None = Non
     net = net if net is not None else ngnet.ngnet_grid()
     env = env if env is not None else robot.env_params()
     w, rms = fit_roll_gain_weights(net, k)
-    return Policy(net, w, 0.0, env, startup_mod.startup_params(), label or f"reference k={k:g}",
-                  {"reference_k": float(k), "fit_rms": rms, "source": "reference (hand-set)",
-                   "R_desired": _radius(env)})
+    return Policy(
+        net,
+        w,
+        0.0,
+        env,
+        startup_mod.startup_params(),
+        label or f"reference k={k:g}",
+        {"reference_k": float(k), "fit_rms": rms, "source": "reference (hand-set)", "R_desired": _radius(env)},
+    )
 
 
 def _radius(env) -> float | None:
@@ -141,10 +157,14 @@ def _radius(env) -> float | None:
 def with_radius(policy: Policy, R_desired: float, lateral_correction: float = 0.0) -> Policy:
     """The policy with the turning controller set to R_desired (m, > 0 right turn) and eq 12's
     second term dropped as in sec. 4.5 (lateral_correction = 0), validated by mapper_params."""
-    mp = mapper.mapper_params(**{**policy.env.mapper._asdict(), "R_desired": R_desired,
-                                 "lateral_correction": lateral_correction})
-    return policy._replace(env=policy.env._replace(mapper=mp), label=f"{policy.label} R={R_desired:g}",
-                           meta={**policy.meta, "R_desired": float(R_desired)})
+    mp = mapper.mapper_params(
+        **{**policy.env.mapper._asdict(), "R_desired": R_desired, "lateral_correction": lateral_correction}
+    )
+    return policy._replace(
+        env=policy.env._replace(mapper=mp),
+        label=f"{policy.label} R={R_desired:g}",
+        meta={**policy.meta, "R_desired": float(R_desired)},
+    )
 
 
 def policy_from_file(path) -> Policy:
@@ -152,11 +172,24 @@ def policy_from_file(path) -> Policy:
     lp = export.load_policy(path)
     src = lp.metadata.get("source", {})
     p = lp.lane_params
-    meta = {"source": str(path), "k_S": float(np.asarray(p.reward.k_S)), "R_desired": _radius(p.env),
-            "trial": src.get("trial"), "lane": src.get("lane"), "experiment": src.get("experiment")}
-    return Policy(lp.net, np.asarray(lp.learner_state.w_mu, np.float32), float(np.asarray(lp.learner_state.w_sigma)),
-                  p.env, p.startup, f"{Path(path).name}", meta,
-                  robot.physics(lp.metadata["controller"]["physics_dt"], lp.metadata["controller"]["cpg_dt"]))
+    meta = {
+        "source": str(path),
+        "k_S": float(np.asarray(p.reward.k_S)),
+        "R_desired": _radius(p.env),
+        "trial": src.get("trial"),
+        "lane": src.get("lane"),
+        "experiment": src.get("experiment"),
+    }
+    return Policy(
+        lp.net,
+        np.asarray(lp.learner_state.w_mu, np.float32),
+        float(np.asarray(lp.learner_state.w_sigma)),
+        p.env,
+        p.startup,
+        f"{Path(path).name}",
+        meta,
+        robot.physics(lp.metadata["controller"]["physics_dt"], lp.metadata["controller"]["cpg_dt"]),
+    )
 
 
 def policies_from_run(run_dir, lane: int, which: str = "latest") -> list[Policy]:
@@ -184,11 +217,28 @@ def policies_from_run(run_dir, lane: int, which: str = "latest") -> list[Policy]
     for f in files:
         z = read_snapshot(f, lane)
         w_mu, w_sigma, n_trial = z["w_mu"].astype(np.float32), float(z["w_sigma"]), int(z["trial"])
-        meta = {"source": str(f), "run_dir": str(d), "lane": lane, "experiment": ln["experiment"],
-                "group": ln["group"], "trial": n_trial, "k_S": float(np.asarray(lp.reward.k_S)),
-                "R_desired": _radius(lp.env)}
-        out.append(Policy(lp.net, w_mu, w_sigma, lp.env, lp.startup,
-                          f"lane {lane} ({ln['experiment']}) trial {n_trial}", meta, phys))
+        meta = {
+            "source": str(f),
+            "run_dir": str(d),
+            "lane": lane,
+            "experiment": ln["experiment"],
+            "group": ln["group"],
+            "trial": n_trial,
+            "k_S": float(np.asarray(lp.reward.k_S)),
+            "R_desired": _radius(lp.env),
+        }
+        out.append(
+            Policy(
+                lp.net,
+                w_mu,
+                w_sigma,
+                lp.env,
+                lp.startup,
+                f"lane {lane} ({ln['experiment']}) trial {n_trial}",
+                meta,
+                phys,
+            )
+        )
     return out
 
 
@@ -263,11 +313,24 @@ def _lane_step(model, net, lane: Lane, c: Carry, physics: robot.Physics):
     swing = jnp.where(below, c.swing + 1, 0)
     d = env2.data
     r = d.xmat[robot.PELVIS_BODY]
-    log = dict(t=env2.t, com=d.subtree_com[0], pelvis=d.xpos[robot.PELVIS_BODY],
-               yaw=jnp.arctan2(r[1, 0], r[0, 0]), soles=d.site_xpos[jnp.array(robot.SOLE_SITES)],
-               f_z=env2.f_z, fell=env2.fell, v_x=env2.v_x, v_x_stance=env2.v_x_stance, h1=env2.h1, a5=a5,
-               perturbing=win, qpos=d.qpos, roll=env2.theta_roll, dqz=osc.pair_output(env2.cpg),
-               dqx=osc.quad_outputs(env2.cpg)[1])
+    log = dict(
+        t=env2.t,
+        com=d.subtree_com[0],
+        pelvis=d.xpos[robot.PELVIS_BODY],
+        yaw=jnp.arctan2(r[1, 0], r[0, 0]),
+        soles=d.site_xpos[jnp.array(robot.SOLE_SITES)],
+        f_z=env2.f_z,
+        fell=env2.fell,
+        v_x=env2.v_x,
+        v_x_stance=env2.v_x_stance,
+        h1=env2.h1,
+        a5=a5,
+        perturbing=win,
+        qpos=d.qpos,
+        roll=env2.theta_roll,
+        dqz=osc.pair_output(env2.cpg),
+        dqx=osc.quad_outputs(env2.cpg)[1],
+    )
     return Carry(env2, buf, key, swing, c.pert_done | ends), log
 
 
@@ -275,7 +338,9 @@ def _chunk(model, net, lanes: Lane, carry: Carry, physics: robot.Physics = robot
     def one(lane, c):
         def body(cc, _):
             return _lane_step(model, net, lane, cc, physics)
+
         return jax.lax.scan(body, c, None, length=CHUNK)
+
     return jax.vmap(one)(lanes, carry)
 
 
@@ -288,11 +353,21 @@ def _reset(model, lanes: Lane, keys):
         k_env, k_ctl = jax.random.split(key)
         env = robot.reset(model, lane.env, k_env)
         return Carry(env, jnp.zeros((OBS_BUF, 2), jnp.float32), k_ctl, jnp.int32(0), jnp.bool_(False))
+
     return jax.vmap(one)(lanes, keys)
 
 
-def make_lanes(policies: list[Policy], *, switch_time: float | None = None, obs_delay=0, obs_noise=0.0,
-               perturb_start=None, perturb_end=None, perturb_min=None, perturb_scale=None) -> tuple[ngnet.NGnet, Lane]:
+def make_lanes(
+    policies: list[Policy],
+    *,
+    switch_time: float | None = None,
+    obs_delay=0,
+    obs_noise=0.0,
+    perturb_start=None,
+    perturb_end=None,
+    perturb_min=None,
+    perturb_scale=None,
+) -> tuple[ngnet.NGnet, Lane]:
     """(shared NGnet, stacked Lane) for one lane per policy. Scalars or per-lane sequences for the
     controller fields; no perturbation unless given (start = inf)."""
     n = len(policies)
@@ -312,24 +387,35 @@ def make_lanes(policies: list[Policy], *, switch_time: float | None = None, obs_
     ps, pe, pm = per(perturb_start, np.inf), per(perturb_end, np.inf), per(perturb_min, np.inf)
     sc, noise = per(perturb_scale, 1.0), per(obs_noise, 0.0)
     for i, p in enumerate(policies):
-        ctl = Controller(np.asarray(p.w_mu, np.float32), float(sw[i]), int(delay[i]), float(noise[i]),
-                         float(ps[i]), float(pe[i]), float(pm[i]), float(sc[i]))
+        ctl = Controller(
+            np.asarray(p.w_mu, np.float32),
+            float(sw[i]),
+            int(delay[i]),
+            float(noise[i]),
+            float(ps[i]),
+            float(pe[i]),
+            float(pm[i]),
+            float(sc[i]),
+        )
         lanes.append(Lane(p.env, p.startup, ctl))
     L = sweep_mod.stacked(lanes)
     L = L._replace(ctrl=L.ctrl._replace(obs_delay=jnp.asarray(delay, jnp.int32)))
     return policies[0].net, L
 
 
-def simulate(model, net, lanes: Lane, duration: float, seed: int = 0, stop=None,
-             physics: robot.Physics = robot.NOMINAL) -> Trace:
+def simulate(
+    model, net, lanes: Lane, duration: float, seed: int = 0, stop=None, physics: robot.Physics = robot.NOMINAL
+) -> Trace:
     """Run every lane for `duration` s (rounded up to whole CHUNKs of 16 ms steps) from reset.
 
     stop(trace_so_far) -> bool, checked on the host after each chunk, ends the run early (e.g.
     every lane has fallen or reached its distance). physics: the lanes' robot.Physics (static;
     `model` must have its timestep: ValueError otherwise). Returns the host-side Trace (L, T, ...)."""
     if abs(float(model.opt.timestep) - physics.physics_dt) > 1e-7:  # float32 in MJX
-        raise ValueError(f"the model's timestep {float(model.opt.timestep):.6g} s is not the policies' physics_dt "
-                         f"{physics.physics_dt} s (build it with robot.load_model(physics=...))")
+        raise ValueError(
+            f"the model's timestep {float(model.opt.timestep):.6g} s is not the policies' physics_dt "
+            f"{physics.physics_dt} s (build it with robot.load_model(physics=...))"
+        )
     L = int(np.shape(lanes.ctrl.switch_time)[0])
     keys = jax.random.split(jax.random.PRNGKey(seed), L)
     carry = _reset(model, lanes, keys)
@@ -448,8 +534,12 @@ def return_map_eigenvalue(d_n, d_n1, d_star: float) -> dict:
     x = np.asarray(d_n, np.float64) - d_star
     y = np.asarray(d_n1, np.float64) - d_star
     if x.size < 2 or not np.any(x != 0):
-        return {"eigenvalue": float("nan"), "slope_free": float("nan"), "intercept_free": float("nan"),
-                "n": int(x.size)}
+        return {
+            "eigenvalue": float("nan"),
+            "slope_free": float("nan"),
+            "intercept_free": float("nan"),
+            "n": int(x.size),
+        }
     lam = float(np.dot(x, y) / np.dot(x, x))
     A = np.stack([x, np.ones_like(x)], -1)
     (s, c), *_ = np.linalg.lstsq(A, y, rcond=None)
@@ -461,7 +551,7 @@ def fit_circle(xy) -> dict:
     residual of the distance to the centre, m."""
     xy = np.asarray(xy, np.float64)
     A = np.column_stack([xy, np.ones(len(xy))])
-    b = -(xy ** 2).sum(1)
+    b = -(xy**2).sum(1)
     (D, E, F), *_ = np.linalg.lstsq(A, b, rcond=None)
     c = np.array([-D / 2, -E / 2])
     R = float(np.sqrt(max(c @ c - F, 0.0)))
@@ -474,8 +564,10 @@ def physics_of(policies: list[Policy]) -> robot.Physics:
     batch is one compiled program on one model)."""
     found = sorted({p.physics for p in policies})
     if len(found) != 1:
-        raise ValueError(f"policies of one evaluation must share their physics timestep, got physics_dt "
-                         f"{[f.physics_dt for f in found]}: evaluate them separately")
+        raise ValueError(
+            f"policies of one evaluation must share their physics timestep, got physics_dt "
+            f"{[f.physics_dt for f in found]}: evaluate them separately"
+        )
     return found[0]
 
 
@@ -500,10 +592,16 @@ def evaluate_velocity(model, policies: list[Policy], *, seed: int = 0, x_key: st
     tr = simulate(model, net, lanes, float(np.max(t0)) + SPEED_WINDOW + 0.1, seed, physics=physics_of(policies))
     v = mean_speed(tr, t0)
     ft = fall_time(tr)
-    rows = [{"label": p.label, "x": p.meta.get(x_key), "speed": None if np.isnan(v[i]) else float(v[i]),
-             "fell_at": None if np.isinf(ft[i]) else float(ft[i]),
-             "a5_rms": float(np.sqrt(np.mean(tr.a5[i, _index_at(tr, t0)[i]:] ** 2)))}
-            for i, p in enumerate(policies)]
+    rows = [
+        {
+            "label": p.label,
+            "x": p.meta.get(x_key),
+            "speed": None if np.isnan(v[i]) else float(v[i]),
+            "fell_at": None if np.isinf(ft[i]) else float(ft[i]),
+            "a5_rms": float(np.sqrt(np.mean(tr.a5[i, _index_at(tr, t0)[i] :] ** 2))),
+        }
+        for i, p in enumerate(policies)
+    ]
     ok = [(r["x"], r["speed"]) for r in rows if r["speed"] is not None and r["x"] is not None]
     fit = None
     if len(ok) >= 2:
@@ -511,14 +609,30 @@ def evaluate_velocity(model, policies: list[Policy], *, seed: int = 0, x_key: st
         s, c = np.polyfit(xs, ys, 1)
         r2 = 1 - np.sum((ys - (s * xs + c)) ** 2) / max(np.sum((ys - ys.mean()) ** 2), 1e-30)
         fit = {"slope": float(s), "intercept": float(c), "r2": float(r2)}
-    return {"what": "velocity", "x_key": x_key, "rows": rows, "fit": fit, "window_s": SPEED_WINDOW,
-            "transient_s": TRANSIENT, "paper": "Fig. 12: speed rises with k_S in 0-5 (no numbers printed);"
-            " intrinsic speed 0.075 m/s; Fig. 11: 0.077 m/s"}
+    return {
+        "what": "velocity",
+        "x_key": x_key,
+        "rows": rows,
+        "fit": fit,
+        "window_s": SPEED_WINDOW,
+        "transient_s": TRANSIENT,
+        "paper": "Fig. 12: speed rises with k_S in 0-5 (no numbers printed);"
+        " intrinsic speed 0.075 m/s; Fig. 11: 0.077 m/s",
+    }
 
 
-def evaluate_stability(model, policy: Policy, *, n_perturb: int = 50, seed: int = 0,
-                       scale_range=(0.3, 1.7), min_duration: float = 0.2, max_duration: float = 1.0,
-                       start_range=(6.0, 10.0), reset_noise: float = 0.05) -> dict:
+def evaluate_stability(
+    model,
+    policy: Policy,
+    *,
+    n_perturb: int = 50,
+    seed: int = 0,
+    scale_range=(0.3, 1.7),
+    min_duration: float = 0.2,
+    max_duration: float = 1.0,
+    start_range=(6.0, 10.0),
+    reset_noise: float = 0.05,
+) -> dict:
     """Sec. 4.4 / Fig. 13: return map of the step length at left touchdown.
 
     n_perturb lanes of the same policy, each perturbed once: the target (q5 - q6) scaled by a
@@ -536,8 +650,13 @@ def evaluate_stability(model, policy: Policy, *, n_perturb: int = 50, seed: int 
     sw = float(env.robot.settle_time) + float(env.robot.ramp_time) + STARTUP_TIME
     start = sw + rng.uniform(*start_range, n_perturb)
     scale = rng.uniform(*scale_range, n_perturb)
-    net, lanes = make_lanes([pol] * n_perturb, perturb_start=start, perturb_end=start + max_duration,
-                            perturb_min=min_duration, perturb_scale=scale)
+    net, lanes = make_lanes(
+        [pol] * n_perturb,
+        perturb_start=start,
+        perturb_end=start + max_duration,
+        perturb_min=min_duration,
+        perturb_scale=scale,
+    )
     tr = simulate(model, net, lanes, float(start.max()) + max_duration + 2.0, seed, physics=policy.physics)
     mg = _mg(model)
     fixed, pairs, lost = [], [], 0
@@ -550,8 +669,15 @@ def evaluate_stability(model, policy: Policy, *, n_perturb: int = 50, seed: int 
         post = td[td >= pert[-1]] if pert.size else td[:0]
         if post.size >= 2:
             dn, dn1 = step_length(tr, i, post[:2])
-            pairs.append((float(scale[i]), float(dn), float(dn1), float(tr.t[i, post[0]]),
-                          float((pert[-1] - pert[0] + 1) * robot.LEARN_DT)))
+            pairs.append(
+                (
+                    float(scale[i]),
+                    float(dn),
+                    float(dn1),
+                    float(tr.t[i, post[0]]),
+                    float((pert[-1] - pert[0] + 1) * robot.LEARN_DT),
+                )
+            )
         else:
             lost += 1
     fixed = np.asarray(fixed[:N_FIXED])
@@ -559,15 +685,34 @@ def evaluate_stability(model, policy: Policy, *, n_perturb: int = 50, seed: int 
     p = np.asarray(pairs).reshape(-1, 5)
     fit = return_map_eigenvalue(p[:, 1], p[:, 2], d_star)
     ft = fall_time(tr)
-    return {"what": "stability", "label": policy.label, "d_star": d_star,
-            "d_star_std": float(fixed.std()) if fixed.size else None, "n_fixed": int(fixed.size),
-            "pairs": [dict(zip(("scale", "d_n", "d_n1", "t_n", "duration"), q)) for q in p.tolist()],
-            "n_lost": lost, "n_fell": int(np.isfinite(ft).sum()), **fit, "scale_range": list(scale_range),
-            "min_duration_s": min_duration, "max_duration_s": max_duration, "paper_eigenvalue": -0.0101}
+    return {
+        "what": "stability",
+        "label": policy.label,
+        "d_star": d_star,
+        "d_star_std": float(fixed.std()) if fixed.size else None,
+        "n_fixed": int(fixed.size),
+        "pairs": [dict(zip(("scale", "d_n", "d_n1", "t_n", "duration"), q)) for q in p.tolist()],
+        "n_lost": lost,
+        "n_fell": int(np.isfinite(ft).sum()),
+        **fit,
+        "scale_range": list(scale_range),
+        "min_duration_s": min_duration,
+        "max_duration_s": max_duration,
+        "paper_eigenvalue": -0.0101,
+    }
 
 
-def evaluate_slopes(model, policy: Policy, *, slopes_deg=tuple(range(-8, 9)), seeds: int = 3, seed: int = 0,
-                    max_walk_time: float = 60.0, distance: float = WALK_DISTANCE, reset_noise: float = 0.05) -> dict:
+def evaluate_slopes(
+    model,
+    policy: Policy,
+    *,
+    slopes_deg=tuple(range(-8, 9)),
+    seeds: int = 3,
+    seed: int = 0,
+    max_walk_time: float = 60.0,
+    distance: float = WALK_DISTANCE,
+    reset_noise: float = 0.05,
+) -> dict:
     """Sec. 4.2: the floor inclinations on which the policy walks `distance` m (along the floor)
     within max_walk_time s after the switch without falling; `seeds` lanes per slope differing in
     their initial CPG state (reset_noise). > 0 uphill. The walkable range is the contiguous run of
@@ -591,9 +736,15 @@ def evaluate_slopes(model, policy: Policy, *, slopes_deg=tuple(range(-8, 9)), se
     rows = []
     for s in slopes_deg:
         idx = [i for i, (ss, _) in enumerate(meta) if ss == s]
-        rows.append({"slope_deg": s, "walked": int(ok[idx].sum()), "lanes": len(idx),
-                     "fell": int(np.isfinite(ft[idx]).sum()),
-                     "time_to_distance": [None if np.isinf(tt[i]) else float(tt[i]) for i in idx]})
+        rows.append(
+            {
+                "slope_deg": s,
+                "walked": int(ok[idx].sum()),
+                "lanes": len(idx),
+                "fell": int(np.isfinite(ft[idx]).sum()),
+                "time_to_distance": [None if np.isinf(tt[i]) else float(tt[i]) for i in idx],
+            }
+        )
     full = {r["slope_deg"]: r["walked"] == r["lanes"] for r in rows}
     lo = hi = None
     if full.get(0):
@@ -602,12 +753,26 @@ def evaluate_slopes(model, policy: Policy, *, slopes_deg=tuple(range(-8, 9)), se
             lo -= 1
         while full.get(hi + 1):
             hi += 1
-    return {"what": "slope", "label": policy.label, "rows": rows, "range_deg": [lo, hi], "distance_m": distance,
-            "max_walk_time_s": max_walk_time, "paper_range_deg": [-4, 3]}
+    return {
+        "what": "slope",
+        "label": policy.label,
+        "rows": rows,
+        "range_deg": [lo, hi],
+        "distance_m": distance,
+        "max_walk_time_s": max_walk_time,
+        "paper_range_deg": [-4, 3],
+    }
 
 
-def evaluate_transfer(model_nominal_mj, experiments: dict[str, list[Policy]], p: proxy.ProxyParams | None = None, *,
-                      seed: int = 0, max_walk_time: float = 60.0, distance: float = WALK_DISTANCE) -> dict:
+def evaluate_transfer(
+    model_nominal_mj,
+    experiments: dict[str, list[Policy]],
+    p: proxy.ProxyParams | None = None,
+    *,
+    seed: int = 0,
+    max_walk_time: float = 60.0,
+    distance: float = WALK_DISTANCE,
+) -> dict:
     """Sec. 4.2 / Tables 1-2, hardware columns, on the proxy: for each experiment (name -> its
     policies in trial order, e.g. the snapshots saved every 50 trials) the first policy that walks
     `distance` m on the hardware proxy without falling. Every policy of every experiment is one
@@ -634,15 +799,29 @@ def evaluate_transfer(model_nominal_mj, experiments: dict[str, list[Policy]], p:
     for name, ps in experiments.items():
         idx = [i for i, (n, _) in enumerate(owner) if n == name]
         first = next((j for j, i in enumerate(idx) if ok[i]), None)
-        out[name] = {"policies": [{"label": ps[j].label, "trial": ps[j].meta.get("trial"),
-                                   "x": ps[j].meta.get("reference_k"), "walked": bool(ok[i]),
-                                   "fell_at": None if np.isinf(ft[i]) else float(ft[i] - sw[i]),
-                                   "time_to_distance": None if np.isinf(tt[i]) else float(tt[i])}
-                                  for j, i in enumerate(idx)],
-                     "first": first, "first_label": None if first is None else ps[first].label,
-                     "first_trial": None if first is None else ps[first].meta.get("trial")}
-    return {"what": "transfer", "experiments": out, "proxy": proxy.describe(p), "distance_m": distance,
-            "max_walk_time_s": max_walk_time}
+        out[name] = {
+            "policies": [
+                {
+                    "label": ps[j].label,
+                    "trial": ps[j].meta.get("trial"),
+                    "x": ps[j].meta.get("reference_k"),
+                    "walked": bool(ok[i]),
+                    "fell_at": None if np.isinf(ft[i]) else float(ft[i] - sw[i]),
+                    "time_to_distance": None if np.isinf(tt[i]) else float(tt[i]),
+                }
+                for j, i in enumerate(idx)
+            ],
+            "first": first,
+            "first_label": None if first is None else ps[first].label,
+            "first_trial": None if first is None else ps[first].meta.get("trial"),
+        }
+    return {
+        "what": "transfer",
+        "experiments": out,
+        "proxy": proxy.describe(p),
+        "distance_m": distance,
+        "max_walk_time_s": max_walk_time,
+    }
 
 
 def evaluate_turning(model, policies: list[Policy], *, seed: int = 0, duration_after_switch: float = 20.0) -> dict:
@@ -658,17 +837,29 @@ def evaluate_turning(model, policies: list[Policy], *, seed: int = 0, duration_a
         i0 = _index_at(tr, sw[i] + TRANSIENT)[i]
         end = tr.t.shape[1] if np.isinf(ft[i]) else int(np.argmax(tr.fell[i]))
         path = tr.com[i, :, :2]
-        row = {"label": pol.label, "R_desired": pol.meta.get("R_desired"),
-               "fell_at": None if np.isinf(ft[i]) else float(ft[i]),
-               "path": path[::4].tolist(), "switch_index": int(_index_at(tr, sw[i])[i] // 4)}
+        row = {
+            "label": pol.label,
+            "R_desired": pol.meta.get("R_desired"),
+            "fell_at": None if np.isinf(ft[i]) else float(ft[i]),
+            "path": path[::4].tolist(),
+            "switch_index": int(_index_at(tr, sw[i])[i] // 4),
+        }
         if end - i0 >= 20:
             fit = fit_circle(path[i0:end])
             c = np.asarray(fit["centre"])
             h = np.array([np.cos(tr.yaw[i, i0]), np.sin(tr.yaw[i, i0])])
             rel = c - path[i0]
-            row.update(fit, turn="right" if h[0] * rel[1] - h[1] * rel[0] < 0 else "left",
-                       heading_change_deg=float(np.degrees(np.unwrap(tr.yaw[i, i0:end])[-1] - tr.yaw[i, i0])),
-                       fit_from_s=float(tr.t[i, i0]), fit_to_s=float(tr.t[i, end - 1]))
+            row.update(
+                fit,
+                turn="right" if h[0] * rel[1] - h[1] * rel[0] < 0 else "left",
+                heading_change_deg=float(np.degrees(np.unwrap(tr.yaw[i, i0:end])[-1] - tr.yaw[i, i0])),
+                fit_from_s=float(tr.t[i, i0]),
+                fit_to_s=float(tr.t[i, end - 1]),
+            )
         rows.append(row)
-    return {"what": "turning-paths", "rows": rows, "transient_s": TRANSIENT,
-            "paper": "Fig. 14: paths follow the circles R = 0.3, 0.5, 1.0 m 'nicely' (no numbers printed)"}
+    return {
+        "what": "turning-paths",
+        "rows": rows,
+        "transient_s": TRANSIENT,
+        "paper": "Fig. 14: paths follow the circles R = 0.3, 0.5, 1.0 m 'nicely' (no numbers printed)",
+    }

@@ -7,6 +7,7 @@ the JAX side's NamedTuples (NGnet, LearnerState, LaneParams) beside its NumPy co
 
 `cpgjax export` (cpgjax/commands/export.py) writes such a file from a run directory.
 """
+
 from __future__ import annotations
 
 import datetime
@@ -21,8 +22,18 @@ import numpy as np
 
 from cpgjax import __version__, kinematics, learner, ngnet, numpy_controller, robot, trial
 from cpgjax.native.params import Policy
-from cpgjax.policy import (FORMAT_NAME, FORMAT_VERSION, KINEMATICS_KEYS, PARAM_GROUPS, PolicyFileError,
-                           model_record, read_policy_file, tree_from_json, tree_to_json, write_policy_file)
+from cpgjax.policy import (
+    FORMAT_NAME,
+    FORMAT_VERSION,
+    KINEMATICS_KEYS,
+    PARAM_GROUPS,
+    PolicyFileError,
+    model_record,
+    read_policy_file,
+    tree_from_json,
+    tree_to_json,
+    write_policy_file,
+)
 
 
 def _build_namedtuple(fname: str):
@@ -41,8 +52,10 @@ def _build_namedtuple(fname: str):
         missing = [f for f in cls._fields if f not in fields]
         unknown = [f for f in fields if f not in cls._fields]
         if missing or unknown:
-            raise PolicyFileError(f"{fname}: {where} ({type_name}) does not match this cpgjax:"
-                                  f" missing fields {missing}, unknown fields {unknown}")
+            raise PolicyFileError(
+                f"{fname}: {where} ({type_name}) does not match this cpgjax:"
+                f" missing fields {missing}, unknown fields {unknown}"
+            )
         vals = {k: (jnp.asarray(v) if isinstance(v, np.ndarray) else v) for k, v in fields.items()}
         return cls(**vals)
 
@@ -54,10 +67,16 @@ def controller_constants(physics=None) -> dict:
     model indices and leg geometry of cpgjax.robot and cpgjax.kinematics that the NumPy controller
     needs (they are not lane parameters)."""
     ph = robot.NOMINAL if physics is None else physics
-    return {"learn_dt": robot.LEARN_DT, "physics_dt": ph.physics_dt, "n_substeps": ph.n_substeps,
-            "cpg_dt": ph.cpg_dt, "cpg_substeps": ph.cpg_substeps, "pelvis_body": robot.PELVIS_BODY,
-            "foot_bodies": list(robot.FOOT_BODIES),
-            "kinematics": {k: float(getattr(kinematics, k)) for k in KINEMATICS_KEYS}}
+    return {
+        "learn_dt": robot.LEARN_DT,
+        "physics_dt": ph.physics_dt,
+        "n_substeps": ph.n_substeps,
+        "cpg_dt": ph.cpg_dt,
+        "cpg_substeps": ph.cpg_substeps,
+        "pelvis_body": robot.PELVIS_BODY,
+        "foot_bodies": list(robot.FOOT_BODIES),
+        "kinematics": {k: float(getattr(kinematics, k)) for k in KINEMATICS_KEYS},
+    }
 
 
 def _jsonable_source(meta: dict, where: str = "source") -> dict:
@@ -67,8 +86,9 @@ def _jsonable_source(meta: dict, where: str = "source") -> dict:
         raise ValueError(f"{where}: must be JSON data (strings, numbers, lists, objects): {exc}") from exc
 
 
-def export_policy(path, learner_state, lane_params, meta: dict | None = None, *, model_path=None,
-                  physics=None, proxy=None) -> Path:
+def export_policy(
+    path, learner_state, lane_params, meta: dict | None = None, *, model_path=None, physics=None, proxy=None
+) -> Path:
     """Write one lane's policy as a `cpgjax-policy` file (atomically) and return its path.
 
     learner_state: anything with w_mu (K,), w_sigma (), w_c (K,) (a cpgjax.learner.LearnerState of
@@ -85,8 +105,15 @@ def export_policy(path, learner_state, lane_params, meta: dict | None = None, *,
     ValueError if a value cannot be written (NaN weights, wrong shapes, non-JSON meta).
     """
     net = lane_params.net
-    arrays = {"centres": net.centres, "scales": net.scales, "x_low": net.x_low, "x_high": net.x_high,
-              "w_mu": learner_state.w_mu, "w_sigma": learner_state.w_sigma, "w_c": learner_state.w_c}
+    arrays = {
+        "centres": net.centres,
+        "scales": net.scales,
+        "x_low": net.x_low,
+        "x_high": net.x_high,
+        "w_mu": learner_state.w_mu,
+        "w_sigma": learner_state.w_sigma,
+        "w_c": learner_state.w_c,
+    }
     arrays = {k: np.asarray(v, np.float32) for k, v in arrays.items()}
     model_path = Path(model_path) if model_path is not None else robot.DEFAULT_XML
     model_xml = model_path.read_text()
@@ -95,15 +122,24 @@ def export_policy(path, learner_state, lane_params, meta: dict | None = None, *,
     model.opt.timestep = physics.physics_dt  # as robot.load_model builds it
     params = {g: tree_to_json(getattr(lane_params, g), f"params.{g}") for g in PARAM_GROUPS}
     metadata = {
-        "format": FORMAT_NAME, "version": FORMAT_VERSION, "cpgjax_version": __version__,
+        "format": FORMAT_NAME,
+        "version": FORMAT_VERSION,
+        "cpgjax_version": __version__,
         "created_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         "a5_max": float(np.asarray(lane_params.env.feedback.a5_max)),
-        "policy": {"n_basis": int(arrays["centres"].shape[0]), "inputs": ["roll_rate", "pitch_rate"],
-                   "input_units": "rad/s", "output": "a5",
-                   "sigma": float(1.0 / (1.0 + np.exp(-float(arrays["w_sigma"]))))},
-        "params": params, "controller": controller_constants(physics),
-        "model": {**model_record(model, model_xml, model_path.name),
-                  "proxy": None if proxy is None else {k: np.asarray(v).item() for k, v in proxy._asdict().items()}},
+        "policy": {
+            "n_basis": int(arrays["centres"].shape[0]),
+            "inputs": ["roll_rate", "pitch_rate"],
+            "input_units": "rad/s",
+            "output": "a5",
+            "sigma": float(1.0 / (1.0 + np.exp(-float(arrays["w_sigma"])))),
+        },
+        "params": params,
+        "controller": controller_constants(physics),
+        "model": {
+            **model_record(model, model_xml, model_path.name),
+            "proxy": None if proxy is None else {k: np.asarray(v).item() for k, v in proxy._asdict().items()},
+        },
         "source": _jsonable_source(dict(meta or {})),
     }
     return write_policy_file(path, arrays, metadata, model_xml)
@@ -139,12 +175,14 @@ def load_policy(path) -> LoadedPolicy:
     net = ngnet.NGnet(a["centres"], a["scales"], a["x_low"], a["x_high"])
     state = learner.init(net)._replace(w_mu=a["w_mu"], w_sigma=a["w_sigma"], w_c=a["w_c"])
     lane_params = trial.LaneParams(net=net, **groups)
-    return LoadedPolicy(pf.path, net, state, lane_params, float(pf.metadata["a5_max"]), pf.metadata,
-                        numpy_controller.Policy(pf))
+    return LoadedPolicy(
+        pf.path, net, state, lane_params, float(pf.metadata["a5_max"]), pf.metadata, numpy_controller.Policy(pf)
+    )
 
 
-def policy_from_lane_params(path, lane_params, meta: dict | None = None, physics=None,
-                            learner_state=None, proxy=None) -> Policy:
+def policy_from_lane_params(
+    path, lane_params, meta: dict | None = None, physics=None, learner_state=None, proxy=None
+) -> Policy:
     """A sweep lane's parameters (cpgjax.trial.LaneParams, e.g. `Sweep.params[i]`) as the policy
     file the native backend reads: written to `path` by `export_policy` with the
     learner's initial weights (or `learner_state`'s), the sweep's physics and its [proxy]
@@ -152,6 +190,6 @@ def policy_from_lane_params(path, lane_params, meta: dict | None = None, physics
     state = learner_state
     if state is None:
         state = learner.init(lane_params.net, lane_params.trial.w_sigma0)
-    return Policy.from_file(export_policy(Path(path), state, lane_params,
-                                         json.loads(json.dumps(meta or {})), physics=physics,
-                                         proxy=proxy))
+    return Policy.from_file(
+        export_policy(Path(path), state, lane_params, json.loads(json.dumps(meta or {})), physics=physics, proxy=proxy)
+    )

@@ -11,6 +11,7 @@
 The symmetric distribution of a1 and a5 over the six units (eq 13, a3 = a1) is
 `cpgjax.oscillator.feedback_vector`.
 """
+
 from __future__ import annotations
 
 from typing import NamedTuple
@@ -30,7 +31,6 @@ class FeedbackParams(NamedTuple):
     # prototype learned to walk (and about the oscillator's own drive, c = 2.08): docs/design-notes.md,
     # 'Reflexes and the learned feedback'.
     a5_max: float = 2.0
-
 
 
 def feedback_params(**kw) -> FeedbackParams:

@@ -1,6 +1,7 @@
 """What a run of a sweep needs before it starts: host and device memory and disk (`footprint`,
 from measured sizes, without compiling anything), and the check that refuses a run that cannot
 fit (`check_footprint`, the line `cpgjax sweep` prints before compiling)."""
+
 from __future__ import annotations
 
 import os
@@ -74,8 +75,14 @@ def _tree_bytes(tree) -> int:
     return int(sum(int(np.prod(x.shape)) * np.dtype(x.dtype).itemsize for x in jax.tree.leaves(tree)))
 
 
-def footprint(sw: sweep.Sweep, chunk_steps: int = 500, n_devices: int = 1, keep: int = 3,
-              max_steps: int | None = None, backend: str = "cpu") -> Footprint:
+def footprint(
+    sw: sweep.Sweep,
+    chunk_steps: int = 500,
+    n_devices: int = 1,
+    keep: int = 3,
+    max_steps: int | None = None,
+    backend: str = "cpu",
+) -> Footprint:
     """Estimate what running `sw` in chunks of `chunk_steps` steps over `n_devices` devices needs
     (host and device memory, disk), without compiling anything (see `Footprint`, and the measured
     sizes RECORD_BYTES ... COMPILE_HOST_BYTES above). The LaneState size is this sweep's own:
@@ -88,8 +95,7 @@ def footprint(sw: sweep.Sweep, chunk_steps: int = 500, n_devices: int = 1, keep:
     distinct = list({id(p): p for p in sw.params}.values())
     n_delay = max(int(p.sensor.obs_delay) for p in distinct)
     P1 = sweep.stacked(sw.params[:1])
-    S1 = jax.eval_shape(partial(batch.init_batch, n_delay=n_delay), model, P1,
-                        jax.ShapeDtypeStruct((1, 2), np.uint32))
+    S1 = jax.eval_shape(partial(batch.init_batch, n_delay=n_delay), model, P1, jax.ShapeDtypeStruct((1, 2), np.uint32))
     state, params, model_b = _tree_bytes(S1), _tree_bytes(P1), _tree_bytes(model)
     K = int(sw.params[0].net.centres.shape[0])
     L, W = sw.n_lanes, sw.workers
@@ -116,8 +122,13 @@ def footprint(sw: sweep.Sweep, chunk_steps: int = 500, n_devices: int = 1, keep:
     ckpt = int((keep + 1) * CHECKPOINT_FACTOR * state * L)
     disk_chunk = chunk_trials * ROW_BYTES + chunk_snaps * snap + ckpt
     disk_run = run_rows * ROW_BYTES + run_snaps * snap + 2 * L * sw.eval_trials * (ROW_BYTES + 10) + ckpt
-    host = (2 * state * L + L * (records + params) + chunk_trials * ROW_HOST_BYTES
-            + batch.GRID_N ** 2 * K * 8 + COMPILE_HOST_BYTES)
+    host = (
+        2 * state * L
+        + L * (records + params)
+        + chunk_trials * ROW_HOST_BYTES
+        + batch.GRID_N**2 * K * 8
+        + COMPILE_HOST_BYTES
+    )
     if backend == "cpu":
         host += n_devices * device
     return Footprint(L, n_devices, per_dev, state, params, device, host, chunk_trials, disk_chunk, disk_run)
@@ -159,21 +170,36 @@ def check_footprint(sw: sweep.Sweep, fp: Footprint, out: Path, backend: str, dev
     ValueError with the estimate when the run cannot fit: more host memory than is available,
     more device memory than `device_limit` (bytes per device, where JAX reports it), or more disk
     than the filesystem of `out` has free, for one chunk with its checkpoints or for the whole run."""
-    line = (f"[{sw.name}] {fp.lanes} lanes on {fp.devices} {backend} device(s), {fp.lanes_per_device} per "
-            f"device; estimated: {size(fp.device)} of device memory per device, {size(fp.host)} of host "
-            f"memory, disk {size(fp.disk_chunk)} per chunk with the checkpoints and up to "
-            f"{size(fp.disk_run)} for the whole run (LaneState: {fp.state_per_lane} bytes per lane)")
+    line = (
+        f"[{sw.name}] {fp.lanes} lanes on {fp.devices} {backend} device(s), {fp.lanes_per_device} per "
+        f"device; estimated: {size(fp.device)} of device memory per device, {size(fp.host)} of host "
+        f"memory, disk {size(fp.disk_chunk)} per chunk with the checkpoints and up to "
+        f"{size(fp.disk_run)} for the whole run (LaneState: {fp.state_per_lane} bytes per lane)"
+    )
     free = disk_free(out)
     on = f"free on the filesystem of {out}"
-    need = [("host memory", fp.host, host_available(), "available", "fewer lanes"),
-            ("device memory per device", fp.device, device_limit, "per device",
-             "fewer lanes, more devices or a smaller --chunk-steps"),
-            ("disk for one chunk and the checkpoints", fp.disk_chunk, free, on,
-             "fewer lanes, a smaller --chunk-steps or --keep"),
-            ("disk for the whole run", fp.disk_run, free, on,
-             "fewer lanes, or a part of the run with --max-steps")]
+    need = [
+        ("host memory", fp.host, host_available(), "available", "fewer lanes"),
+        (
+            "device memory per device",
+            fp.device,
+            device_limit,
+            "per device",
+            "fewer lanes, more devices or a smaller --chunk-steps",
+        ),
+        (
+            "disk for one chunk and the checkpoints",
+            fp.disk_chunk,
+            free,
+            on,
+            "fewer lanes, a smaller --chunk-steps or --keep",
+        ),
+        ("disk for the whole run", fp.disk_run, free, on, "fewer lanes, or a part of the run with --max-steps"),
+    ]
     for what, n, have, where, hint in need:
         if have is not None and n > have:
-            raise ValueError(f"{sw.path}: the sweep does not fit: its {fp.lanes} lanes need an estimated "
-                             f"{size(n)} of {what}, {size(have)} {where}: {hint}")
+            raise ValueError(
+                f"{sw.path}: the sweep does not fit: its {fp.lanes} lanes need an estimated "
+                f"{size(n)} of {what}, {size(have)} {where}: {hint}"
+            )
     return line

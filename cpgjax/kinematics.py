@@ -13,6 +13,7 @@ kept parallel to the pelvis and yawed by `p_yaw` about the pelvis z axis. Rows `
 The geometry constants equal the numbers in the XML (tests/test_kinematics.py checks them
 against MuJoCo's own forward kinematics).
 """
+
 from __future__ import annotations
 
 import jax.numpy as jnp

@@ -53,6 +53,7 @@ terminal: its last `update` bootstraps on V(x_k) as usual, then the caller calls
 
 `begin_trial` zeroes all traces and clears `has_prev`; the weights carry over between trials.
 """
+
 from __future__ import annotations
 
 from typing import NamedTuple
@@ -111,9 +112,10 @@ def kimura_params(**kw) -> KimuraParams:
             vals[name] = float(checks.positive(name, getattr(p, name)))
     dt = vals["dt"]
     for name in ("tau", "kappa_c", "kappa_mu", "kappa_sigma"):
-        checks.require(dt < vals[name],
-                       f"{name} must be > dt = {dt} (Euler decay 1 - dt/{name} must be in (0, 1)), "
-                       f"got {vals[name]!r}")
+        checks.require(
+            dt < vals[name],
+            f"{name} must be > dt = {dt} (Euler decay 1 - dt/{name} must be in (0, 1)), got {vals[name]!r}",
+        )
     return KimuraParams(**vals)
 
 
@@ -147,17 +149,29 @@ def init(net_or_K: NGnet | int, w_sigma0: float = 0.0) -> LearnerState:
     K = net_or_K.centres.shape[0] if isinstance(net_or_K, NGnet) else int(net_or_K)
     zK = jnp.zeros((K,), jnp.float32)
     z = jnp.zeros((), jnp.float32)
-    return LearnerState(w_c=zK, w_mu=zK, w_sigma=jnp.asarray(w_sigma0, jnp.float32), e_c=zK,
-                        e_mu=zK, e_sigma=z, b_prev=zK, has_prev=jnp.asarray(False), delta=z)
+    return LearnerState(
+        w_c=zK,
+        w_mu=zK,
+        w_sigma=jnp.asarray(w_sigma0, jnp.float32),
+        e_c=zK,
+        e_mu=zK,
+        e_sigma=z,
+        b_prev=zK,
+        has_prev=jnp.asarray(False),
+        delta=z,
+    )
 
 
 def begin_trial(state: LearnerState) -> LearnerState:
     """Start of a trial (or the switch to the learned controller): zero traces, clear has_prev."""
-    return state._replace(e_c=jnp.zeros_like(state.e_c), e_mu=jnp.zeros_like(state.e_mu),
-                          e_sigma=jnp.zeros_like(state.e_sigma),
-                          b_prev=jnp.zeros_like(state.b_prev),
-                          has_prev=jnp.zeros_like(state.has_prev),
-                          delta=jnp.zeros_like(state.delta))
+    return state._replace(
+        e_c=jnp.zeros_like(state.e_c),
+        e_mu=jnp.zeros_like(state.e_mu),
+        e_sigma=jnp.zeros_like(state.e_sigma),
+        b_prev=jnp.zeros_like(state.b_prev),
+        has_prev=jnp.zeros_like(state.has_prev),
+        delta=jnp.zeros_like(state.delta),
+    )
 
 
 def begin_trial_where(done: jax.Array, state: LearnerState) -> LearnerState:
@@ -166,16 +180,14 @@ def begin_trial_where(done: jax.Array, state: LearnerState) -> LearnerState:
     return jax.tree.map(lambda a, b: jnp.where(done, a, b), fresh, state)
 
 
-def td_error(params: KimuraParams, state: LearnerState, b: jax.Array, r: jax.Array,
-             terminal: jax.Array) -> jax.Array:
+def td_error(params: KimuraParams, state: LearnerState, b: jax.Array, r: jax.Array, terminal: jax.Array) -> jax.Array:
     """delta_k for the move k-1 -> k (backward Euler of eq 22), V(x_k) = terminal_value if terminal."""
     v_now = jnp.where(terminal, params.terminal_value, value(state.w_c, b))
     v_prev = value(state.w_c, state.b_prev)
     return r + ((1.0 - params.dt / params.tau) * v_now - v_prev) / params.dt  # eq 22
 
 
-def update(params: KimuraParams, state: LearnerState, b: jax.Array, r: jax.Array,
-           terminal: jax.Array) -> LearnerState:
+def update(params: KimuraParams, state: LearnerState, b: jax.Array, r: jax.Array, terminal: jax.Array) -> LearnerState:
     """Apply the TD error of the move k-1 -> k to all weights (eqs 22, 24, 28).
 
     b: (K,) basis b(x_k) of this step's observation. r: reward r_k of this step (eq 29).
@@ -185,8 +197,8 @@ def update(params: KimuraParams, state: LearnerState, b: jax.Array, r: jax.Array
     delta = jnp.where(state.has_prev, td_error(params, state, b, r, terminal), 0.0)
     step = params.dt * params.rate_scale * delta
     return state._replace(
-        w_c=state.w_c + step * params.alpha * state.e_c,                  # eq 24
-        w_mu=state.w_mu + step * params.beta_mu * state.e_mu,             # eq 28 (mu)
+        w_c=state.w_c + step * params.alpha * state.e_c,  # eq 24
+        w_mu=state.w_mu + step * params.beta_mu * state.e_mu,  # eq 28 (mu)
         w_sigma=state.w_sigma + step * params.beta_sigma * state.e_sigma,  # eq 28 (sigma)
         delta=delta.astype(state.delta.dtype),
     )
@@ -211,8 +223,8 @@ def act(params: KimuraParams, state: LearnerState, b: jax.Array, noise: jax.Arra
     g_mu, g_sigma = grad_log_prob(state.w_mu, state.w_sigma, b, v)
     dt = params.dt
     state = state._replace(
-        e_c=(1.0 - dt / params.kappa_c) * state.e_c + dt * b,                  # eq 23
-        e_mu=(1.0 - dt / params.kappa_mu) * state.e_mu + dt * g_mu,            # eq 27 (mu)
+        e_c=(1.0 - dt / params.kappa_c) * state.e_c + dt * b,  # eq 23
+        e_mu=(1.0 - dt / params.kappa_mu) * state.e_mu + dt * g_mu,  # eq 27 (mu)
         e_sigma=(1.0 - dt / params.kappa_sigma) * state.e_sigma + dt * g_sigma,  # eq 27 (sigma)
         b_prev=b,
         has_prev=jnp.ones_like(state.has_prev),

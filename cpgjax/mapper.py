@@ -16,6 +16,7 @@ and 1 / (R_desired + Y0) = kappa / (1 + kappa Y0), and eq 12's second term
 (using R + Y0 = -(p_x - X0) / p_yaw from eq 11 and sin(y/2) = (y/2) sinc(y/2)), which is finite,
 exact, and has finite gradients at kappa = 0 and at p_x = X0.
 """
+
 from __future__ import annotations
 
 from typing import NamedTuple
@@ -40,7 +41,6 @@ class MapperParams(NamedTuple):
     # 1 = eq 12 in full; 0 = the sec. 4.5 abbreviation that drops eq 12's second term
     # ("as p_yaw is small"); values between interpolate.
     lateral_correction: float = 1.0
-
 
 
 def mapper_params(**kw) -> MapperParams:

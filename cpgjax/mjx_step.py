@@ -25,6 +25,7 @@ mjx.step / mjx.forward bit for bit on lanes with contacts, so a mujoco-mjx relea
 them fails there first; one that drops them (`missing`) makes robot.step fall back to mjx.step with
 a warning. `robot.Physics.solver_loop` chooses between this and mjx.step.
 """
+
 from __future__ import annotations
 
 import jax
@@ -100,8 +101,7 @@ def solve(m: mjx.Model, d: mjx.Data) -> mjx.Data:
     else:
         ctx = jax.tree.map(jnp.asarray, ctx)  # one carry type for every trip
         ctx = jax.lax.fori_loop(0, m.opt.iterations, trip, ctx)
-    return d.tree_replace({"qfrc_constraint": ctx.qfrc_constraint, "qacc": ctx.qacc,
-                           "_impl.efc_force": ctx.efc_force})
+    return d.tree_replace({"qfrc_constraint": ctx.qfrc_constraint, "qacc": ctx.qacc, "_impl.efc_force": ctx.efc_force})
 
 
 def forward(m: mjx.Model, d: mjx.Data) -> mjx.Data:
@@ -123,8 +123,10 @@ def step(m: mjx.Model, d: mjx.Data) -> mjx.Data:
     """mjx.step (JAX implementation): `forward`, then the model's integrator, Euler or
     implicitfast (ValueError for RK4, whose stages would run mjx.forward's while loop)."""
     if m.opt.integrator == IntegratorType.RK4:
-        raise ValueError("cpgjax.mjx_step supports the Euler and implicitfast integrators; RK4 "
-                         "re-enters mjx.forward: use robot.Physics(solver_loop='while')")
+        raise ValueError(
+            "cpgjax.mjx_step supports the Euler and implicitfast integrators; RK4 "
+            "re-enters mjx.forward: use robot.Physics(solver_loop='while')"
+        )
     d = forward(m, d)
     if m.opt.integrator == IntegratorType.EULER:
         return _fwd.euler(m, d)

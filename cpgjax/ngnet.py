@@ -27,6 +27,7 @@ Inputs are clipped to the grid's box [x_low, x_high] before the basis is compute
 extrapolates as a constant beyond the grid (the normalised basis would in any case saturate on the
 outermost functions).
 """
+
 from __future__ import annotations
 
 from typing import NamedTuple
@@ -64,8 +65,9 @@ def ngnet_grid(n: int = 15, low=-2.0, high=2.0, overlap: float = 1.0) -> NGnet:
     Returns float32 arrays; the centre index k = i * n + j has roll rate index i, pitch rate index j.
     """
     n_arr = checks.as_array("n", n)
-    checks.require(n_arr.shape == () and float(n_arr) == int(n_arr) and int(n_arr) >= 2,
-                   f"n must be an integer >= 2, got {n!r}")
+    checks.require(
+        n_arr.shape == () and float(n_arr) == int(n_arr) and int(n_arr) >= 2, f"n must be an integer >= 2, got {n!r}"
+    )
     n = int(n_arr)
     lo = np.broadcast_to(checks.finite("low", low), (2,)).astype(np.float64)
     hi = np.broadcast_to(checks.finite("high", high), (2,)).astype(np.float64)
@@ -75,8 +77,8 @@ def ngnet_grid(n: int = 15, low=-2.0, high=2.0, overlap: float = 1.0) -> NGnet:
     axes = [np.linspace(lo[d], hi[d], n) for d in range(2)]
     g_roll, g_pitch = np.meshgrid(axes[0], axes[1], indexing="ij")
     centres = np.stack([g_roll.ravel(), g_pitch.ravel()], axis=-1)  # (K, 2)
-    spacing = (hi - lo) / (n - 1)                                   # (2,) rad/s
-    scales = np.broadcast_to(ov / spacing, centres.shape)           # s_k, s/rad
+    spacing = (hi - lo) / (n - 1)  # (2,) rad/s
+    scales = np.broadcast_to(ov / spacing, centres.shape)  # s_k, s/rad
     f32 = lambda a: jnp.asarray(a, dtype=jnp.float32)  # noqa: E731
     return NGnet(f32(centres), f32(scales), f32(lo), f32(hi))
 
@@ -89,7 +91,7 @@ def basis(net: NGnet, x: jax.Array) -> jax.Array:
     """
     x = jnp.clip(x, net.x_low, net.x_high)
     z = -jnp.sum(jnp.square(net.scales * (x[..., None, :] - net.centres)), axis=-1)  # (..., K)
-    phi = jnp.exp(z - jnp.max(z, axis=-1, keepdims=True))                            # eq 31
+    phi = jnp.exp(z - jnp.max(z, axis=-1, keepdims=True))  # eq 31
     return phi / jnp.sum(phi, axis=-1, keepdims=True)
 
 

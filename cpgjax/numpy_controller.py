@@ -28,6 +28,7 @@ tolerance); native MuJoCo lists only active contacts where MJX keeps all 8 (forc
 are 0 in both); the optional CPG reset noise and the exploration noise use NumPy's generator, so
 noisy runs are statistically, not sample-for-sample, the same.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -40,20 +41,47 @@ import cpgjax.native.kernel as kn
 from cpgjax.native.lane import Env, cpg_init
 from cpgjax.native.params import IMPLEMENTED_FIELDS, Kinematics, Policy, weight_matrix
 
-__all__ = ["IMPLEMENTED_FIELDS", "EnvState", "Kinematics", "NativeEnv", "Policy", "RolloutResult",
-           "a1_reflex", "basis", "cpg_init", "cpg_step", "feedback_vector", "foot_targets", "ik",
-           "run_policy", "saturate", "startup_a5", "weight_matrix"]
+__all__ = [
+    "IMPLEMENTED_FIELDS",
+    "EnvState",
+    "Kinematics",
+    "NativeEnv",
+    "Policy",
+    "RolloutResult",
+    "a1_reflex",
+    "basis",
+    "cpg_init",
+    "cpg_step",
+    "feedback_vector",
+    "foot_targets",
+    "ik",
+    "run_policy",
+    "saturate",
+    "startup_a5",
+    "weight_matrix",
+]
 
 
 # ----------------------------------------------------------------------------------------------
 # the pieces (eqs 1-15, 31), scalar interfaces to cpgjax.native.kernel
 # ----------------------------------------------------------------------------------------------
 
+
 def cpg_step(cpg: Params, W: np.ndarray, z: np.ndarray, z_prime: np.ndarray, a: np.ndarray, dt: float):
     """One explicit-Euler step of eqs 1-3 over dt (s) with feedback a (6,): returns (z, z')."""
     z, z_prime = np.array(z, np.float64), np.array(z_prime, np.float64)
-    kn.cpg_euler(np.ascontiguousarray(W, np.float64), float(cpg.tau_cpg), float(cpg.tau_prime_cpg),
-                 float(cpg.c), float(cpg.gamma), z, z_prime, np.asarray(a, np.float64), float(dt), 1)
+    kn.cpg_euler(
+        np.ascontiguousarray(W, np.float64),
+        float(cpg.tau_cpg),
+        float(cpg.tau_prime_cpg),
+        float(cpg.c),
+        float(cpg.gamma),
+        z,
+        z_prime,
+        np.asarray(a, np.float64),
+        float(dt),
+        1,
+    )
     return z, z_prime
 
 
@@ -66,8 +94,9 @@ def feedback_vector(a1: float, a5: float) -> np.ndarray:
 
 def a1_reflex(fb: Params, f_z_r: float, f_z_l: float, mg: float, theta_roll: float) -> float:
     """Eq 14: a1 = h_ER (f_z_r - f_z_l)/mg + h_VSR theta_roll (N, N, N, rad)."""
-    return float(kn.a1_reflex(float(fb.h_ER), float(fb.h_VSR), float(f_z_r), float(f_z_l), float(mg),
-                              float(theta_roll)))
+    return float(
+        kn.a1_reflex(float(fb.h_ER), float(fb.h_VSR), float(f_z_r), float(f_z_l), float(mg), float(theta_roll))
+    )
 
 
 def saturate(v: float, a_max: float) -> float:
@@ -84,15 +113,28 @@ def _cst(mp: Params | None = None, kin: Kinematics | None = None) -> np.ndarray:
     """A kernel constant vector with the mapper's and/or the leg geometry's slots filled."""
     cst = np.zeros(kn.N_CONST)
     if mp is not None:
-        for i, v in ((kn.C_X0, mp.X0), (kn.C_Z0, mp.Z0), (kn.C_A_X, mp.A_x), (kn.C_A_Z, mp.A_z),
-                     (kn.C_Y0_L, mp.Y0_l), (kn.C_Y0_R, mp.Y0_r), (kn.C_KAPPA, 1.0 / np.float64(mp.R_desired)),
-                     (kn.C_LAT_CORR, mp.lateral_correction)):
+        for i, v in (
+            (kn.C_X0, mp.X0),
+            (kn.C_Z0, mp.Z0),
+            (kn.C_A_X, mp.A_x),
+            (kn.C_A_Z, mp.A_z),
+            (kn.C_Y0_L, mp.Y0_l),
+            (kn.C_Y0_R, mp.Y0_r),
+            (kn.C_KAPPA, 1.0 / np.float64(mp.R_desired)),
+            (kn.C_LAT_CORR, mp.lateral_correction),
+        ):
             cst[i] = float(v)
     if kin is not None:
         d_min, d_max = kin.reach()
-        for i, v in ((kn.C_HIP_Y, kin.HIP_Y), (kn.C_HIP_DROP, kin.HIP_DROP), (kn.C_L_THIGH, kin.L_THIGH),
-                     (kn.C_L_SHANK, kin.L_SHANK), (kn.C_ANKLE_H, kin.ANKLE_H), (kn.C_D_MIN, d_min),
-                     (kn.C_D_MAX, d_max)):
+        for i, v in (
+            (kn.C_HIP_Y, kin.HIP_Y),
+            (kn.C_HIP_DROP, kin.HIP_DROP),
+            (kn.C_L_THIGH, kin.L_THIGH),
+            (kn.C_L_SHANK, kin.L_SHANK),
+            (kn.C_ANKLE_H, kin.ANKLE_H),
+            (kn.C_D_MIN, d_min),
+            (kn.C_D_MAX, d_max),
+        ):
             cst[i] = float(v)
     return cst
 
@@ -114,17 +156,16 @@ def ik(kin: Kinematics, foot_pose: np.ndarray) -> np.ndarray:
 
 def basis(centres, scales, x_low, x_high, x) -> np.ndarray:
     """Normalised Gaussian basis b(x) (K,) for x (2,) in rad/s, clipped to the box (eq 31)."""
-    net = np.ascontiguousarray(np.concatenate([np.asarray(centres, np.float64),
-                                               np.asarray(scales, np.float64)], 1))
+    net = np.ascontiguousarray(np.concatenate([np.asarray(centres, np.float64), np.asarray(scales, np.float64)], 1))
     out = np.empty(net.shape[0])
-    kn.basis(net, float(x_low[0]), float(x_low[1]), float(x_high[0]), float(x_high[1]),
-             float(x[0]), float(x[1]), out)
+    kn.basis(net, float(x_low[0]), float(x_low[1]), float(x_high[0]), float(x_high[1]), float(x[0]), float(x[1]), out)
     return out
 
 
 # ----------------------------------------------------------------------------------------------
 # native MuJoCo environment (cpgjax.robot on cpgjax.native.Env)
 # ----------------------------------------------------------------------------------------------
+
 
 class EnvState(NamedTuple):
     """What `NativeEnv` exposes after reset/step (float64; same meaning as cpgjax.robot.EnvState)."""
@@ -158,7 +199,7 @@ class NativeEnv(Env):
 
     def foot_forces(self) -> np.ndarray:
         """(2,) [left, right] normal sole forces of the last physics step (or reset), N."""
-        return self.st[kn.S_F_L:kn.S_F_R + 1].copy()
+        return self.st[kn.S_F_L : kn.S_F_R + 1].copy()
 
     def roll_pitch(self) -> tuple[float, float]:
         """Pelvis roll (> 0 leaning right) and pitch wrt gravity, from the (pre-step) xmat."""
@@ -171,9 +212,16 @@ class NativeEnv(Env):
 
     def _state(self) -> EnvState:
         st = self.st
-        return EnvState(obs=st[kn.S_FILT:kn.S_FILT + 2].copy(), theta_roll=float(st[kn.S_ROLL]),
-                        f_z=self.foot_forces(), h1=float(self.data.qpos[2]), v_x=float(st[kn.S_V_X]),
-                        t=float(st[kn.S_T]), fell=bool(st[kn.S_FELL] > 0), nan=bool(st[kn.S_NAN] > 0))
+        return EnvState(
+            obs=st[kn.S_FILT : kn.S_FILT + 2].copy(),
+            theta_roll=float(st[kn.S_ROLL]),
+            f_z=self.foot_forces(),
+            h1=float(self.data.qpos[2]),
+            v_x=float(st[kn.S_V_X]),
+            t=float(st[kn.S_T]),
+            fell=bool(st[kn.S_FELL] > 0),
+            nan=bool(st[kn.S_NAN] > 0),
+        )
 
     def reset(self, rng: np.random.Generator | None = None) -> EnvState:
         """Standing start as robot.reset: legs at the IK of the mapper's zero-output pose, pelvis at
@@ -197,6 +245,7 @@ class NativeEnv(Env):
 # ----------------------------------------------------------------------------------------------
 # deployment
 # ----------------------------------------------------------------------------------------------
+
 
 class RolloutResult(NamedTuple):
     """Outcome of `run_policy` (m, s, m/s).
@@ -226,9 +275,16 @@ class RolloutResult(NamedTuple):
     trace: dict | None
 
 
-def run_policy(policy: Policy | str | Path, walk_time: float | None = None, startup_time: float | None = None,
-               switch_step: int | None = None, rng: np.random.Generator | None = None,
-               noise_scale: float = 1.0, record: bool = False, env: NativeEnv | None = None) -> RolloutResult:
+def run_policy(
+    policy: Policy | str | Path,
+    walk_time: float | None = None,
+    startup_time: float | None = None,
+    switch_step: int | None = None,
+    rng: np.random.Generator | None = None,
+    noise_scale: float = 1.0,
+    record: bool = False,
+    env: NativeEnv | None = None,
+) -> RolloutResult:
     """Run an exported policy in native MuJoCo as one trial of cpgjax.trial, without learning.
 
     walk_time:    seconds the policy walks after the switch (default: the file's trial.walk_time, 20 s).
@@ -268,8 +324,14 @@ def run_policy(policy: Policy | str | Path, walk_time: float | None = None, star
             speed_sum += st.v_x
             n_done += 1
         if record:
-            for key, v in (("t", st.t), ("pos", env.data.qpos[:3].copy()),
-                           ("quat", env.data.qpos[3:7].copy()), ("obs", st.obs), ("a5", a5), ("f_z", st.f_z)):
+            for key, v in (
+                ("t", st.t),
+                ("pos", env.data.qpos[:3].copy()),
+                ("quat", env.data.qpos[3:7].copy()),
+                ("obs", st.obs),
+                ("a5", a5),
+                ("f_z", st.f_z),
+            ):
                 trace[key].append(v)
         if st.fell:
             break
@@ -277,7 +339,14 @@ def run_policy(policy: Policy | str | Path, walk_time: float | None = None, star
     if record:
         trace = {k: np.asarray(v) for k, v in trace.items()}
     return RolloutResult(
-        distance=x_end - x_switch if n_done else 0.0, distance_total=x_end - x_start,
-        mean_speed=speed_sum / n_done if n_done else 0.0, fell=st.fell, nan=st.nan,
-        walk_time=n_done * dt, switch_time=switch_step * dt, ret=ret,
-        lateral=float(env.data.qpos[1]), trace=trace)
+        distance=x_end - x_switch if n_done else 0.0,
+        distance_total=x_end - x_start,
+        mean_speed=speed_sum / n_done if n_done else 0.0,
+        fell=st.fell,
+        nan=st.nan,
+        walk_time=n_done * dt,
+        switch_time=switch_step * dt,
+        ret=ret,
+        lateral=float(env.data.qpos[1]),
+        trace=trace,
+    )

@@ -22,6 +22,7 @@ within 0.1 % (period) and 0.5 % (amplitude) of 0.1 ms (docs/design-notes.md,
 Shapes: state vectors are (6,); parameters are scalars per lane (stack them along a leading lane
 axis and vmap). Time in s, all signals dimensionless.
 """
+
 from __future__ import annotations
 
 from typing import NamedTuple
@@ -50,7 +51,6 @@ PARAM_SETS: dict[str, tuple[float, float, float, float]] = {
     "walking": (0.105, 0.132, 2.08, 2.5),
     "fig4": (0.224, 0.280, 2.36, 2.5),
 }
-
 
 
 def matsuoka_params(name: str = "walking", **overrides) -> MatsuokaParams:

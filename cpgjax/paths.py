@@ -4,6 +4,7 @@ In a source checkout (and an editable install) they sit beside the package, at t
 top level. A built wheel carries them inside the package as `cpgjax/mjcf` and `cpgjax/sweeps`
 (pyproject.toml's package-dir maps them), so `pip install .` works without the checkout.
 """
+
 from __future__ import annotations
 
 from pathlib import Path

@@ -88,6 +88,7 @@ directory's atomic writer, never JAX: `read_policy_file` is what the NumPy contr
 deployment never imports JAX. The JAX side (writing from a learner state, loading as NamedTuples)
 is cpgjax/export.py.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -117,20 +118,52 @@ ARRAY_SHAPES: dict[str, tuple] = {
     "w_sigma": (),
     "w_c": ("K",),
 }
-METADATA_KEYS = ("format", "version", "cpgjax_version", "created_utc", "a5_max", "policy", "params",
-                 "controller", "model", "source")
+METADATA_KEYS = (
+    "format",
+    "version",
+    "cpgjax_version",
+    "created_utc",
+    "a5_max",
+    "policy",
+    "params",
+    "controller",
+    "model",
+    "source",
+)
 MODEL_KEYS = ("file", "sha256", "nq", "nv", "nu", "opt")
 # metadata["params"]: the lane's parameter sets (cpgjax.trial.LaneParams without the NGnet, which
 # is in the arrays), each a serialised NamedTuple tree.
 PARAM_GROUPS = ("env", "startup", "reward", "trial", "learner")
-CONTROLLER_KEYS = ("learn_dt", "physics_dt", "n_substeps", "cpg_dt", "cpg_substeps", "pelvis_body",
-                   "foot_bodies", "kinematics")
+CONTROLLER_KEYS = (
+    "learn_dt",
+    "physics_dt",
+    "n_substeps",
+    "cpg_dt",
+    "cpg_substeps",
+    "pelvis_body",
+    "foot_bodies",
+    "kinematics",
+)
 KINEMATICS_KEYS = ("HIP_Y", "HIP_DROP", "L_THIGH", "L_SHANK", "ANKLE_H", "KNEE_MIN", "KNEE_MAX")
 # MjOption fields recorded in metadata["model"]["opt"]; the NumPy controller checks that the
 # embedded XML still compiles to these values (e.g. under another MuJoCo version).
-OPT_FIELDS = ("timestep", "iterations", "ls_iterations", "solver", "integrator", "cone", "jacobian",
-              "disableflags", "enableflags", "tolerance", "ls_tolerance", "impratio", "noslip_iterations",
-              "ccd_iterations", "gravity")
+OPT_FIELDS = (
+    "timestep",
+    "iterations",
+    "ls_iterations",
+    "solver",
+    "integrator",
+    "cone",
+    "jacobian",
+    "disableflags",
+    "enableflags",
+    "tolerance",
+    "ls_tolerance",
+    "impratio",
+    "noslip_iterations",
+    "ccd_iterations",
+    "gravity",
+)
 
 
 class PolicyFileError(ValueError):
@@ -140,6 +173,7 @@ class PolicyFileError(ValueError):
 # ----------------------------------------------------------------------------------------------
 # parameter trees <-> JSON
 # ----------------------------------------------------------------------------------------------
+
 
 def _is_namedtuple(x) -> bool:
     return isinstance(x, tuple) and hasattr(type(x), "_fields")
@@ -155,15 +189,17 @@ def tree_to_json(tree, where: str = "params"):
     """
     if _is_namedtuple(tree):
         cls = type(tree)
-        return {"__type__": f"{cls.__module__}.{cls.__qualname__}",
-                "fields": {k: tree_to_json(v, f"{where}.{k}") for k, v in zip(cls._fields, tree)}}
+        return {
+            "__type__": f"{cls.__module__}.{cls.__qualname__}",
+            "fields": {k: tree_to_json(v, f"{where}.{k}") for k, v in zip(cls._fields, tree)},
+        }
     if isinstance(tree, (bool, np.bool_)):
         return bool(tree)
     if isinstance(tree, str):
         return tree
     try:
         arr = np.asarray(tree)
-    except Exception as exc:  # noqa: BLE001 - report the path, whatever the type
+    except Exception as exc:
         raise ValueError(f"{where}: cannot export a value of type {type(tree).__name__}") from exc
     if arr.dtype.kind not in "biuf":
         raise ValueError(f"{where}: cannot export a value of type {type(tree).__name__} ({arr.dtype})")
@@ -189,8 +225,9 @@ def _leaf_from_json(value, where: str, fname: str):
         return value
     if isinstance(value, dict) and set(value) == {"__float__"}:
         if value["__float__"] not in ("inf", "-inf"):
-            raise PolicyFileError(f"{fname}: {where} is {value['__float__']!r}; only 'inf' and '-inf' may be"
-                                  " written as strings")
+            raise PolicyFileError(
+                f"{fname}: {where} is {value['__float__']!r}; only 'inf' and '-inf' may be written as strings"
+            )
         return float(value["__float__"])
     if isinstance(value, dict) and "__array__" in value:
         try:
@@ -249,10 +286,10 @@ def _build_params(type_name: str, fields: dict, where: str) -> Params:
     return Params(type_name, fields)
 
 
-
 # ----------------------------------------------------------------------------------------------
 # writing
 # ----------------------------------------------------------------------------------------------
+
 
 def model_record(model, model_xml: str, model_file: str) -> dict:
     """metadata["model"] for a compiled mujoco.MjModel built from `model_xml` (file `model_file`)."""
@@ -260,8 +297,14 @@ def model_record(model, model_xml: str, model_file: str) -> dict:
     for name in OPT_FIELDS:
         v = np.asarray(getattr(model.opt, name))
         opt[name] = v.tolist() if v.ndim else v.item()
-    return {"file": Path(model_file).name, "sha256": sha256_text(model_xml),
-            "nq": int(model.nq), "nv": int(model.nv), "nu": int(model.nu), "opt": opt}
+    return {
+        "file": Path(model_file).name,
+        "sha256": sha256_text(model_xml),
+        "nq": int(model.nq),
+        "nv": int(model.nv),
+        "nu": int(model.nu),
+        "opt": opt,
+    }
 
 
 def sha256_text(text: str) -> str:
@@ -302,8 +345,10 @@ def check_arrays(arrays: dict, fname: str, exc=PolicyFileError) -> int:
         want = tuple(K if d == "K" else d for d in spec)
         got = arrays[key].shape
         if K is None or got != want:
-            raise exc(f"{fname}: array {key!r} has shape {got}, expected {spec} (K basis functions)"
-                      + ("" if K is not None else "; 'centres' must be (K, 2)"))
+            raise exc(
+                f"{fname}: array {key!r} has shape {got}, expected {spec} (K basis functions)"
+                + ("" if K is not None else "; 'centres' must be (K, 2)")
+            )
         if arrays[key].dtype.kind != "f":
             raise exc(f"{fname}: array {key!r} has dtype {arrays[key].dtype}, expected float")
         if not np.isfinite(arrays[key]).all():
@@ -317,6 +362,7 @@ def check_arrays(arrays: dict, fname: str, exc=PolicyFileError) -> int:
 # reading (NumPy only)
 # ----------------------------------------------------------------------------------------------
 
+
 class PolicyFile(NamedTuple):
     """The validated contents of a policy file (NumPy arrays, plain JSON metadata)."""
 
@@ -327,8 +373,16 @@ class PolicyFile(NamedTuple):
 
 
 # what a damaged or foreign .npz raises inside np.load / NpzFile (zipfile, zlib, numpy's .npy reader)
-_NPZ_ERRORS = (zipfile.BadZipFile, zlib.error, ValueError, EOFError, OSError, KeyError, NotImplementedError,
-               RuntimeError)
+_NPZ_ERRORS = (
+    zipfile.BadZipFile,
+    zlib.error,
+    ValueError,
+    EOFError,
+    OSError,
+    KeyError,
+    NotImplementedError,
+    RuntimeError,
+)
 
 
 def read_npz(path, what: str = "cpgjax policy file") -> dict[str, np.ndarray]:
@@ -344,15 +398,23 @@ def read_npz(path, what: str = "cpgjax policy file") -> dict[str, np.ndarray]:
         head = f.read(4)
         f.seek(0)
         if head not in (b"PK\x03\x04", b"PK\x05\x06"):  # the signatures np.load takes for a zip
-            cause = ("empty file" if not head else "a single .npy array, not an .npz archive"
-                     if head == b"\x93NUM" else "not a zip archive")
+            cause = (
+                "empty file"
+                if not head
+                else "a single .npy array, not an .npz archive"
+                if head == b"\x93NUM"
+                else "not a zip archive"
+            )
             raise PolicyFileError(f"{fname}: not a readable .npz (truncated or corrupt: {cause})")
         try:
             with np.load(f, allow_pickle=False) as z:
                 contents = {k: z[k] for k in z.files}
         except _NPZ_ERRORS as exc:
-            kind = type(exc).__name__ if type(exc).__module__ == "builtins" else \
-                f"{type(exc).__module__}.{type(exc).__name__}"
+            kind = (
+                type(exc).__name__
+                if type(exc).__module__ == "builtins"
+                else f"{type(exc).__module__}.{type(exc).__name__}"
+            )
             cause = " ".join(f"{kind}: {exc}".split())[:300]
             raise PolicyFileError(f"{fname}: not a readable .npz (truncated or corrupt: {cause})") from None
     for k, v in contents.items():
@@ -376,8 +438,9 @@ def read_snapshot(path, lane: int | None = None) -> dict[str, np.ndarray]:
         raise PolicyFileError(f"{fname}: policy snapshot lacks {missing}")
     for k in ("lane", "trial"):
         if snap[k].shape != () or snap[k].dtype.kind not in "iu":
-            raise PolicyFileError(f"{fname}: policy snapshot's {k!r} is {snap[k].dtype}{list(snap[k].shape)},"
-                                  " expected an integer")
+            raise PolicyFileError(
+                f"{fname}: policy snapshot's {k!r} is {snap[k].dtype}{list(snap[k].shape)}, expected an integer"
+            )
     check_arrays({k: snap[k] for k in ARRAY_SHAPES}, f"{fname} (policy snapshot)")
     if lane is not None and int(snap["lane"]) != lane:
         raise PolicyFileError(f"{fname}: snapshot of lane {int(snap['lane'])}, expected lane {lane}")
@@ -406,8 +469,9 @@ def read_policy_file(path) -> PolicyFile:
         raise PolicyFileError(f"{fname}: not a cpgjax policy file (no 'metadata' entry)")
     for k in ("metadata", "model_xml"):
         if k in contents and (contents[k].shape != () or contents[k].dtype.kind != "U"):
-            raise PolicyFileError(f"{fname}: {k!r} must be a unicode string, got {contents[k].dtype}"
-                                  f"{list(contents[k].shape)}")
+            raise PolicyFileError(
+                f"{fname}: {k!r} must be a unicode string, got {contents[k].dtype}{list(contents[k].shape)}"
+            )
     try:
         metadata = json.loads(str(contents["metadata"]))
     except ValueError as exc:
@@ -421,16 +485,21 @@ def read_policy_file(path) -> PolicyFile:
     if not isinstance(version, int) or isinstance(version, bool):
         raise PolicyFileError(f"{fname}: format version {version!r} is not an integer")
     if version > FORMAT_VERSION:
-        raise PolicyFileError(f"{fname}: format version {version} is newer than this cpgjax reads"
-                              f" ({FORMAT_VERSION}); upgrade cpgjax")
+        raise PolicyFileError(
+            f"{fname}: format version {version} is newer than this cpgjax reads ({FORMAT_VERSION}); upgrade cpgjax"
+        )
     if version != FORMAT_VERSION:
-        raise PolicyFileError(f"{fname}: unsupported format version {version} (this cpgjax reads"
-                              f" {FORMAT_VERSION})")
+        raise PolicyFileError(f"{fname}: unsupported format version {version} (this cpgjax reads {FORMAT_VERSION})")
     missing = [k for k in METADATA_KEYS if k not in metadata]
     if missing:
         raise PolicyFileError(f"{fname}: metadata lacks keys {missing}")
-    for key, keys in (("model", MODEL_KEYS), ("controller", CONTROLLER_KEYS), ("params", PARAM_GROUPS),
-                      ("policy", ("n_basis",)), ("source", ())):
+    for key, keys in (
+        ("model", MODEL_KEYS),
+        ("controller", CONTROLLER_KEYS),
+        ("params", PARAM_GROUPS),
+        ("policy", ("n_basis",)),
+        ("source", ()),
+    ):
         if not isinstance(metadata[key], dict):
             raise PolicyFileError(f"{fname}: metadata {key!r} is not a JSON object")
         missing = [k for k in keys if k not in metadata[key]]
@@ -438,11 +507,17 @@ def read_policy_file(path) -> PolicyFile:
             raise PolicyFileError(f"{fname}: metadata {key!r} lacks keys {missing}")
     prox = metadata["model"].setdefault("proxy", None)  # files before 2026-12-12 lack it: nominal model
     if prox is not None:
-        if (not isinstance(prox, dict) or sorted(prox) != sorted(ProxyParams._fields)
-                or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-                           for v in prox.values())):
-            raise PolicyFileError(f"{fname}: metadata model.proxy must be null or hold the numbers "
-                                  f"{list(ProxyParams._fields)} (cpgjax/proxy.py)")
+        if (
+            not isinstance(prox, dict)
+            or sorted(prox) != sorted(ProxyParams._fields)
+            or not all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in prox.values()
+            )
+        ):
+            raise PolicyFileError(
+                f"{fname}: metadata model.proxy must be null or hold the numbers "
+                f"{list(ProxyParams._fields)} (cpgjax/proxy.py)"
+            )
     kin = metadata["controller"]["kinematics"]
     if not isinstance(kin, dict) or [k for k in KINEMATICS_KEYS if k not in kin]:
         raise PolicyFileError(f"{fname}: metadata controller.kinematics must hold {list(KINEMATICS_KEYS)}")
@@ -450,12 +525,12 @@ def read_policy_file(path) -> PolicyFile:
         if name == "kinematics":
             continue
         vals = v if isinstance(v, list) else [v]
-        if not vals or not all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
-                               for x in vals):
+        if not vals or not all(
+            isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in vals
+        ):
             raise PolicyFileError(f"{fname}: metadata controller.{name} must be finite number(s), got {v!r}")
     a5_max = metadata["a5_max"]
-    if not isinstance(a5_max, (int, float)) or isinstance(a5_max, bool) or not math.isfinite(a5_max) \
-            or a5_max <= 0:
+    if not isinstance(a5_max, (int, float)) or isinstance(a5_max, bool) or not math.isfinite(a5_max) or a5_max <= 0:
         raise PolicyFileError(f"{fname}: a5_max must be a finite number > 0, got {a5_max!r}")
     if "model_xml" not in contents:
         raise PolicyFileError(f"{fname}: missing the embedded model ('model_xml')")
@@ -465,8 +540,9 @@ def read_policy_file(path) -> PolicyFile:
     arrays = {k: contents[k] for k in ARRAY_SHAPES if k in contents}
     K = check_arrays(arrays, fname)
     if metadata["policy"]["n_basis"] != K:
-        raise PolicyFileError(f"{fname}: metadata says {metadata['policy']['n_basis']!r} basis functions,"
-                              f" the arrays hold {K}")
+        raise PolicyFileError(
+            f"{fname}: metadata says {metadata['policy']['n_basis']!r} basis functions, the arrays hold {K}"
+        )
     pf = PolicyFile(path, {k: v.astype(np.float32) for k, v in arrays.items()}, metadata, model_xml)
     params = numpy_params(pf)  # validates every parameter value (NaN, malformed arrays)
     fb_a5 = params.env.feedback.a5_max
@@ -480,8 +556,7 @@ def numpy_params(policy_file: PolicyFile) -> Params:
     ``p.env.cpg.tau_cpg``, ``p.startup``, ``p.reward``, ``p.trial``, ``p.learner``."""
     fname = str(policy_file.path)
     groups = policy_file.metadata["params"]
-    return Params("params", {g: tree_from_json(groups[g], _build_params, f"params.{g}", fname)
-                             for g in PARAM_GROUPS})
+    return Params("params", {g: tree_from_json(groups[g], _build_params, f"params.{g}", fname) for g in PARAM_GROUPS})
 
 
 def lane_slice(tree, lane: int):

@@ -23,6 +23,7 @@ The reflex of eq 14 keeps using the *model's* total weight mg (cpgjax/robot.py c
 model it is given); on the proxy that is the proxy's mass, a difference of 1.6 % of mg with the
 defaults, smaller than the f_z noise a real foot sensor has (see report).
 """
+
 from __future__ import annotations
 
 import copy
@@ -98,9 +99,19 @@ class ProxyParams(NamedTuple):
 
 # The nominal model's values of the same quantities (what `nominal_proxy()` returns): applying it
 # changes nothing (tests/test_proxy.py checks).
-NOMINAL = dict(torque_limit=6.0, gyro_cutoff=15.0, gyro_delay=0, gyro_noise=0.0, trunk_mass_scale=1.0,
-               pelvis_com_x=0.0, joint_friction_scale=1.0, friction=1.0, solref_timeconst=0.02,
-               solref_dampratio=1.0, solimp_dmin=0.9)
+NOMINAL = dict(
+    torque_limit=6.0,
+    gyro_cutoff=15.0,
+    gyro_delay=0,
+    gyro_noise=0.0,
+    trunk_mass_scale=1.0,
+    pelvis_com_x=0.0,
+    joint_friction_scale=1.0,
+    friction=1.0,
+    solref_timeconst=0.02,
+    solref_dampratio=1.0,
+    solimp_dmin=0.9,
+)
 
 MAX_DELAY = 7  # learning steps; the evaluation controller keeps a buffer of MAX_DELAY + 1 inputs
 
@@ -125,9 +136,10 @@ def proxy_params(**kw) -> ProxyParams:
     out = {}
     for k, v in f.items():
         if k == "gyro_delay":
-            checks.require(isinstance(v, (int, np.integer)) and not isinstance(v, bool)
-                           and _RANGES[k][0] <= v <= _RANGES[k][1],
-                           f"gyro_delay must be an integer in [0, {MAX_DELAY}] (learning steps), got {v!r}")
+            checks.require(
+                isinstance(v, (int, np.integer)) and not isinstance(v, bool) and _RANGES[k][0] <= v <= _RANGES[k][1],
+                f"gyro_delay must be an integer in [0, {MAX_DELAY}] (learning steps), got {v!r}",
+            )
             out[k] = int(v)
         else:
             out[k] = float(checks.in_range(k, v, *_RANGES[k]))
@@ -183,6 +195,7 @@ def apply_proxy(m: mujoco.MjModel, env, p: ProxyParams) -> ProxySetup:
     """The proxy of nominal model `m` (mujoco.MjModel from cpgjax.robot.load_model) and nominal
     per-lane `env` (robot.EnvParams, one lane): see ProxySetup."""
     from mujoco import mjx
+
     mp = proxy_mj_model(m, p)
     return ProxySetup(mp, mjx.put_model(mp), proxy_env(env, p), int(p.gyro_delay), float(p.gyro_noise), p)
 

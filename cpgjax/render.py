@@ -25,6 +25,7 @@ timestep and with its own env parameters. With a policy, a --duration that ends 
     cpgjax render --out runs/render --policy policy.npz # an exported policy (cpgjax export)
     cpgjax render --out runs/render --run runs/demo --lane 0   # a run's latest policy of lane 0
 """
+
 from __future__ import annotations
 
 import argparse
@@ -39,8 +40,10 @@ import numpy as np
 
 MAX_DURATION = 120.0  # s of simulated time
 GL_CANDIDATES = ("egl", "osmesa", "glfw")  # tried in this order; glfw only where a display exists
-GL_INSTALL = ("install one: on Debian, apt-get install libegl1 libopengl0 libgl1-mesa-dri (EGL, with "
-              "Mesa's software renderer) or libosmesa6 (OSMesa)")
+GL_INSTALL = (
+    "install one: on Debian, apt-get install libegl1 libopengl0 libgl1-mesa-dri (EGL, with "
+    "Mesa's software renderer) or libosmesa6 (OSMesa)"
+)
 _PROBE = """import os, sys
 try:
     import mujoco
@@ -68,7 +71,7 @@ _choice: tuple[str, bool] | NoGLBackend | None = None
 
 def _one_line(exc: BaseException | str, limit: int = 300) -> str:
     text = " ".join(str(exc).split()) or type(exc).__name__
-    return text if len(text) <= limit else text[:limit - 3] + "..."
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 def probe_gl(backend: str) -> str | None:
@@ -79,8 +82,14 @@ def probe_gl(backend: str) -> str | None:
     try:
         with warnings.catch_warnings():  # fork + exec: JAX's at-fork warning does not apply
             warnings.filterwarnings("ignore", r"os\.fork\(\) was called", RuntimeWarning)
-            r = subprocess.run([sys.executable, "-c", _PROBE], env=env, capture_output=True, text=True,
-                               timeout=_PROBE_TIMEOUT, stdin=subprocess.DEVNULL)
+            r = subprocess.run(
+                [sys.executable, "-c", _PROBE],
+                env=env,
+                capture_output=True,
+                text=True,
+                timeout=_PROBE_TIMEOUT,
+                stdin=subprocess.DEVNULL,
+            )
     except subprocess.TimeoutExpired:
         return f"no context after {_PROBE_TIMEOUT} s"
     if r.returncode == 0:
@@ -98,8 +107,10 @@ def _choose() -> tuple[str, bool] | NoGLBackend:
         return user or "glfw", False
     if user:
         if why := probe_gl(user):
-            return NoGLBackend(f"MUJOCO_GL={user} (set in the environment) cannot create an offscreen OpenGL "
-                               f"context: {why}; {GL_INSTALL}, or unset MUJOCO_GL to let cpgjax choose")
+            return NoGLBackend(
+                f"MUJOCO_GL={user} (set in the environment) cannot create an offscreen OpenGL "
+                f"context: {why}; {GL_INSTALL}, or unset MUJOCO_GL to let cpgjax choose"
+            )
         print(f"cpgjax render: rendering with MUJOCO_GL={user} (set in the environment)", file=sys.stderr)
         return user, True
     display = bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
@@ -114,8 +125,10 @@ def _choose() -> tuple[str, bool] | NoGLBackend:
         return backend, True
     if not display:
         failed.append("glfw: not tried, no display")
-    return NoGLBackend(f"no MuJoCo GL backend can create an offscreen OpenGL context here (tried "
-                       f"{'; '.join(failed)}); {GL_INSTALL}, or set MUJOCO_GL")
+    return NoGLBackend(
+        f"no MuJoCo GL backend can create an offscreen OpenGL context here (tried "
+        f"{'; '.join(failed)}); {GL_INSTALL}, or set MUJOCO_GL"
+    )
 
 
 def choose_gl_backend() -> str:
@@ -140,34 +153,47 @@ def _before_mujoco() -> None:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--out", type=Path, default=Path("runs/render"),
-                   help="output folder (rollout.mp4|gif, cpg.png)")
-    p.add_argument("--duration", type=float, default=10.0,
-                   help=f"seconds of simulated time, in [0.032, {MAX_DURATION:g}] (default 10); with a "
-                        "policy it must last past the switch to the policy (settle + ramp + start-up "
-                        "time, 3.3 s by default)")
-    p.add_argument("--k5", type=float, default=1.0,
-                   help="start-up feedback gain, a5 ~ k5 * roll rate (0: a5 = 0)")
+    p.add_argument("--out", type=Path, default=Path("runs/render"), help="output folder (rollout.mp4|gif, cpg.png)")
+    p.add_argument(
+        "--duration",
+        type=float,
+        default=10.0,
+        help=f"seconds of simulated time, in [0.032, {MAX_DURATION:g}] (default 10); with a "
+        "policy it must last past the switch to the policy (settle + ramp + start-up "
+        "time, 3.3 s by default)",
+    )
+    p.add_argument("--k5", type=float, default=1.0, help="start-up feedback gain, a5 ~ k5 * roll rate (0: a5 = 0)")
     p.add_argument("--stepping", action="store_true", help="step in place: A_x = 0 and a5 = 0")
-    p.add_argument("--h-er", type=float, default=None,
-                   help="extensor-response gain h_ER (default: the model's)")
+    p.add_argument("--h-er", type=float, default=None, help="extensor-response gain h_ER (default: the model's)")
     p.add_argument("--slope", type=float, default=0.0, help="floor slope, rad (> 0 uphill)")
-    p.add_argument("--format", choices=["auto", "mp4", "gif"], default="auto",
-                   help="auto: mp4 if imageio-ffmpeg is installed, else gif")
-    p.add_argument("--fps", type=float, default=20.83,
-                   help="video frame rate, in (0, 62.5]: one frame every round(62.5 / fps) learning "
-                        "steps of 16 ms, so 62.5 / k keeps real time (default k = 3)")
-    p.add_argument("--policy", type=Path, default=None,
-                   help="a cpgjax-policy file (cpgjax export) to drive a5")
-    p.add_argument("--run", type=Path, default=None,
-                   help="a run directory: drive a5 with --lane's latest policy")
+    p.add_argument(
+        "--format",
+        choices=["auto", "mp4", "gif"],
+        default="auto",
+        help="auto: mp4 if imageio-ffmpeg is installed, else gif",
+    )
+    p.add_argument(
+        "--fps",
+        type=float,
+        default=20.83,
+        help="video frame rate, in (0, 62.5]: one frame every round(62.5 / fps) learning "
+        "steps of 16 ms, so 62.5 / k keeps real time (default k = 3)",
+    )
+    p.add_argument("--policy", type=Path, default=None, help="a cpgjax-policy file (cpgjax export) to drive a5")
+    p.add_argument("--run", type=Path, default=None, help="a run directory: drive a5 with --lane's latest policy")
     p.add_argument("--lane", type=int, default=None, help="lane of --run (>= 0)")
-    p.add_argument("--width", type=int, default=400,
-                   help="video width in pixels (default 400; at most the model's offscreen buffer, "
-                        "640; even for MP4)")
-    p.add_argument("--height", type=int, default=300,
-                   help="video height in pixels (default 300; at most the model's offscreen buffer, "
-                        "480; even for MP4)")
+    p.add_argument(
+        "--width",
+        type=int,
+        default=400,
+        help="video width in pixels (default 400; at most the model's offscreen buffer, 640; even for MP4)",
+    )
+    p.add_argument(
+        "--height",
+        type=int,
+        default=300,
+        help="video height in pixels (default 300; at most the model's offscreen buffer, 480; even for MP4)",
+    )
 
 
 def rollout(duration: float, k5: float, stepping: bool, h_er, slope: float):
@@ -195,9 +221,16 @@ def rollout(duration: float, k5: float, stepping: bool, h_er, slope: float):
         def body(st, _):
             a5 = startup.startup_a5(sp, p.feedback, st.obs)
             st = robot.step(mx, p, st, a5)
-            return st, dict(t=st.t, qpos=st.data.qpos, dqz=osc.pair_output(st.cpg),
-                            dqx=osc.quad_outputs(st.cpg)[1], roll=st.theta_roll, f_z=st.f_z, a5=a5,
-                            fell=st.fell)
+            return st, dict(
+                t=st.t,
+                qpos=st.data.qpos,
+                dqz=osc.pair_output(st.cpg),
+                dqx=osc.quad_outputs(st.cpg)[1],
+                roll=st.theta_roll,
+                f_z=st.f_z,
+                a5=a5,
+                fell=st.fell,
+            )
 
         return jax.lax.scan(body, st, None, length=n)[1]
 
@@ -238,7 +271,7 @@ def _importable(name: str) -> bool:
 
 
 def video_format(fmt: str) -> str:
-    """"mp4" or "gif" for --format: "auto" is mp4 where imageio-ffmpeg is installed, else gif.
+    """ "mp4" or "gif" for --format: "auto" is mp4 where imageio-ffmpeg is installed, else gif.
     ValueError when the format's writer (imageio, and imageio-ffmpeg for MP4) is not installed."""
     if fmt == "auto":
         fmt = "mp4" if _importable("imageio_ffmpeg") else "gif"
@@ -273,11 +306,12 @@ def write_video(m, tr, path_stem: Path, fmt: str, fps: float, width: int, height
 
     def renderer_failed(exc: Exception) -> VideoError:
         used = f"MUJOCO_GL={backend}" if os.environ.get("MUJOCO_GL") else "MUJOCO_GL unset: glfw"
-        hint = "" if _choice is None or _choice[1] else (
-            "; mujoco was imported before cpgjax.render could choose a GL backend: set MUJOCO_GL=egl "
-            "or osmesa")
-        return VideoError(f"MuJoCo's offscreen renderer ({used}) failed: "
-                          f"{type(exc).__name__}: {_one_line(exc)}{hint}")
+        hint = (
+            ""
+            if _choice is None or _choice[1]
+            else ("; mujoco was imported before cpgjax.render could choose a GL backend: set MUJOCO_GL=egl or osmesa")
+        )
+        return VideoError(f"MuJoCo's offscreen renderer ({used}) failed: {type(exc).__name__}: {_one_line(exc)}{hint}")
 
     try:
         renderer = mujoco.Renderer(m, height, width)
@@ -315,8 +349,9 @@ def write_video(m, tr, path_stem: Path, fmt: str, fps: float, width: int, height
         if isinstance(exc, OSError) and exc.filename is not None:
             raise  # the file system's own error names the file and the cause
         encoder = "imageio-ffmpeg" if fmt == "mp4" else "imageio (pillow)"
-        raise VideoError(f"{path}: encoding the {fmt.upper()} with {encoder} failed: "
-                         f"{type(exc).__name__}: {_one_line(exc)}") from exc
+        raise VideoError(
+            f"{path}: encoding the {fmt.upper()} with {encoder} failed: {type(exc).__name__}: {_one_line(exc)}"
+        ) from exc
     finally:
         renderer.close()
     return path
@@ -378,8 +413,10 @@ def _policy(args):
     if args.policy is None and args.run is None:
         return None
     if args.stepping or args.h_er is not None or args.k5 != 1.0:
-        raise ValueError("--stepping, --h-er and --k5 set the start-up controller; a policy runs with its "
-                         "own parameters (its start-up gain until the switch)")
+        raise ValueError(
+            "--stepping, --h-er and --k5 set the start-up controller; a policy runs with its "
+            "own parameters (its start-up gain until the switch)"
+        )
     if args.policy is not None:
         return evaluate.policy_from_file(args.policy)
     return evaluate.policies_from_run(args.run, args.lane, "latest")[0]
@@ -395,11 +432,15 @@ def check_numbers(args, learn_dt: float) -> None:
         if v is not None and not math.isfinite(v):
             raise ValueError(f"--{name.replace('_', '-')} must be a finite number, got {v}")
     if not 2 * learn_dt <= args.duration <= MAX_DURATION:
-        raise ValueError(f"--duration must be in [{2 * learn_dt:g}, {MAX_DURATION:g}] s (at least 2 learning "
-                         f"steps of {learn_dt:g} s), got {args.duration:g}")
+        raise ValueError(
+            f"--duration must be in [{2 * learn_dt:g}, {MAX_DURATION:g}] s (at least 2 learning "
+            f"steps of {learn_dt:g} s), got {args.duration:g}"
+        )
     if not 0 < args.fps <= 1.0 / learn_dt:
-        raise ValueError(f"--fps must be in (0, {1.0 / learn_dt:g}] (at most one frame per {learn_dt:g} s "
-                         f"learning step), got {args.fps:g}")
+        raise ValueError(
+            f"--fps must be in (0, {1.0 / learn_dt:g}] (at most one frame per {learn_dt:g} s "
+            f"learning step), got {args.fps:g}"
+        )
     if args.lane is not None and args.lane < 0:
         raise ValueError(f"--lane must be >= 0, got {args.lane}")
     for name in ("width", "height"):
@@ -413,8 +454,10 @@ def check_size(m, width: int, height: int, fmt: str) -> None:
     buf = (int(m.vis.global_.offwidth), int(m.vis.global_.offheight))
     for name, v, most in (("width", width, buf[0]), ("height", height, buf[1])):
         if v > most:
-            raise ValueError(f"--{name} {v} exceeds the model's offscreen buffer ({buf[0]} x {buf[1]} "
-                             f"pixels, <visual><global off{name}> in its XML)")
+            raise ValueError(
+                f"--{name} {v} exceeds the model's offscreen buffer ({buf[0]} x {buf[1]} "
+                f"pixels, <visual><global off{name}> in its XML)"
+            )
         if fmt == "mp4" and v % 2:
             raise ValueError(f"--{name} must be even for MP4 (H.264 4:2:0), got {v}; or use --format gif")
 
@@ -428,9 +471,11 @@ def run(args) -> int:
     check_numbers(args, robot.LEARN_DT)
     policy = _policy(args)
     if policy is not None and args.duration <= (switch := switch_time(policy)):
-        raise ValueError(f"--duration {args.duration:g} s ends before the policy takes over at "
-                         f"{switch:.2f} s (settle + ramp + start-up walking): the clip would show no "
-                         "policy; give a longer --duration")
+        raise ValueError(
+            f"--duration {args.duration:g} s ends before the policy takes over at "
+            f"{switch:.2f} s (settle + ramp + start-up walking): the clip would show no "
+            "policy; give a longer --duration"
+        )
     fmt = video_format(args.format)
     check_size(mujoco.MjModel.from_xml_path(str(robot.DEFAULT_XML)), args.width, args.height, fmt)
     args.out.mkdir(parents=True, exist_ok=True)

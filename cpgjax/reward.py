@@ -11,6 +11,7 @@ pelvis in the X direction" (`cpgjax.robot.EnvState.v_x_stance`). `RewardParams.v
 selects which one eq 29 uses; `reward` takes both. The trial ends at the fall; what the learner does with that
 terminal step is `KimuraParams.terminal_value` in cpgjax/learner.py.
 """
+
 from __future__ import annotations
 
 from typing import NamedTuple
@@ -54,8 +55,11 @@ def reward_params(**kw) -> RewardParams:
     fall = float(checks.finite("fall_reward", p.fall_reward))
     checks.require(fall < 0, f"fall_reward must be a finite number < 0, got {p.fall_reward!r}")
     src = float(checks.finite("v_x_source", p.v_x_source))
-    checks.require(src in (0.0, 1.0), f"v_x_source must be 0 (pelvis ground velocity) or 1 (stance leg"
-                   f" relative to the pelvis, sec. 4.5), got {p.v_x_source!r}")
+    checks.require(
+        src in (0.0, 1.0),
+        f"v_x_source must be 0 (pelvis ground velocity) or 1 (stance leg"
+        f" relative to the pelvis, sec. 4.5), got {p.v_x_source!r}",
+    )
     return RewardParams(k_H, h_prime, k_S, fall, src)
 
 
@@ -65,8 +69,9 @@ def reward_velocity(params: RewardParams, v_x: jax.Array, v_x_stance: jax.Array)
     return jnp.where(jnp.asarray(params.v_x_source) > 0.5, v_x_stance, v_x)
 
 
-def reward(params: RewardParams, h1: jax.Array, v_x: jax.Array, fell: jax.Array,
-           v_x_stance: jax.Array | None = None) -> jax.Array:
+def reward(
+    params: RewardParams, h1: jax.Array, v_x: jax.Array, fell: jax.Array, v_x_stance: jax.Array | None = None
+) -> jax.Array:
     """Immediate reward r (eq 29), or `fall_reward` where `fell` is true.
 
     h1: pelvis height, m. v_x: pelvis forward velocity over the ground, m/s (`EnvState.v_x`).

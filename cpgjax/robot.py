@@ -61,6 +61,7 @@ given):
   the larger f_z at the end of the step) relative to the pelvis along pelvis x, averaged over the
   step, m/s (positive when the body moves forward over its stance foot).
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -140,21 +141,29 @@ def warp_missing() -> str | None:
 
     def said(what: str) -> str:  # mujoco.mjx's reason, e.g. " (No module named 'warp')"
         prefix = f"Failed to import {what}:"
-        why = next((ln[len(prefix):].strip() for ln in _MJX_WARP_IMPORT if ln.startswith(prefix)), "")
+        why = next((ln[len(prefix) :].strip() for ln in _MJX_WARP_IMPORT if ln.startswith(prefix)), "")
         return f" ({why})" if why else ""
 
     if not mjxw.WARP_INSTALLED:
-        return (f"the warp-lang package is not importable{said('warp')}: pip install 'mujoco-mjx[warp]' "
-                "(the warp-lang this mujoco-mjx pins)")
+        return (
+            f"the warp-lang package is not importable{said('warp')}: pip install 'mujoco-mjx[warp]' "
+            "(the warp-lang this mujoco-mjx pins)"
+        )
     if mjxw.mujoco_warp is None:
-        return (f"warp imports but mujoco.mjx's Warp glue (mujoco.mjx.third_party.mujoco_warp) does "
-                f"not{said('mujoco_warp')}: install the warp-lang this mujoco-mjx pins, pip install "
-                "'mujoco-mjx[warp]'")
+        return (
+            f"warp imports but mujoco.mjx's Warp glue (mujoco.mjx.third_party.mujoco_warp) does "
+            f"not{said('mujoco_warp')}: install the warp-lang this mujoco-mjx pins, pip install "
+            "'mujoco-mjx[warp]'"
+        )
     return None
 
 
-def physics(physics_dt: float = PHYSICS_DT, cpg_dt: float = CPG_DT, impl: str = "jax",
-            solver_loop: str = Physics._field_defaults["solver_loop"]) -> Physics:
+def physics(
+    physics_dt: float = PHYSICS_DT,
+    cpg_dt: float = CPG_DT,
+    impl: str = "jax",
+    solver_loop: str = Physics._field_defaults["solver_loop"],
+) -> Physics:
     """A validated `Physics`: 0 < cpg_dt <= physics_dt <= LEARN_DT, each dividing the next into a
     whole number of steps (e.g. 0.004, 0.008, 0.016; not 0.005); impl one of IMPLS, "warp" only
     where Warp imports (`warp_missing`); solver_loop one of SOLVER_LOOPS. ValueError otherwise."""
@@ -168,11 +177,14 @@ def physics(physics_dt: float = PHYSICS_DT, cpg_dt: float = CPG_DT, impl: str = 
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or v <= 0:
             raise ValueError(f"{name} must be a positive number of seconds, got {v!r}")
     if physics_dt > LEARN_DT + 1e-12 or not _whole_ratio(LEARN_DT, physics_dt):
-        raise ValueError(f"physics_dt = {physics_dt} s must divide the {LEARN_DT} s learning step into "
-                         f"a whole number >= 1 of physics steps (e.g. 0.004, 0.008, 0.016)")
+        raise ValueError(
+            f"physics_dt = {physics_dt} s must divide the {LEARN_DT} s learning step into "
+            f"a whole number >= 1 of physics steps (e.g. 0.004, 0.008, 0.016)"
+        )
     if cpg_dt > physics_dt + 1e-12 or not _whole_ratio(physics_dt, cpg_dt):
-        raise ValueError(f"cpg_dt = {cpg_dt} s must divide physics_dt = {physics_dt} s into a whole "
-                         f"number >= 1 of CPG steps")
+        raise ValueError(
+            f"cpg_dt = {cpg_dt} s must divide physics_dt = {physics_dt} s into a whole number >= 1 of CPG steps"
+        )
     return Physics(float(physics_dt), float(cpg_dt), impl, solver_loop)
 
 
@@ -306,8 +318,9 @@ def load_model(path: str | Path | None = None, physics: Physics = NOMINAL) -> tu
     if not path.exists():
         raise FileNotFoundError(f"model file not found: {path}")
     m = mujoco.MjModel.from_xml_path(str(path))
-    checks.require(abs(m.opt.timestep - PHYSICS_DT) < 1e-9,
-                   f"{path}: timestep must be {PHYSICS_DT}, got {m.opt.timestep}")
+    checks.require(
+        abs(m.opt.timestep - PHYSICS_DT) < 1e-9, f"{path}: timestep must be {PHYSICS_DT}, got {m.opt.timestep}"
+    )
     m.opt.timestep = physics.physics_dt
     names = (m.body(PELVIS_BODY).name, m.body(FOOT_BODIES[0]).name, m.body(FOOT_BODIES[1]).name)
     checks.require(names == ("pelvis", "foot_l", "foot_r"), f"{path}: unexpected body order {names}")
@@ -319,8 +332,9 @@ def load_model(path: str | Path | None = None, physics: Physics = NOMINAL) -> tu
     ncon = d._impl.contact.geom.shape[0]
     checks.require(ncon == N_CONTACTS, f"{path}: MJX allocates {ncon} contacts, expected {N_CONTACTS}")
     feet = _contact_feet(m)
-    checks.require(feet == tuple(CONTACT_FOOT),
-                   f"{path}: contacts belong to feet {feet}, expected {tuple(CONTACT_FOOT)}")
+    checks.require(
+        feet == tuple(CONTACT_FOOT), f"{path}: contacts belong to feet {feet}, expected {tuple(CONTACT_FOOT)}"
+    )
     return m, mx if physics.impl == "jax" else put_model(m, physics)
 
 
@@ -352,9 +366,11 @@ def check_lanes(data: mjx.Data | None, n_lanes: int) -> None:
     """ValueError unless `data` (a lane's, or a batch's; None: JAX, nothing to check) can step a
     vmap of n_lanes lanes: Warp's shared contact pool needs N_CONTACTS per lane."""
     if data is not None and data.impl == mjx.Impl.WARP and data._impl.naconmax < N_CONTACTS * n_lanes:
-        raise ValueError(f"the Warp Data's contact pool holds {data._impl.naconmax} contacts, fewer than the "
-                         f"{N_CONTACTS * n_lanes} of {n_lanes} lanes: build it with robot.lane_data(m, physics, "
-                         f"{n_lanes})")
+        raise ValueError(
+            f"the Warp Data's contact pool holds {data._impl.naconmax} contacts, fewer than the "
+            f"{N_CONTACTS * n_lanes} of {n_lanes} lanes: build it with robot.lane_data(m, physics, "
+            f"{n_lanes})"
+        )
 
 
 def _shared(path) -> bool:
@@ -364,8 +380,18 @@ def _shared(path) -> bool:
 
 # Data fields mjx.make_data zeroes that a step reads: MuJoCo's state, controls, applied forces and
 # solver warm start (what mj_resetData resets, qpos aside).
-_STATE_ZERO = ("time", "qvel", "act", "history", "plugin_state", "qacc_warmstart", "ctrl", "qfrc_applied",
-               "xfrc_applied", "userdata")
+_STATE_ZERO = (
+    "time",
+    "qvel",
+    "act",
+    "history",
+    "plugin_state",
+    "qacc_warmstart",
+    "ctrl",
+    "qfrc_applied",
+    "xfrc_applied",
+    "userdata",
+)
 
 
 def _fresh_data(model: mjx.Model, like: mjx.Data | None) -> mjx.Data:
@@ -380,13 +406,15 @@ def _fresh_data(model: mjx.Model, like: mjx.Data | None) -> mjx.Data:
     if model.impl != mjx.Impl.WARP:
         return mjx.make_data(model)
     if like is None:
-        raise ValueError("a Warp lane resets from a Data of its batch: pass like=robot.lane_data(...) "
-                         "or the lane's current data")
+        raise ValueError(
+            "a Warp lane resets from a Data of its batch: pass like=robot.lane_data(...) or the lane's current data"
+        )
 
     def finite(path, x):
         if _shared(path) or not jnp.issubdtype(x.dtype, jnp.floating):
             return x
         return jnp.where(jnp.isfinite(x), x, 0.0)
+
     d = jax.tree_util.tree_map_with_path(finite, like)
     d = d.tree_replace({"_impl.overflow": jnp.zeros_like(d._impl.overflow)})  # Warp's sticky overflow bits
     return d.replace(qpos=model.qpos0, **{k: jnp.zeros_like(getattr(d, k)) for k in _STATE_ZERO})
@@ -396,6 +424,7 @@ def select(pred, on_true, on_false):
     """jnp.where(pred, on_true, on_false) leaf by leaf of two pytrees of lane values (EnvState,
     LaneState, ..., mjx.Data inside): pred () for one lane (inside vmap), or (L,) for trees whose
     leaves have a leading lane axis of L. Warp's shared contact pool belongs to no lane: on_false's."""
+
     def pick(x, y):
         p = pred if jnp.ndim(pred) == 0 else jnp.reshape(pred, jnp.shape(pred) + (1,) * (jnp.ndim(x) - jnp.ndim(pred)))
         return jnp.where(p, x, y)
@@ -404,6 +433,7 @@ def select(pred, on_true, on_false):
         if isinstance(x, mjx.Data) and x.impl == mjx.Impl.WARP:
             return jax.tree_util.tree_map_with_path(lambda path, a, b: b if _shared(path) else pick(a, b), x, y)
         return jax.tree.map(pick, x, y)
+
     return jax.tree.map(node, on_true, on_false, is_leaf=lambda x: isinstance(x, mjx.Data))
 
 
@@ -450,8 +480,9 @@ def _foot_forces_warp(model: mjx.Model, data: mjx.Data) -> jax.Array:
     impl = data._impl
     body = model.geom_bodyid
     geom_foot = jnp.where(body == FOOT_BODIES[0], 0, jnp.where(body == FOOT_BODIES[1], 1, -1))
-    active = ((jnp.arange(impl.efc__force.shape[-1]) < impl.nefc)
-              & (impl.efc__type == int(mujoco.mjtConstraint.mjCNSTR_CONTACT_PYRAMIDAL)))
+    active = (jnp.arange(impl.efc__force.shape[-1]) < impl.nefc) & (
+        impl.efc__type == int(mujoco.mjtConstraint.mjCNSTR_CONTACT_PYRAMIDAL)
+    )
     foot = jnp.max(geom_foot[impl.contact__geom[jnp.where(active, impl.efc__id, 0)]], -1)  # (njmax,)
     f = jnp.where(active, impl.efc__force, 0.0)
     return jnp.stack([jnp.sum(jnp.where(foot == k, f, 0.0)) for k in range(2)])
@@ -549,7 +580,7 @@ def physics_step(physics: Physics = NOMINAL):
     cpgjax.mjx_step.step for the JAX implementation with solver_loop "fixed" (where this
     mujoco-mjx has its pieces; otherwise mjx.step, with a warning), else mjx.step."""
     if physics.impl == "jax" and physics.solver_loop == "fixed":
-        if (why := mjx_step.missing()):
+        if why := mjx_step.missing():
             warnings.warn(f"solver_loop 'fixed' needs MJX pieces this mujoco-mjx lacks ({why}): stepping with mjx.step")
         else:
             return mjx_step.step
@@ -574,8 +605,10 @@ def step(model: mjx.Model, params: EnvParams, state: EnvState, a5, physics: Phys
     implementation (ValueError otherwise).
     """
     if (model.impl == mjx.Impl.WARP) != (physics.impl == "warp"):
-        raise ValueError(f"physics.impl is {physics.impl!r} but the model is MJX's {model.impl.name} "
-                         "implementation: pass the Physics the model was built with")
+        raise ValueError(
+            f"physics.impl is {physics.impl!r} but the model is MJX's {model.impl.name} "
+            "implementation: pass the Physics the model was built with"
+        )
     rp = params.robot
     m = _lane_model(model, rp)
     mg = total_weight(model)

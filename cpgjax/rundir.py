@@ -13,6 +13,7 @@ Every other file is written by `atomic_write` (a temporary file beside it, fsync
 over it: a reader sees the old or the new file, never half of one) or grows by `append` (one
 `write` of whole lines under the lock, then fsync).
 """
+
 from __future__ import annotations
 
 import datetime
@@ -90,9 +91,14 @@ class RunLock:
                 f"{self.path.parent} is in use by another run (pid {h.get('pid', '?')} on host "
                 f"{h.get('host', '?')}, started {h.get('started_utc', '?')}): wait for it to end; "
                 f"if that process is gone and the lock stayed (a network filesystem), delete "
-                f"{self.path}") from None
-        record = {"pid": os.getpid(), "host": socket.gethostname(), "argv": sys.argv,
-                  "started_utc": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")}
+                f"{self.path}"
+            ) from None
+        record = {
+            "pid": os.getpid(),
+            "host": socket.gethostname(),
+            "argv": sys.argv,
+            "started_utc": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+        }
         os.ftruncate(fd, 0)
         os.pwrite(fd, (json.dumps(record) + "\n").encode(), 0)
         self._fd = fd

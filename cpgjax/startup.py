@@ -11,6 +11,7 @@ the stepping rhythm, which walks forward; k5 < 0 walks backward, a5 = 0 steps ba
 (reports/robot.md). The learned policies end up with the same shape (paper Fig. 10;
 docs/design-notes.md, 'The learner': mu about 2 x roll rate).
 """
+
 from __future__ import annotations
 
 from typing import NamedTuple
@@ -42,8 +43,9 @@ def startup_a5(params: StartupParams, feedback_params: FeedbackParams, obs: jax.
     return saturate(params.k5 * obs[..., 0] / a_max, a_max)  # eq 15's saturation, slope k5 at 0
 
 
-def switched_a5(on_policy: jax.Array, v: jax.Array, params: StartupParams, feedback_params: FeedbackParams,
-                obs: jax.Array) -> jax.Array:
+def switched_a5(
+    on_policy: jax.Array, v: jax.Array, params: StartupParams, feedback_params: FeedbackParams, obs: jax.Array
+) -> jax.Array:
     """a5 of a step (eq 15): the policy's action v saturated at a5_max where on_policy (after the
     switch), else the start-up controller's `startup_a5` on obs (rad/s). on_policy: bool, v: the
     learner's sample (eq 17) or mean."""

@@ -109,6 +109,7 @@ keeps the id it had before and its run directory still resumes. sweep.json recor
 always (absent in older ones: nominal), physics_impl when it is not "jax" (like workers: absent =
 "jax"; a Warp run's batch state, hence its checkpoints, differs from a JAX one's).
 """
+
 from __future__ import annotations
 
 import bisect
@@ -129,16 +130,31 @@ import numpy as np
 
 from cpgjax import learner, ngnet, policy, proxy, reward, robot, startup, trial
 
-SWEEP_KEYS = {"name", "description", "seed", "seeds", "eval_trials", "init_policy", "workers",
-              "worker_update", "physics_dt", "physics_impl", "backend"}
+SWEEP_KEYS = {
+    "name",
+    "description",
+    "seed",
+    "seeds",
+    "eval_trials",
+    "init_policy",
+    "workers",
+    "worker_update",
+    "physics_dt",
+    "physics_impl",
+    "backend",
+}
 BACKENDS = ("auto", "mjx", "native")  # `[sweep] backend` / `cpgjax sweep --backend`
 EXPERIMENT_KEYS = {"name", "count", "grid", "init_policy"}
 SECTIONS = ("sweep", "proxy", "defaults", "experiment")
 _NAME = re.compile(r"^[A-Za-z0-9_.\-]+$")
 # [proxy] field -> the lane parameter it sets (cpgjax/proxy.py: proxy_env and the controller's
 # input corruption); tests/test_proxy_learning.py checks this against proxy.proxy_env.
-PROXY_LANE_KEYS = {"torque_limit": "env.robot.torque_limit", "gyro_cutoff": "env.robot.gyro_cutoff",
-                   "gyro_delay": "sensor.obs_delay", "gyro_noise": "sensor.obs_noise"}
+PROXY_LANE_KEYS = {
+    "torque_limit": "env.robot.torque_limit",
+    "gyro_cutoff": "env.robot.gyro_cutoff",
+    "gyro_delay": "sensor.obs_delay",
+    "gyro_noise": "sensor.obs_noise",
+}
 # Parameters left out of sweep_id while at these values (module docstring, "Identity").
 _ID_OPTIONAL = {"sensor.obs_delay": 0, "sensor.obs_noise": 0.0}
 # Most lanes of one sweep. `parse` holds a Lane per lane on the host (about 0.1 ms and a few hundred
@@ -239,8 +255,7 @@ def _build_startup(kw):
 def _build_ngnet(kw):
     n = kw.get("n", 15)
     if isinstance(n, int) and n > MAX_NGNET_N:
-        raise ValueError(f"n must be an integer in [2, {MAX_NGNET_N}] (points per axis of the NGnet "
-                         f"grid), got {n!r}")
+        raise ValueError(f"n must be an integer in [2, {MAX_NGNET_N}] (points per axis of the NGnet grid), got {n!r}")
     return ngnet.ngnet_grid(**kw)
 
 
@@ -256,9 +271,13 @@ def _build_env(kw):
 def _defaults_table() -> dict[str, Any]:
     """{dotted key: default value} of every settable parameter (the allowed keys and their types)."""
     table: dict[str, Any] = {}
-    for group, nt in (("learner", learner.KimuraParams()), ("reward", reward.RewardParams()),
-                      ("trial", trial.TrialParams()), ("startup", startup.startup_params()),
-                      ("sensor", trial.SensorParams())):
+    for group, nt in (
+        ("learner", learner.KimuraParams()),
+        ("reward", reward.RewardParams()),
+        ("trial", trial.TrialParams()),
+        ("startup", startup.startup_params()),
+        ("sensor", trial.SensorParams()),
+    ):
         for f in nt._fields:
             table[f"{group}.{f}"] = getattr(nt, f)
     env = robot.env_params()
@@ -271,9 +290,15 @@ def _defaults_table() -> dict[str, Any]:
     return table
 
 
-_BUILDERS = {"learner": _build_learner, "reward": _build_reward, "trial": _build_trial,
-             "startup": _build_startup, "env": _build_env, "ngnet": _build_ngnet,
-             "sensor": _build_sensor}
+_BUILDERS = {
+    "learner": _build_learner,
+    "reward": _build_reward,
+    "trial": _build_trial,
+    "startup": _build_startup,
+    "env": _build_env,
+    "ngnet": _build_ngnet,
+    "sensor": _build_sensor,
+}
 
 
 def _flatten(table: dict, prefix: str = "") -> dict[str, Any]:
@@ -288,8 +313,9 @@ def _flatten(table: dict, prefix: str = "") -> dict[str, Any]:
 
 
 def _type_name(v) -> str:
-    return {bool: "a boolean", int: "an integer", float: "a number", str: "a string",
-            list: "a list"}.get(type(v), type(v).__name__)
+    return {bool: "a boolean", int: "an integer", float: "a number", str: "a string", list: "a list"}.get(
+        type(v), type(v).__name__
+    )
 
 
 def _check_type(where: str, key: str, value, default) -> Any:
@@ -307,8 +333,11 @@ def _check_type(where: str, key: str, value, default) -> Any:
     else:  # array-valued default
         shape = np.shape(default)
         arr = np.asarray(value, dtype=object) if isinstance(value, list) else None
-        ok = (arr is not None and arr.shape == shape
-              and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in arr.ravel()))
+        ok = (
+            arr is not None
+            and arr.shape == shape
+            and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in arr.ravel())
+        )
         want = f"a list of numbers of shape {list(shape)}"
         value = np.asarray(value, dtype=np.float64) if ok else value
     if not ok:
@@ -324,12 +353,13 @@ def _check_float32(where: str, group: str, built) -> None:
     (`stacked`): a finite value beyond float32's range would become inf, a nonzero one below its
     smallest normal 0 (or a denormal, flushed to 0 by XLA)."""
     for key, v in flat_params(built, group + ".").items():
-        for x in (v if isinstance(v, list) else [v]):
-            if (isinstance(x, float) and np.isfinite(x) and x != 0
-                    and not float(_F32.tiny) <= abs(x) <= float(_F32.max)):
-                raise ValueError(f"{where}: {key}: {v!r} does not fit float32 (the lanes' parameters "
-                                 f"are float32): its magnitude must be 0 or in [{_F32.tiny:.4g}, "
-                                 f"{_F32.max:.4g}]")
+        for x in v if isinstance(v, list) else [v]:
+            if isinstance(x, float) and np.isfinite(x) and x != 0 and not float(_F32.tiny) <= abs(x) <= float(_F32.max):
+                raise ValueError(
+                    f"{where}: {key}: {v!r} does not fit float32 (the lanes' parameters "
+                    f"are float32): its magnitude must be 0 or in [{_F32.tiny:.4g}, "
+                    f"{_F32.max:.4g}]"
+                )
 
 
 def _build_group(where: str, group: str, kw: dict, cache: dict | None):
@@ -359,8 +389,7 @@ def _freeze(v):
     return v
 
 
-def _build_lane(where: str, values: dict[str, Any], workers: int = 1, eval_trials: int = 0,
-                cache: dict | None = None):
+def _build_lane(where: str, values: dict[str, Any], workers: int = 1, eval_trials: int = 0, cache: dict | None = None):
     """LaneParams from {dotted key: value}, via each group's validating constructor (`_build_group`),
     then the lane's step counts checked against the engine's int32 counters (`trial.lane_steps`, for
     teams of `workers`; and its `eval_trials` evaluation trials of the longest trial)."""
@@ -369,9 +398,15 @@ def _build_lane(where: str, values: dict[str, Any], workers: int = 1, eval_trial
         group, field = key.split(".", 1)
         per[group][field] = v
     built = {group: _build_group(where, group, kw, cache) for group, kw in per.items()}
-    lp = trial.LaneParams(env=built["env"], learner=built["learner"], reward=built["reward"],
-                          startup=built["startup"], trial=built["trial"], net=built["ngnet"],
-                          sensor=built["sensor"])
+    lp = trial.LaneParams(
+        env=built["env"],
+        learner=built["learner"],
+        reward=built["reward"],
+        startup=built["startup"],
+        trial=built["trial"],
+        net=built["ngnet"],
+        sensor=built["sensor"],
+    )
     key = ("steps", id(lp.trial), id(lp.env), id(lp.learner))  # the groups it reads, alive in cache
     steps = cache.get(key) if cache is not None else None
     if steps is None:
@@ -382,10 +417,12 @@ def _build_lane(where: str, values: dict[str, Any], workers: int = 1, eval_trial
         if cache is not None:
             cache[key] = steps
     if eval_trials * steps.trial_max > trial.MAX_LANE_STEPS:
-        raise ValueError(f"{where}: [sweep] eval_trials, trial.walk_time, trial.switch_max: the "
-                         f"evaluation runs {eval_trials} trials of up to {steps.trial_max} learning steps, "
-                         f"{eval_trials * steps.trial_max} steps, more than the int32 lane step counter "
-                         f"holds ({trial.MAX_LANE_STEPS})")
+        raise ValueError(
+            f"{where}: [sweep] eval_trials, trial.walk_time, trial.switch_max: the "
+            f"evaluation runs {eval_trials} trials of up to {steps.trial_max} learning steps, "
+            f"{eval_trials * steps.trial_max} steps, more than the int32 lane step counter "
+            f"holds ({trial.MAX_LANE_STEPS})"
+        )
     return lp
 
 
@@ -394,12 +431,15 @@ def _check_lane_consistency(where: str, lanes_params) -> None:
     ref = lanes_params[0]
     for p in {id(p): p for p in lanes_params}.values():  # lanes of a grid point share one LaneParams
         if p.net.centres.shape != ref.net.centres.shape:
-            raise ValueError(f"{where}: ngnet.n must be the same in every experiment "
-                             f"(the lanes share one compiled program), got {ref.net.centres.shape[0]}"
-                             f" and {p.net.centres.shape[0]} basis functions")
+            raise ValueError(
+                f"{where}: ngnet.n must be the same in every experiment "
+                f"(the lanes share one compiled program), got {ref.net.centres.shape[0]}"
+                f" and {p.net.centres.shape[0]} basis functions"
+            )
         if abs(float(p.learner.dt) - robot.LEARN_DT) > 1e-9:
-            raise ValueError(f"{where}: learner.dt must equal the environment's learning step "
-                             f"{robot.LEARN_DT} s, got {p.learner.dt}")
+            raise ValueError(
+                f"{where}: learner.dt must equal the environment's learning step {robot.LEARN_DT} s, got {p.learner.dt}"
+            )
 
 
 def parse_overrides(items: list[str]) -> dict[str, Any]:
@@ -418,8 +458,9 @@ def parse_overrides(items: list[str]) -> dict[str, Any]:
         try:
             out[key] = tomllib.loads(f"v = {raw.strip()}")["v"]
         except tomllib.TOMLDecodeError:
-            raise ValueError(f"--set {item!r}: VALUE must be a TOML value (a number, true/false, "
-                             f"a quoted string or a list)") from None
+            raise ValueError(
+                f"--set {item!r}: VALUE must be a TOML value (a number, true/false, a quoted string or a list)"
+            ) from None
     return out
 
 
@@ -449,8 +490,11 @@ def read_init_policy(path, net) -> InitPolicy:
     if "metadata" in files:  # a cpgjax-policy file: its own validating reader
         pf = policy.read_policy_file(path)
         arrays, kind = pf.arrays, "cpgjax-policy"
-        source = {"format": policy.FORMAT_NAME, "created_utc": pf.metadata["created_utc"],
-                  "source": pf.metadata["source"]}
+        source = {
+            "format": policy.FORMAT_NAME,
+            "created_utc": pf.metadata["created_utc"],
+            "source": pf.metadata["source"],
+        }
     else:  # a snapshot of a run directory (cpgjax/batch.py SnapshotWriter.save)
         arrays = {k: snap[k] for k in policy.ARRAY_SHAPES if k in snap}
         policy.check_arrays(arrays, f"{fname} (policy snapshot)", exc=ValueError)
@@ -460,15 +504,16 @@ def read_init_policy(path, net) -> InitPolicy:
         mine, theirs = np.asarray(getattr(net, k), np.float32), arrays[k]
         if mine.shape != theirs.shape or not np.allclose(mine, theirs, rtol=0, atol=1e-6):
             box = lambda lo, hi: f"{np.asarray(lo).tolist()}..{np.asarray(hi).tolist()} rad/s"  # noqa: E731
-            raise ValueError(f"{fname}: the policy's NGnet ({arrays['centres'].shape[0]} basis functions "
-                             f"over {box(arrays['x_low'], arrays['x_high'])}) is not the sweep's "
-                             f"({net.centres.shape[0]} over {box(net.x_low, net.x_high)}; they differ "
-                             f"in {k}): set ngnet.n, ngnet.low, ngnet.high, ngnet.overlap to the "
-                             "policy's layout")
+            raise ValueError(
+                f"{fname}: the policy's NGnet ({arrays['centres'].shape[0]} basis functions "
+                f"over {box(arrays['x_low'], arrays['x_high'])}) is not the sweep's "
+                f"({net.centres.shape[0]} over {box(net.x_low, net.x_high)}; they differ "
+                f"in {k}): set ngnet.n, ngnet.low, ngnet.high, ngnet.overlap to the "
+                "policy's layout"
+            )
     w = {k: np.asarray(arrays[k], np.float32) for k in ("w_mu", "w_c", "w_sigma")}
     digest = hashlib.sha256(b"".join(w[k].tobytes() for k in ("w_mu", "w_c", "w_sigma"))).hexdigest()
-    return InitPolicy(str(path.resolve()), kind, w["w_mu"], w["w_c"], w["w_sigma"],
-                      _sha256_file(path), digest, source)
+    return InitPolicy(str(path.resolve()), kind, w["w_mu"], w["w_c"], w["w_sigma"], _sha256_file(path), digest, source)
 
 
 def _proxy_section(where: str, table) -> Any:
@@ -479,8 +524,7 @@ def _proxy_section(where: str, table) -> Any:
     kw = {}
     for key, v in table.items():
         if key not in defaults._fields:
-            raise ValueError(f"{where}: unknown key {key!r}; ProxyParams fields: "
-                             f"{', '.join(defaults._fields)}")
+            raise ValueError(f"{where}: unknown key {key!r}; ProxyParams fields: {', '.join(defaults._fields)}")
         kw[key] = _check_type(where, key, v, getattr(defaults, key))
     try:
         return proxy.proxy_params(**kw)
@@ -501,11 +545,12 @@ def parse(text: str, path: str = "<string>", overrides: dict[str, Any] | None = 
     proxy_over = {k.split(".", 1)[1]: overrides.pop(k) for k in list(overrides) if k.startswith("proxy.")}
     unknown = set(doc) - set(SECTIONS)
     if unknown:
-        raise ValueError(f"{path}: unknown section(s) {sorted(unknown)}; allowed: [sweep], [proxy], "
-                         "[defaults], [[experiment]]")
+        raise ValueError(
+            f"{path}: unknown section(s) {sorted(unknown)}; allowed: [sweep], [proxy], [defaults], [[experiment]]"
+        )
     head = doc.get("sweep")
     if not isinstance(head, dict):
-        raise ValueError(f"{path}: missing [sweep] table (with at least name = \"...\")")
+        raise ValueError(f'{path}: missing [sweep] table (with at least name = "...")')
     base = Path(path).parent  # init_policy paths in the file are relative to it
     if isinstance(head_over.get("init_policy"), str):  # ... and on the command line to the cwd
         head_over["init_policy"] = str(Path.cwd() / head_over["init_policy"])
@@ -515,25 +560,27 @@ def parse(text: str, path: str = "<string>", overrides: dict[str, Any] | None = 
         raise ValueError(f"{path}: [sweep]: unknown key(s) {sorted(bad)}; allowed: {sorted(SWEEP_KEYS)}")
     name = head.get("name")
     if not isinstance(name, str) or not _NAME.match(name):
-        raise ValueError(f"{path}: [sweep] name must be a string of letters, digits, '_', '.', '-', "
-                         f"got {name!r}")
+        raise ValueError(f"{path}: [sweep] name must be a string of letters, digits, '_', '.', '-', got {name!r}")
     description = head.get("description", "")
     if not isinstance(description, str):
         raise ValueError(f"{path}: [sweep] description must be a string, got {description!r}")
     ints = {}
-    for key, default, lo, hi in (("seed", 0, 0, 2**31 - 1), ("seeds", 1, 1, 100_000),
-                                 ("eval_trials", 3, 0, 1000), ("workers", 1, 1, 1024)):
+    for key, default, lo, hi in (
+        ("seed", 0, 0, 2**31 - 1),
+        ("seeds", 1, 1, 100_000),
+        ("eval_trials", 3, 0, 1000),
+        ("workers", 1, 1, 1024),
+    ):
         v = head.get(key, default)
         if not isinstance(v, int) or isinstance(v, bool) or not lo <= v <= hi:
             raise ValueError(f"{path}: [sweep] {key} must be an integer in [{lo}, {hi}], got {v!r}")
         ints[key] = v
     worker_update = head.get("worker_update", "sum")
     if worker_update not in ("sum", "mean"):
-        raise ValueError(f"{path}: [sweep] worker_update must be \"sum\" or \"mean\", got {worker_update!r}")
+        raise ValueError(f'{path}: [sweep] worker_update must be "sum" or "mean", got {worker_update!r}')
     backend = head.get("backend", "auto")
     if backend not in BACKENDS:
-        raise ValueError(f"{path}: [sweep] backend must be one of {', '.join(map(repr, BACKENDS))}, "
-                         f"got {backend!r}")
+        raise ValueError(f"{path}: [sweep] backend must be one of {', '.join(map(repr, BACKENDS))}, got {backend!r}")
     try:
         phys = robot.physics(head.get("physics_dt", robot.PHYSICS_DT), impl=head.get("physics_impl", "jax"))
     except ValueError as exc:
@@ -545,6 +592,7 @@ def parse(text: str, path: str = "<string>", overrides: dict[str, Any] | None = 
         if not isinstance(v, str) or not v:
             raise ValueError(f"{where}: init_policy must be a path (a string), got {v!r}")
         return base / v  # an absolute v stays absolute
+
     head_policy = policy_path(f"{path}: [sweep]", head.get("init_policy"))
 
     proxy_p = None
@@ -553,8 +601,7 @@ def parse(text: str, path: str = "<string>", overrides: dict[str, Any] | None = 
         if not isinstance(table, dict):
             raise ValueError(f"{path}: [proxy]: must be a table of ProxyParams fields")
         proxy_p = _proxy_section(f"{path}: [proxy]", {**table, **proxy_over})
-    proxy_values = ({key: getattr(proxy_p, f) for f, key in PROXY_LANE_KEYS.items()}
-                    if proxy_p is not None else {})
+    proxy_values = {key: getattr(proxy_p, f) for f, key in PROXY_LANE_KEYS.items()} if proxy_p is not None else {}
 
     allowed = _defaults_table()
 
@@ -564,8 +611,11 @@ def parse(text: str, path: str = "<string>", overrides: dict[str, Any] | None = 
             if key not in allowed:
                 group = key.split(".", 1)[0]
                 near = sorted(k for k in allowed if k.startswith(group + "."))
-                hint = (f"; keys of {group!r}: {', '.join(near)}" if near else
-                        f"; parameter groups: {', '.join(sorted(_BUILDERS))}")
+                hint = (
+                    f"; keys of {group!r}: {', '.join(near)}"
+                    if near
+                    else f"; parameter groups: {', '.join(sorted(_BUILDERS))}"
+                )
                 raise ValueError(f"{where}: unknown key {key!r}{hint}")
             out[key] = _check_type(where, key, v, allowed[key])
         return out
@@ -585,8 +635,7 @@ def parse(text: str, path: str = "<string>", overrides: dict[str, Any] | None = 
         ename = exp.get("name")
         where = f"{path}: experiment {i + 1}"
         if not isinstance(ename, str) or not _NAME.match(ename):
-            raise ValueError(f"{where}: name must be a string of letters, digits, '_', '.', '-', "
-                             f"got {ename!r}")
+            raise ValueError(f"{where}: name must be a string of letters, digits, '_', '.', '-', got {ename!r}")
         where = f"{path}: experiment {ename!r}"
         if ename in seen:
             raise ValueError(f"{where}: duplicate experiment name")
@@ -598,7 +647,7 @@ def parse(text: str, path: str = "<string>", overrides: dict[str, Any] | None = 
         if not isinstance(grid, dict):
             raise ValueError(f"{where}: grid must be a table of lists")
         own_policy = policy_path(where, exp.get("init_policy"))
-        init_path = (head_policy if "init_policy" in head_over else own_policy or head_policy)
+        init_path = head_policy if "init_policy" in head_over else own_policy or head_policy
         own = check_values(where, {k: v for k, v in exp.items() if k not in EXPERIMENT_KEYS})
         axes = []
         for key, vals in _flatten(grid).items():
@@ -611,17 +660,20 @@ def parse(text: str, path: str = "<string>", overrides: dict[str, Any] | None = 
             axes.append([(key, v) for v in vals])
         n_total += math.prod(len(a) for a in axes) * count * ints["seeds"] * ints["workers"]
         if n_total > MAX_LANES:
-            raise ValueError(f"{where}: the sweep has {n_total} lanes or more (grid points x count x "
-                             f"seeds x workers, summed over experiments), more than {MAX_LANES}")
+            raise ValueError(
+                f"{where}: the sweep has {n_total} lanes or more (grid points x count x "
+                f"seeds x workers, summed over experiments), more than {MAX_LANES}"
+            )
         for point in itertools.product(*axes):
             pvals = check_values(where, {k: v for k, v in point}) if point else {}
             values = {**proxy_values, **defaults, **own, **pvals, **forced}
             label = ename + (("[" + ",".join(f"{k}={v}" for k, v in pvals.items()) + "]") if pvals else "")
             if init_path is not None and "trial.w_sigma0" in values:
-                raise ValueError(f"{path}: experiment {label!r}: trial.w_sigma0 has no effect on lanes "
-                                 f"that start from init_policy (the file's w_sigma is used)")
-            lp = _build_lane(f"{path}: experiment {label!r}", values, ints["workers"],
-                             ints["eval_trials"], cache)
+                raise ValueError(
+                    f"{path}: experiment {label!r}: trial.w_sigma0 has no effect on lanes "
+                    f"that start from init_policy (the file's w_sigma is used)"
+                )
+            lp = _build_lane(f"{path}: experiment {label!r}", values, ints["workers"], ints["eval_trials"], cache)
             given = {k: _jsonable(v) for k, v in values.items()}  # one dict for the point's lanes
             for c in range(count):
                 for s in range(ints["seeds"]):
@@ -641,13 +693,27 @@ def parse(text: str, path: str = "<string>", overrides: dict[str, Any] | None = 
                 except ValueError as exc:
                     hint = ""
                     if not Path(ln.init).is_file() and (base / "sweep.json").is_file():
-                        hint = (" (this file is a run directory's copy, and relative init_policy paths are"
-                                " relative to the file: resume with the original sweep file, or give the"
-                                " policy's absolute path)")
+                        hint = (
+                            " (this file is a run directory's copy, and relative init_policy paths are"
+                            " relative to the file: resume with the original sweep file, or give the"
+                            " policy's absolute path)"
+                        )
                     raise ValueError(f"{where_of[i]}: init_policy: {exc}{hint}") from None
             lanes[i] = ln._replace(init=read[ln.init])
-    return Sweep(name, description, str(path), text, ints["eval_trials"], lanes, params, proxy_p,
-                 ints["workers"], worker_update, phys, backend)
+    return Sweep(
+        name,
+        description,
+        str(path),
+        text,
+        ints["eval_trials"],
+        lanes,
+        params,
+        proxy_p,
+        ints["workers"],
+        worker_update,
+        phys,
+        backend,
+    )
 
 
 def load(path, overrides: dict[str, Any] | None = None) -> Sweep:
@@ -738,8 +804,13 @@ def resolved(sw: Sweep) -> dict:
     runs = []  # [first lane, last lane + 1] of each point
     for i, (ln, p) in enumerate(zip(sw.lanes, sw.params)):
         prev = sw.lanes[i - 1] if i else None
-        if (prev is None or ln.experiment != prev.experiment or p is not sw.params[i - 1]
-                or ln.init is not prev.init or ln.values is not prev.values):
+        if (
+            prev is None
+            or ln.experiment != prev.experiment
+            or p is not sw.params[i - 1]
+            or ln.init is not prev.init
+            or ln.values is not prev.values
+        ):
             runs.append([i, i + 1])
         else:
             runs[-1][1] = i + 1
@@ -751,6 +822,7 @@ def resolved(sw: Sweep) -> dict:
         if id(g) not in memo:
             memo[id(g)] = (g, flat_params(g, f + "."))
         return memo[id(g)][1]
+
     for f in (f for f in heads[0]._fields if f != "net"):  # group by group: most are one object
         c, _ = _split_common([flat(p, f) for p in {id(getattr(p, f)): p for p in heads}.values()])
         common_p.update(c)
@@ -763,21 +835,41 @@ def resolved(sw: Sweep) -> dict:
         count = max(x.index for x in sw.lanes[a:b]) + 1
         seeds = max(x.replicate for x in sw.lanes[a:b]) + 1
         want = ((j // (W * seeds), j // W % seeds, j % W, ln.seed + j) for j in range(b - a))
-        if b - a != count * seeds * W or any((x.index, x.replicate, x.worker, x.seed) != w
-                                             for x, w in zip(sw.lanes[a:b], want)):
-            raise ValueError(f"{sw.path}: lanes {a}..{b - 1} are not in parse's order (count, seed "
-                             "replicate, worker; consecutive seeds)")
-        pt = {"lane": a, "lanes": b - a, "experiment": ln.experiment, "group": ln.group,
-              "count": count, "seeds": seeds, "seed": ln.seed, "params": pp, "values": vv}
+        if b - a != count * seeds * W or any(
+            (x.index, x.replicate, x.worker, x.seed) != w for x, w in zip(sw.lanes[a:b], want)
+        ):
+            raise ValueError(
+                f"{sw.path}: lanes {a}..{b - 1} are not in parse's order (count, seed "
+                "replicate, worker; consecutive seeds)"
+            )
+        pt = {
+            "lane": a,
+            "lanes": b - a,
+            "experiment": ln.experiment,
+            "group": ln.group,
+            "count": count,
+            "seeds": seeds,
+            "seed": ln.seed,
+            "params": pp,
+            "values": vv,
+        }
         if ln.init is not None:
-            pt["init_policy"] = {"path": ln.init.path, "kind": ln.init.kind,
-                                 "file_sha256": ln.init.file_sha256,
-                                 "weights_sha256": ln.init.weights_sha256, "source": ln.init.source}
+            pt["init_policy"] = {
+                "path": ln.init.path,
+                "kind": ln.init.kind,
+                "file_sha256": ln.init.file_sha256,
+                "weights_sha256": ln.init.weights_sha256,
+                "source": ln.init.source,
+            }
         points.append(pt)
     body = {
-        "name": sw.name, "description": sw.description, "eval_trials": sw.eval_trials,
+        "name": sw.name,
+        "description": sw.description,
+        "eval_trials": sw.eval_trials,
         "ngnet": {k: np.asarray(getattr(net, k)).tolist() for k in net._fields},
-        "n_lanes": sw.n_lanes, "common": {"params": common_p, "values": common_v}, "points": points,
+        "n_lanes": sw.n_lanes,
+        "common": {"params": common_p, "values": common_v},
+        "points": points,
     }
     if sw.proxy is not None:
         body["proxy"] = sw.proxy._asdict()
@@ -807,19 +899,30 @@ class _LaneView(Sequence):
         """Lane i's integer fields (lane, index, replicate, seed, worker), i in point k."""
         pt, W = self._points[k], self._workers
         j = i - pt["lane"]
-        return {"lane": i, "index": j // (W * pt["seeds"]), "replicate": j // W % pt["seeds"],
-                "seed": pt["seed"] + j, "worker": j % W}
+        return {
+            "lane": i,
+            "index": j // (W * pt["seeds"]),
+            "replicate": j // W % pt["seeds"],
+            "seed": pt["seed"] + j,
+            "worker": j % W,
+        }
 
     def entry(self, k: int, i: int) -> dict:
         """Lane i's entry, i in point k."""
         pt = self._points[k]
         if self._merged[0] != k:
-            self._merged = (k, {**self._common["params"], **pt["params"]},
-                            {**self._common["values"], **pt["values"]})
+            self._merged = (k, {**self._common["params"], **pt["params"]}, {**self._common["values"], **pt["values"]})
         e = self.ints(k, i)
-        entry = {"lane": i, "experiment": pt["experiment"], "group": pt["group"], "index": e["index"],
-                 "replicate": e["replicate"], "seed": e["seed"], "values": self._merged[2],
-                 "params": self._merged[1]}
+        entry = {
+            "lane": i,
+            "experiment": pt["experiment"],
+            "group": pt["group"],
+            "index": e["index"],
+            "replicate": e["replicate"],
+            "seed": e["seed"],
+            "values": self._merged[2],
+            "params": self._merged[1],
+        }
         if self._workers > 1:
             entry["worker"] = e["worker"]
         if "init_policy" in pt:
@@ -866,16 +969,21 @@ def _lane_templates(res: dict):
     template per point of compact data (its lanes differ only in the integer fields), one per lane
     of the per-lane form. A point's params text is spliced from the common parameters' JSON,
     serialised once, and the point's own."""
+
     def esc(text: str) -> str:  # literal text inside a str.format template
         return text.replace("{", "{{").replace("}", "}}")
 
     def template(entry: dict, varying: tuple, params_text: str) -> str:
-        parts = {k: "{" + k + "}" if k in varying else esc(json.dumps(v, sort_keys=True))
-                 for k, v in entry.items() if k not in ("init_policy", "params")}
+        parts = {
+            k: "{" + k + "}" if k in varying else esc(json.dumps(v, sort_keys=True))
+            for k, v in entry.items()
+            if k not in ("init_policy", "params")
+        }
         if "init_policy" in entry:
             parts["init_policy"] = esc(json.dumps(entry["init_policy"]["weights_sha256"]))
         parts["params"] = esc(params_text)
         return "{{" + ", ".join(esc(json.dumps(k)) + ": " + p for k, p in sorted(parts.items())) + "}}"
+
     if "lanes" in res:
         for entry in res["lanes"]:
             yield template(entry, (), json.dumps(_id_params(entry["params"]), sort_keys=True)), ({},)
@@ -889,17 +997,19 @@ def _lane_templates(res: dict):
         if keys not in layouts:
             rest = [(k, s) for k, s in common if k not in own]
             cut = [bisect.bisect_left([k for k, _ in rest], k) for k in keys]
-            layouts[keys] = [", ".join(s for _, s in rest[a:b])
-                             for a, b in zip([0] + cut, cut + [len(rest)])]
+            layouts[keys] = [", ".join(s for _, s in rest[a:b]) for a, b in zip([0] + cut, cut + [len(rest)])]
         segs = layouts[keys]
         pieces = [segs[0]] + [p for (_, s), seg in zip(mine, segs[1:]) for p in (s, seg)]
         return "{" + ", ".join(p for p in pieces if p) + "}"
+
     view = _LaneView(res)
     varying = ("lane", "index", "replicate", "seed", "worker")
     for k, pt in enumerate(res["points"]):
         lanes = range(pt["lane"], pt["lane"] + pt["lanes"])
-        yield (template(view.entry(k, pt["lane"]), varying, params_text(pt["params"])),
-               (view.ints(k, i) for i in lanes))
+        yield (
+            template(view.entry(k, pt["lane"]), varying, params_text(pt["params"])),
+            (view.ints(k, i) for i in lanes),
+        )
 
 
 def sweep_id(res: dict) -> str:
@@ -928,7 +1038,6 @@ def sweep_id(res: dict) -> str:
     return h.hexdigest()[:16]
 
 
-
 def read_resolved(run_dir) -> tuple[dict, Sequence]:
     """(resolved sweep, its lanes) of a run directory: ``RUN_DIR/sweep.json`` (`resolved`) and
     its per-lane entries (`lane_entries`). ValueError naming the directory
@@ -947,6 +1056,7 @@ def read_resolved(run_dir) -> tuple[dict, Sequence]:
     except (KeyError, TypeError, ValueError, AttributeError) as exc:
         raise ValueError(f"{sj}: unreadable resolved sweep (no lanes: {type(exc).__name__} {exc})") from None
     return res, lanes
+
 
 def _nominal_physics_dt() -> float:
     return robot.NOMINAL.physics_dt
@@ -968,8 +1078,7 @@ def params_from_resolved(res: dict, lane: int):
     existed lacks take their defaults), the NGnet from the recorded arrays."""
     entry = lane_entries(res)[lane]
     vals = {k: v for k, v in entry["params"].items() if not k.startswith("ngnet.")}
-    p = _build_lane(f"sweep.json lane {lane}", vals, int(res.get("workers", 1)),
-                    int(res.get("eval_trials", 0)))
+    p = _build_lane(f"sweep.json lane {lane}", vals, int(res.get("workers", 1)), int(res.get("eval_trials", 0)))
     net = ngnet.NGnet(**{k: jnp.asarray(np.asarray(v, np.float32)) for k, v in res["ngnet"].items()})
     return p._replace(net=net)
 
@@ -1024,10 +1133,12 @@ def check_chunk(sw: Sweep, chunk_steps: int) -> None:
         shortest, every = st.switch_min + st.walk, int(p.trial.snapshot_every)
         snaps = (-(-chunk_steps // shortest) - 1) // every + 1
         if snaps > trial.SNAPSHOT_SLOTS:
-            raise ValueError(f"{sw.path}: --chunk-steps {chunk_steps}: with fall-free trials of "
-                             f"{shortest} learning steps (env.robot.settle_time + env.robot.ramp_time + "
-                             f"trial.switch_min, then trial.walk_time) and a snapshot every "
-                             f"trial.snapshot_every = {every} trials, a lane takes up to {snaps} policy "
-                             f"snapshots per chunk, more than the engine's {trial.SNAPSHOT_SLOTS} slots: use "
-                             f"--chunk-steps <= {trial.SNAPSHOT_SLOTS * every * shortest} or a larger "
-                             "trial.snapshot_every")
+            raise ValueError(
+                f"{sw.path}: --chunk-steps {chunk_steps}: with fall-free trials of "
+                f"{shortest} learning steps (env.robot.settle_time + env.robot.ramp_time + "
+                f"trial.switch_min, then trial.walk_time) and a snapshot every "
+                f"trial.snapshot_every = {every} trials, a lane takes up to {snaps} policy "
+                f"snapshots per chunk, more than the engine's {trial.SNAPSHOT_SLOTS} slots: use "
+                f"--chunk-steps <= {trial.SNAPSHOT_SLOTS * every * shortest} or a larger "
+                "trial.snapshot_every"
+            )

@@ -67,6 +67,7 @@ basis(x_{k+1}), r_{k+1} (the TD error of the move k -> k+1, terminal on a fall);
 ended, record it and reset (environment by the batch, learner traces by `begin_trial`, input
 ring cleared, next switch time drawn).
 """
+
 from __future__ import annotations
 
 from functools import partial
@@ -117,8 +118,7 @@ class TrialParams(NamedTuple):
     noise_scale: float = 1.0
 
 
-_INT_FIELDS = ("success_trials", "trials_after_success", "max_trials_without_success",
-               "max_trials", "snapshot_every")
+_INT_FIELDS = ("success_trials", "trials_after_success", "max_trials_without_success", "max_trials", "snapshot_every")
 
 
 def trial_params(**kw) -> TrialParams:
@@ -135,19 +135,24 @@ def trial_params(**kw) -> TrialParams:
     for name in ("switch_min", "switch_max"):
         out[name] = float(checks.finite(name, f[name]))
         checks.require(out[name] >= 0, f"{name} must be a finite number >= 0 (s), got {f[name]!r}")
-    checks.require(out["switch_min"] <= out["switch_max"],
-                   f"switch_min must be <= switch_max, got {f['switch_min']!r} > {f['switch_max']!r}")
+    checks.require(
+        out["switch_min"] <= out["switch_max"],
+        f"switch_min must be <= switch_max, got {f['switch_min']!r} > {f['switch_max']!r}",
+    )
     out["walk_time"] = float(checks.positive("walk_time", f["walk_time"]))
     for name in _INT_FIELDS:
         v = f[name]
         lo = 0 if name == "trials_after_success" else 1
-        checks.require(isinstance(v, int) and not isinstance(v, bool) and lo <= v < 2**31,
-                       f"{name} must be an integer in [{lo}, {2**31 - 1}], got {v!r}")
+        checks.require(
+            isinstance(v, int) and not isinstance(v, bool) and lo <= v < 2**31,
+            f"{name} must be an integer in [{lo}, {2**31 - 1}], got {v!r}",
+        )
         out[name] = int(v)
     out["w_sigma0"] = float(checks.finite("w_sigma0", f["w_sigma0"]))
     for name in ("use_policy", "learn"):
-        checks.require(f[name] in (0, 1, 0.0, 1.0) and not isinstance(f[name], str),
-                       f"{name} must be 0 or 1, got {f[name]!r}")
+        checks.require(
+            f[name] in (0, 1, 0.0, 1.0) and not isinstance(f[name], str), f"{name} must be 0 or 1, got {f[name]!r}"
+        )
         out[name] = float(f[name])
     out["noise_scale"] = float(checks.finite("noise_scale", f["noise_scale"]))
     checks.require(out["noise_scale"] >= 0, f"noise_scale must be a finite number >= 0, got {f['noise_scale']!r}")
@@ -173,8 +178,10 @@ def sensor_params(**kw) -> SensorParams:
     ranges, cpgjax/proxy.py)."""
     f = checks.with_defaults(SensorParams, kw)
     d = f["obs_delay"]
-    checks.require(isinstance(d, int) and not isinstance(d, bool) and 0 <= d <= MAX_DELAY,
-                   f"obs_delay must be an integer in [0, {MAX_DELAY}] (learning steps), got {d!r}")
+    checks.require(
+        isinstance(d, int) and not isinstance(d, bool) and 0 <= d <= MAX_DELAY,
+        f"obs_delay must be an integer in [0, {MAX_DELAY}] (learning steps), got {d!r}",
+    )
     noise = float(checks.in_range("obs_noise", f["obs_noise"], 0.0, 5.0))
     return SensorParams(int(d), noise)
 
@@ -250,26 +257,32 @@ def lane_steps(p: LaneParams, workers: int = 1) -> LaneSteps:
     t, r = p.trial, p.env.robot
     dt = float(p.learner.dt)
     wt = float(t.walk_time)
-    checks.require(wt >= dt, f"trial.walk_time: must be at least one learning step (learner.dt = {dt} s), "
-                   f"got {t.walk_time!r}")
+    checks.require(
+        wt >= dt, f"trial.walk_time: must be at least one learning step (learner.dt = {dt} s), got {t.walk_time!r}"
+    )
     walk = _engine_steps((wt,), dt)
     pre = (float(r.settle_time), float(r.ramp_time))
     lo = _engine_steps((float(t.switch_min),) + pre, dt)
     hi = _engine_steps((float(t.switch_max),) + pre, dt)
     mt, mtws, tas = int(t.max_trials), int(t.max_trials_without_success), int(t.trials_after_success)
     over = workers - 1
-    checks.require(min(mt, mtws) + over + tas <= INT32_MAX,
-                   f"trial.max_trials, trial.max_trials_without_success, trial.trials_after_success: the "
-                   f"engine adds the success trial (up to min(max_trials, max_trials_without_success)"
-                   f"{' + workers - 1' if over else ''} = {min(mt, mtws) + over}) and trials_after_success "
-                   f"({tas}) in int32: the sum must be at most {INT32_MAX}")
+    checks.require(
+        min(mt, mtws) + over + tas <= INT32_MAX,
+        f"trial.max_trials, trial.max_trials_without_success, trial.trials_after_success: the "
+        f"engine adds the success trial (up to min(max_trials, max_trials_without_success)"
+        f"{' + workers - 1' if over else ''} = {min(mt, mtws) + over}) and trials_after_success "
+        f"({tas}) in int32: the sum must be at most {INT32_MAX}",
+    )
     trials = min(mt, mtws + tas) + over
     trial_max = hi + walk
     longest = trials * trial_max
     if longest > MAX_LANE_STEPS:
         room = MAX_LANE_STEPS // trials - hi
-        hint = (f"walk_time of about {room * dt:.4g} s at most with these trial counts, or fewer trials"
-                if room >= 1 else "fewer trials or a shorter start-up")
+        hint = (
+            f"walk_time of about {room * dt:.4g} s at most with these trial counts, or fewer trials"
+            if room >= 1
+            else "fewer trials or a shorter start-up"
+        )
         n = lambda x: f"{x}" if x < 10**12 else f"{x:.3g}"  # noqa: E731
         raise ValueError(
             "trial.walk_time, trial.switch_max, env.robot.settle_time, env.robot.ramp_time, "
@@ -277,7 +290,8 @@ def lane_steps(p: LaneParams, workers: int = 1) -> LaneSteps:
             f"longest run, {n(trials)} trials (min(max_trials, max_trials_without_success + "
             f"trials_after_success){' + workers - 1' if over else ''}) of up to {n(hi)} + {n(walk)} learning "
             f"steps (to the switch, then walk_time; learner.dt = {dt} s), is {n(longest)} steps, more than "
-            f"the int32 lane step counter holds ({MAX_LANE_STEPS}): {hint}")
+            f"the int32 lane step counter holds ({MAX_LANE_STEPS}): {hint}"
+        )
     return LaneSteps(walk, lo, hi, trial_max, trials, longest)
 
 
@@ -413,8 +427,9 @@ def _walk_steps(p: LaneParams) -> jax.Array:
     return jnp.round(p.trial.walk_time / p.learner.dt).astype(jnp.int32)
 
 
-def init_lane(model, p: LaneParams, key: jax.Array, init: PolicyWeights | None = None,
-              n_delay: int = 0, like=None) -> LaneState:
+def init_lane(
+    model, p: LaneParams, key: jax.Array, init: PolicyWeights | None = None, n_delay: int = 0, like=None
+) -> LaneState:
     """Fresh lane: reset robot, initial learner, first switch time drawn, empty input ring.
 
     key: (2,) uint32 root key (jax.random.PRNGKey(seed)). Initial draws use fold_in(key, 0).
@@ -434,13 +449,28 @@ def init_lane(model, p: LaneParams, key: jax.Array, init: PolicyWeights | None =
     f32 = lambda v: jnp.asarray(v, jnp.float32)  # noqa: E731
     S = SNAPSHOT_SLOTS
     return LaneState(
-        env=robot.reset(model, p.env, k_env, like), learner=lrn, key=key, step=i32(0), trial=i32(0),
-        trial_step=i32(0), switch_step=_draw_switch_step(p, k_switch), ret=f32(0.0),
-        speed_sum=f32(0.0), streak=i32(0), success_trial=i32(-1), stopped=jnp.asarray(False),
-        n_falls=i32(0), n_nan=i32(0), diverged=jnp.asarray(False), snap_w_mu=jnp.zeros((S, K), jnp.float32),
-        snap_w_c=jnp.zeros((S, K), jnp.float32), snap_w_sigma=jnp.zeros((S,), jnp.float32),
-        snap_trial=jnp.full((S,), -1, jnp.int32), snap_count=i32(0),
-        obs_buf=jnp.zeros((n_delay, 2), jnp.float32))
+        env=robot.reset(model, p.env, k_env, like),
+        learner=lrn,
+        key=key,
+        step=i32(0),
+        trial=i32(0),
+        trial_step=i32(0),
+        switch_step=_draw_switch_step(p, k_switch),
+        ret=f32(0.0),
+        speed_sum=f32(0.0),
+        streak=i32(0),
+        success_trial=i32(-1),
+        stopped=jnp.asarray(False),
+        n_falls=i32(0),
+        n_nan=i32(0),
+        diverged=jnp.asarray(False),
+        snap_w_mu=jnp.zeros((S, K), jnp.float32),
+        snap_w_c=jnp.zeros((S, K), jnp.float32),
+        snap_w_sigma=jnp.zeros((S,), jnp.float32),
+        snap_trial=jnp.full((S,), -1, jnp.int32),
+        snap_count=i32(0),
+        obs_buf=jnp.zeros((n_delay, 2), jnp.float32),
+    )
 
 
 def _finite_or(x, fallback):
@@ -460,9 +490,9 @@ def advance(model, p: LaneParams, s: LaneState, physics=None):
     """
     k_noise, k_reset, k_switch = _step_keys(s.key, s.step)
     env = s.env
-    walking = s.trial_step >= s.switch_step            # post-switch: the measured part of a trial
-    learning = walking & (p.trial.use_policy > 0)      # the learner drives a5
-    commit = learning & (p.trial.learn > 0)            # ... and its weights are updated
+    walking = s.trial_step >= s.switch_step  # post-switch: the measured part of a trial
+    learning = walking & (p.trial.use_policy > 0)  # the learner drives a5
+    commit = learning & (p.trial.learn > 0)  # ... and its weights are updated
 
     # Act on x_k (eq 17 after the switch, the hand-designed controller before it).
     obs = _finite_or(env.obs, 0.0)
@@ -470,23 +500,29 @@ def advance(model, p: LaneParams, s: LaneState, physics=None):
     b = ngnet.basis(p.net, x)
     noise = p.trial.noise_scale * jax.random.normal(k_noise, (), jnp.float32)
     lrn_acted, v = learner.act(p.learner, s.learner, b, noise)
-    a5 = startup.switched_a5(learning, v, p.startup, p.env.feedback, x)         # eq 15
+    a5 = startup.switched_a5(learning, v, p.startup, p.env.feedback, x)  # eq 15
 
     env2 = robot.step(model, p.env, env, a5, _physics(physics))
-    nan = (env2.nan | ~jnp.all(jnp.isfinite(env2.obs)) | ~jnp.isfinite(env2.h1)
-           | ~jnp.isfinite(env2.v_x))
+    nan = env2.nan | ~jnp.all(jnp.isfinite(env2.obs)) | ~jnp.isfinite(env2.h1) | ~jnp.isfinite(env2.v_x)
     fell = env2.fell | nan
     v_x, v_st = _finite_or(env2.v_x, 0.0), _finite_or(env2.v_x_stance, 0.0)
-    r = jnp.where(nan, p.reward.fall_reward,                                   # eq 29
-                  reward(p.reward, env2.h1, v_x, fell, v_st))
+    r = jnp.where(
+        nan,
+        p.reward.fall_reward,  # eq 29
+        reward(p.reward, env2.h1, v_x, fell, v_st),
+    )
 
     # TD error of the move k -> k+1 and the weight update (terminal on a fall), on x_{k+1}.
     obs_buf = push_input(s.obs_buf, obs)
     x2 = policy_input(p.sensor, obs_buf, _finite_or(env2.obs, 0.0), _input_key(s.key, s.step + 1))
     b2 = ngnet.basis(p.net, x2)
     lrn_upd = learner.update(p.learner, lrn_acted, b2, r, fell)
-    finite = (jnp.all(jnp.isfinite(lrn_upd.w_c)) & jnp.all(jnp.isfinite(lrn_upd.w_mu))
-              & jnp.isfinite(lrn_upd.w_sigma) & jnp.isfinite(v))
+    finite = (
+        jnp.all(jnp.isfinite(lrn_upd.w_c))
+        & jnp.all(jnp.isfinite(lrn_upd.w_mu))
+        & jnp.isfinite(lrn_upd.w_sigma)
+        & jnp.isfinite(v)
+    )
     diverged = commit & ~finite
     lrn = jax.tree.map(lambda a, c: jnp.where(commit & finite, a, c), lrn_upd, s.learner)
     nan = nan | diverged
@@ -500,35 +536,55 @@ def advance(model, p: LaneParams, s: LaneState, physics=None):
     n_walk = jnp.maximum(trial_step - s.switch_step, 0)
     t = p.trial
     record = TrialRecord(
-        ended=ended, trial=s.trial + 1, ret=ret, length=n_walk.astype(jnp.float32) * p.learner.dt,
-        switch_time=s.switch_step.astype(jnp.float32) * p.learner.dt, fell=fell, nan=nan,
+        ended=ended,
+        trial=s.trial + 1,
+        ret=ret,
+        length=n_walk.astype(jnp.float32) * p.learner.dt,
+        switch_time=s.switch_step.astype(jnp.float32) * p.learner.dt,
+        fell=fell,
+        nan=nan,
         speed=jnp.where(n_walk > 0, speed_sum / jnp.maximum(n_walk, 1), 0.0),
-        sigma=ngnet.policy_sigma(lrn.w_sigma), step=s.step + 1)
+        sigma=ngnet.policy_sigma(lrn.w_sigma),
+        step=s.step + 1,
+    )
 
     # Trial bookkeeping: success streak, success, stop rule, snapshot ring.
     trial = s.trial + ended.astype(jnp.int32)
     streak = jnp.where(ended, jnp.where(fell, 0, s.streak + 1), s.streak)
     new_success = ended & (s.success_trial < 0) & (streak >= t.success_trials)
     success_trial = jnp.where(new_success, trial, s.success_trial)
-    stop = ended & ((trial >= t.max_trials)
-                    | ((success_trial >= 0) & (trial >= success_trial + t.trials_after_success))
-                    | ((success_trial < 0) & (trial >= t.max_trials_without_success)))
+    stop = ended & (
+        (trial >= t.max_trials)
+        | ((success_trial >= 0) & (trial >= success_trial + t.trials_after_success))
+        | ((success_trial < 0) & (trial >= t.max_trials_without_success))
+    )
     snap = ended & (trial % t.snapshot_every == 0)
     slot = s.snap_count % SNAPSHOT_SLOTS
     put = lambda buf, val: _put_slot(buf, val, slot, snap)  # noqa: E731
 
     new = LaneState(
-        env=env2, learner=learner.begin_trial_where(ended, lrn), key=s.key, step=s.step + 1,
-        trial=trial, trial_step=jnp.where(ended, 0, trial_step),
+        env=env2,
+        learner=learner.begin_trial_where(ended, lrn),
+        key=s.key,
+        step=s.step + 1,
+        trial=trial,
+        trial_step=jnp.where(ended, 0, trial_step),
         switch_step=jnp.where(ended, _draw_switch_step(p, k_switch), s.switch_step),
-        ret=jnp.where(ended, 0.0, ret), speed_sum=jnp.where(ended, 0.0, speed_sum), streak=streak,
-        success_trial=success_trial, stopped=s.stopped | stop | diverged,
+        ret=jnp.where(ended, 0.0, ret),
+        speed_sum=jnp.where(ended, 0.0, speed_sum),
+        streak=streak,
+        success_trial=success_trial,
+        stopped=s.stopped | stop | diverged,
         n_falls=s.n_falls + (ended & fell).astype(jnp.int32),
-        n_nan=s.n_nan + (ended & nan).astype(jnp.int32), diverged=s.diverged | diverged,
-        snap_w_mu=put(s.snap_w_mu, lrn.w_mu), snap_w_c=put(s.snap_w_c, lrn.w_c),
-        snap_w_sigma=put(s.snap_w_sigma, lrn.w_sigma), snap_trial=put(s.snap_trial, trial),
+        n_nan=s.n_nan + (ended & nan).astype(jnp.int32),
+        diverged=s.diverged | diverged,
+        snap_w_mu=put(s.snap_w_mu, lrn.w_mu),
+        snap_w_c=put(s.snap_w_c, lrn.w_c),
+        snap_w_sigma=put(s.snap_w_sigma, lrn.w_sigma),
+        snap_trial=put(s.snap_trial, trial),
         snap_count=s.snap_count + snap.astype(jnp.int32),
-        obs_buf=jnp.where(ended, jnp.zeros_like(obs_buf), obs_buf))
+        obs_buf=jnp.where(ended, jnp.zeros_like(obs_buf), obs_buf),
+    )
     return new, record, k_reset
 
 
@@ -546,16 +602,22 @@ def standing_batch(model, P: LaneParams, S: LaneState) -> robot.EnvState:
     return jax.vmap(lambda p, d: robot.standing_start(model, p.env, d))(P, S.env.data)
 
 
-def reset_where(p: LaneParams, s: LaneState, standing: robot.EnvState, ended: jax.Array,
-                key: jax.Array) -> LaneState:
+def reset_where(p: LaneParams, s: LaneState, standing: robot.EnvState, ended: jax.Array, key: jax.Array) -> LaneState:
     """The lane's environment replaced by `robot.reset(model, p.env, key)` where `ended`: its
     standing start (`standing_batch`'s, for this lane) with the CPG perturbed from `key`
     (robot.perturb_cpg). Where not `ended`, the lane keeps its state bit for bit."""
     return s._replace(env=robot.select(ended, robot.perturb_cpg(standing, p.env, key), s.env))
 
 
-def step_batch(model, P: LaneParams, S: LaneState, workers: int = 1, worker_update: str = "sum",
-               physics=None, standing: robot.EnvState | None = None):
+def step_batch(
+    model,
+    P: LaneParams,
+    S: LaneState,
+    workers: int = 1,
+    worker_update: str = "sum",
+    physics=None,
+    standing: robot.EnvState | None = None,
+):
     """One learning step of every lane (leading lane axis on P and S); model is shared.
 
     Lanes whose trial ended restart from `robot.reset`'s state, selected per lane (no branch: a
@@ -615,18 +677,28 @@ def share_weights(S: LaneState, new: LaneState, workers: int, worker_update: str
         shared = old + jnp.repeat(tot, workers, axis=0)
         return jnp.where(S.stopped.reshape((L,) + (1,) * (old.ndim - 1)), old, shared)
 
-    lrn = new.learner._replace(**{k: combine(getattr(S.learner, k), getattr(new.learner, k))
-                                  for k in ("w_c", "w_mu", "w_sigma")})
+    lrn = new.learner._replace(
+        **{k: combine(getattr(S.learner, k), getattr(new.learner, k)) for k in ("w_c", "w_mu", "w_sigma")}
+    )
     took = new.snap_count > S.snap_count  # re-take this step's snapshot with the shared weights
     slot = S.snap_count % SNAPSHOT_SLOTS
     put = jax.vmap(_put_slot)
-    return new._replace(learner=lrn, snap_w_mu=put(new.snap_w_mu, lrn.w_mu, slot, took),
-                        snap_w_c=put(new.snap_w_c, lrn.w_c, slot, took),
-                        snap_w_sigma=put(new.snap_w_sigma, lrn.w_sigma, slot, took))
+    return new._replace(
+        learner=lrn,
+        snap_w_mu=put(new.snap_w_mu, lrn.w_mu, slot, took),
+        snap_w_c=put(new.snap_w_c, lrn.w_c, slot, took),
+        snap_w_sigma=put(new.snap_w_sigma, lrn.w_sigma, slot, took),
+    )
 
 
-def team_counters(ended: jax.Array, fell: jax.Array, streak: jax.Array, success_trial: jax.Array,
-                  n_trials: jax.Array, success_trials: jax.Array):
+def team_counters(
+    ended: jax.Array,
+    fell: jax.Array,
+    streak: jax.Array,
+    success_trial: jax.Array,
+    n_trials: jax.Array,
+    success_trials: jax.Array,
+):
     """A team's success bookkeeping over one step's trial ends (`team_protocol`).
 
     The team's trials are its workers' trials in the order they ended: learning step, then lane
@@ -642,11 +714,11 @@ def team_counters(ended: jax.Array, fell: jax.Array, streak: jax.Array, success_
     """
     M = ended.shape[1]
     ok = ended & ~fell
-    n = n_trials[:, None] + jnp.cumsum(ended, 1, dtype=jnp.int32)      # team trial number of each end
-    ok_cum = jnp.cumsum(ok, 1, dtype=jnp.int32)                        # fall-free ends up to each worker
+    n = n_trials[:, None] + jnp.cumsum(ended, 1, dtype=jnp.int32)  # team trial number of each end
+    ok_cum = jnp.cumsum(ok, 1, dtype=jnp.int32)  # fall-free ends up to each worker
     last_fall = jax.lax.cummax(jnp.where(ended & fell, jnp.arange(M), -1), axis=1)
     since = ok_cum - jnp.take_along_axis(ok_cum, jnp.maximum(last_fall, 0), 1)
-    run = jnp.where(last_fall >= 0, since, streak[:, None] + ok_cum)   # streak after each worker
+    run = jnp.where(last_fall >= 0, since, streak[:, None] + ok_cum)  # streak after each worker
     hit = ended & (run >= success_trials[:, None])
     first = jnp.argmax(hit, 1)[:, None]
     new_success = (success_trial < 0) & jnp.any(hit, 1)
@@ -654,8 +726,9 @@ def team_counters(ended: jax.Array, fell: jax.Array, streak: jax.Array, success_
     return run[:, -1], success_trial, n[:, -1]
 
 
-def team_protocol(t: TrialParams, S: LaneState, new: LaneState, ended: jax.Array, fell: jax.Array,
-                  workers: int) -> LaneState:
+def team_protocol(
+    t: TrialParams, S: LaneState, new: LaneState, ended: jax.Array, fell: jax.Array, workers: int
+) -> LaneState:
     """The success and stop rule of sec. 4.2 for teams of `workers` = M consecutive lanes sharing
     one learner (beyond the paper; `share_weights`): a team is one experiment.
 
@@ -686,15 +759,18 @@ def team_protocol(t: TrialParams, S: LaneState, new: LaneState, ended: jax.Array
     # before the step every running worker holds the team's values: take its first running one's
     first = jnp.argmax(team(~S.stopped), 1)[:, None]
     pick = lambda x: jnp.take_along_axis(team(x), first, 1)[:, 0]  # noqa: E731
-    streak, success, n = team_counters(team(ended), team(fell), pick(S.streak),
-                                       pick(S.success_trial), team(S.trial).sum(1),
-                                       lead(t.success_trials))
+    streak, success, n = team_counters(
+        team(ended), team(fell), pick(S.streak), pick(S.success_trial), team(S.trial).sum(1), lead(t.success_trials)
+    )
     stop = team(ended).any(1) & (
         (n >= lead(t.max_trials))
         | ((success >= 0) & (n >= success + lead(t.trials_after_success)))
-        | ((success < 0) & (n >= lead(t.max_trials_without_success))))
+        | ((success < 0) & (n >= lead(t.max_trials_without_success)))
+    )
     rep = lambda x: jnp.repeat(x, workers)  # noqa: E731
     on = rep(lead(t.learn) > 0) & ~S.stopped
-    return new._replace(streak=jnp.where(on, rep(streak), new.streak),
-                        success_trial=jnp.where(on, rep(success), new.success_trial),
-                        stopped=jnp.where(on, new.diverged | rep(stop), new.stopped))
+    return new._replace(
+        streak=jnp.where(on, rep(streak), new.streak),
+        success_trial=jnp.where(on, rep(success), new.success_trial),
+        stopped=jnp.where(on, new.diverged | rep(stop), new.stopped),
+    )

@@ -9,6 +9,7 @@ instead, across runs (repeated local runs skip most compiles); CPGJAX_TEST_CACHE
 `_release_compiled` below drops the compiled executables after each module: each holds memory
 mappings, and a process that compiles the whole suite otherwise reaches vm.max_map_count.
 """
+
 import gc
 import importlib.util
 import os
@@ -52,7 +53,8 @@ trial.snapshot_every = 2
 
 # The tiny 3-lane protocol of tests/test_batch.py and tests/test_physics.py (SHORT_TRIALS, success
 # after 2 fall-free trials, stop 1 trial after it or after 4).
-MINI_SWEEP = """
+MINI_SWEEP = (
+    """
 [sweep]
 name = "mini"
 eval_trials = 1
@@ -60,7 +62,9 @@ eval_trials = 1
 trial.success_trials = 2
 trial.trials_after_success = 1
 trial.max_trials_without_success = 4
-""" + SHORT_TRIALS + """
+"""
+    + SHORT_TRIALS
+    + """
 [[experiment]]
 name = "kS0"
 reward.k_S = 0.0
@@ -69,13 +73,15 @@ name = "kS1"
 count = 2
 reward.k_S = 1.0
 """
+)
 
 
 def load_benchmark(name: str):
     """benchmarks/NAME.py as the module NAME (benchmarks/ holds scripts, not a package). It is
     registered in sys.modules under NAME: native_speed's spawned workers import it by that name."""
     spec = importlib.util.spec_from_file_location(
-        name, Path(__file__).resolve().parent.parent / "benchmarks" / f"{name}.py")
+        name, Path(__file__).resolve().parent.parent / "benchmarks" / f"{name}.py"
+    )
     mod = importlib.util.module_from_spec(spec)
     sys.modules[name] = mod
     spec.loader.exec_module(mod)
@@ -90,6 +96,7 @@ def _release_compiled():
     its own (a benchmark test that reports compile seconds sees its own compile)."""
     yield
     from cpgjax import batch
+
     batch.release_compiled()
     jax.clear_caches()
     gc.collect()

@@ -1,6 +1,7 @@
 """The batch engine on the real MJX robot: a short sweep end to end, kill-and-resume equals an
 uninterrupted run bit for bit, a NaN lane leaves the others untouched, run-directory guards,
 checkpoint errors. 3 lanes, ~2 s trials, one compiled chunk program (40 steps) for the module."""
+
 import json
 import re
 from pathlib import Path
@@ -72,7 +73,8 @@ def test_short_sweep_end_to_end(sw, full):
     # the evaluation ran both phases for every lane, with the start-up controller walking forward
     ev = rundata._read_csv(out / "eval.csv")
     assert sorted((x["phase"], x["lane"]) for x in ev) == sorted(
-        (ph, i) for ph in ("reference", "final") for i in range(3))
+        (ph, i) for ph in ("reference", "final") for i in range(3)
+    )
     assert all(x["speed"] > 0.01 for x in ev if x["phase"] == "reference")
     # the command line on a complete directory: resumes, finds nothing to do, changes nothing
     before = _rows(out)
@@ -91,6 +93,7 @@ def test_short_sweep_end_to_end(sw, full):
 
 def test_the_report_says_whether_a_run_repeats(full, tmp_path):
     import shutil
+
     out = tmp_path / "run"
     shutil.copytree(full[0], out)
     assert cli.main(["report", str(out)]) == 0
@@ -108,13 +111,13 @@ def test_the_report_says_whether_a_run_repeats(full, tmp_path):
 def test_kill_and_resume_equals_uninterrupted(sw, model, full, tmp_path):
     out_full, _ = full
     out = tmp_path / "resumed"
-    r1 = batch.run_sweep(sw, out, chunk_steps=CHUNK, max_steps=5 * CHUNK, checkpoint_every=2,
-                         progress=False, model=model, finish=True)
+    r1 = batch.run_sweep(
+        sw, out, chunk_steps=CHUNK, max_steps=5 * CHUNK, checkpoint_every=2, progress=False, model=model, finish=True
+    )
     assert not r1.complete and r1.steps == 5 * CHUNK
     # finish: the evaluation ran at the cap, on every lane's current policy, though lanes run on
     ev = rundata._read_csv(out / "eval.csv")
-    assert {(r["phase"], r["lane"]) for r in ev} == {(ph, n) for ph in ("reference", "final")
-                                                     for n in range(3)}
+    assert {(r["phase"], r["lane"]) for r in ev} == {(ph, n) for ph in ("reference", "final") for n in range(3)}
     assert not all(ln["stopped"] for ln in json.loads((out / "lanes.json").read_text()))
     assert json.loads((out / "run.json").read_text())[-1]["evaluated_at_cap"] is True
     # "kill" after chunk 5 was logged but before its checkpoint: drop the newest checkpoint (step
@@ -122,6 +125,7 @@ def test_kill_and_resume_equals_uninterrupted(sw, model, full, tmp_path):
     ck = out / "checkpoints"
     assert checkpoint.latest_step(ck) == 5 * CHUNK
     import shutil
+
     shutil.rmtree(ck / str(5 * CHUNK))
     assert checkpoint.latest_step(ck) == 4 * CHUNK
     with open(out / "trials.csv", "a") as f:
@@ -152,8 +156,9 @@ def test_kill_and_resume_equals_uninterrupted(sw, model, full, tmp_path):
         assert all(0 < a["wall_s"] <= b["wall_s"] <= run["wall_s"] for a, b in zip(mine, mine[1:]))
     lanes = json.loads((out / "lanes.json").read_text())
     assert prog[-1]["running"] == 0 and prog[-1]["trials"] == sum(ln["trials"] for ln in lanes)
-    assert prog[-1]["succeeded"] == prog[-1]["succeeded_stopped"] == sum(
-        ln["success_trial"] is not None for ln in lanes)
+    assert (
+        prog[-1]["succeeded"] == prog[-1]["succeeded_stopped"] == sum(ln["success_trial"] is not None for ln in lanes)
+    )
 
 
 def test_trial_speed_is_the_rewards_velocity(sw, model):
@@ -219,8 +224,7 @@ def test_nan_lane_is_a_counted_fall_and_leaves_other_lanes_alone(sw, model):
     assert first[1:3] == (1, 1) and first[6] and first[7]  # trial 1, step 1, fell, nan
     assert int(b.n_nan[2]) == 1 and int(b.n_falls[2]) >= 1 and int(b.trial[2]) >= 2
     assert int(a.n_nan[2]) == 0
-    assert all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves(b.env)
-               if jnp.issubdtype(x.dtype, jnp.floating))
+    assert all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves(b.env) if jnp.issubdtype(x.dtype, jnp.floating))
 
 
 def test_a_diverged_learner_stops_its_lane_and_leaves_other_lanes_alone(sw, model):
@@ -281,16 +285,23 @@ def test_a_snapshot_slot_is_written_only_where_taken():
     assert np.array_equal(out[0], buf.at[2].set(-1.0)) and np.array_equal(out[1], buf)
 
 
-@pytest.mark.parametrize("backend,impl,flags,repeats", [
-    ("cpu", "jax", "", True), ("cpu", "warp", "", True),
-    ("gpu", "jax", "--xla_gpu_triton_gemm_any=true", False),
-    ("gpu", "jax", "--xla_gpu_triton_gemm_any=true --xla_gpu_deterministic_ops=true", True),
-    ("gpu", "jax", "--xla_gpu_deterministic_ops=false", False),
-    ("gpu", "warp", "--xla_gpu_deterministic_ops=true", False), ("tpu", "jax", "", False),
-    ("cuda", "jax", "--xla_gpu_deterministic_ops=true", True), ("cuda", "jax", "", False),
-    ("gpu", "jax", "--xla_gpu_deterministic_ops", True),
-    ("gpu", "jax", "--xla_gpu_deterministic_ops=true --xla_gpu_deterministic_ops=false", False),
-    ("gpu", "jax", "--xla_gpu_deterministic_ops_other=true", False)])
+@pytest.mark.parametrize(
+    "backend,impl,flags,repeats",
+    [
+        ("cpu", "jax", "", True),
+        ("cpu", "warp", "", True),
+        ("gpu", "jax", "--xla_gpu_triton_gemm_any=true", False),
+        ("gpu", "jax", "--xla_gpu_triton_gemm_any=true --xla_gpu_deterministic_ops=true", True),
+        ("gpu", "jax", "--xla_gpu_deterministic_ops=false", False),
+        ("gpu", "warp", "--xla_gpu_deterministic_ops=true", False),
+        ("tpu", "jax", "", False),
+        ("cuda", "jax", "--xla_gpu_deterministic_ops=true", True),
+        ("cuda", "jax", "", False),
+        ("gpu", "jax", "--xla_gpu_deterministic_ops", True),
+        ("gpu", "jax", "--xla_gpu_deterministic_ops=true --xla_gpu_deterministic_ops=false", False),
+        ("gpu", "jax", "--xla_gpu_deterministic_ops_other=true", False),
+    ],
+)
 def test_which_runs_repeat_bit_for_bit(backend, impl, flags, repeats):
     why = batch.not_repeatable(backend, impl, flags)
     assert (why is None) == repeats

@@ -1,5 +1,6 @@
 """The `cpgjax` command's shell (cpgjax/cli.py): --version, a help text for every option of every
 subcommand, one error line (exit 2) for errors a user can fix, and a clean stdout."""
+
 import argparse
 import errno
 import subprocess
@@ -43,14 +44,18 @@ def test_every_option_has_a_help_text(command):
     parser = cli.build_parser()
     sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction)).choices[command]
     assert sub.description, f"cpgjax {command} has no description"
-    bare = [f"{where} {opt}" for where, opt, action in _options(sub, f"cpgjax {command}")
-            if not (action.help or "").strip()]
+    bare = [
+        f"{where} {opt}" for where, opt, action in _options(sub, f"cpgjax {command}") if not (action.help or "").strip()
+    ]
     assert not bare, f"options without a help text: {', '.join(bare)}"
 
 
 def test_the_top_level_options_have_help():
-    bare = [opt for where, opt, action in _options(cli.build_parser(), "cpgjax")
-            if where == "cpgjax" and not (action.help or "").strip()]
+    bare = [
+        opt
+        for where, opt, action in _options(cli.build_parser(), "cpgjax")
+        if where == "cpgjax" and not (action.help or "").strip()
+    ]
     assert not bare
 
 
@@ -67,12 +72,15 @@ def test_error_line_names_the_file_of_real_os_errors(tmp_path):
     """IsADirectoryError, NotADirectoryError, FileNotFoundError and a rename's two paths, as the
     operating system raises them."""
     (tmp_path / "f").write_text("x")
-    cases = [(lambda: open(tmp_path, "w"), f"{tmp_path}: Is a directory"),
-             (lambda: open(tmp_path / "f" / "g"), f"{tmp_path / 'f' / 'g'}: Not a directory"),
-             (lambda: open(tmp_path / "none.npz", "rb"),
-              f"{tmp_path / 'none.npz'}: No such file or directory"),
-             (lambda: (tmp_path / "none").rename(tmp_path / "x"),
-              f"{tmp_path / 'none'} -> {tmp_path / 'x'}: No such file or directory")]
+    cases = [
+        (lambda: open(tmp_path, "w"), f"{tmp_path}: Is a directory"),
+        (lambda: open(tmp_path / "f" / "g"), f"{tmp_path / 'f' / 'g'}: Not a directory"),
+        (lambda: open(tmp_path / "none.npz", "rb"), f"{tmp_path / 'none.npz'}: No such file or directory"),
+        (
+            lambda: (tmp_path / "none").rename(tmp_path / "x"),
+            f"{tmp_path / 'none'} -> {tmp_path / 'x'}: No such file or directory",
+        ),
+    ]
     for act, line in cases:
         with pytest.raises(OSError) as e:
             act()
@@ -107,8 +115,14 @@ def test_error_line_is_one_line():
 def test_stdout_is_only_the_output():
     """mujoco.mjx's note that warp is missing does not reach stdout (where --json and piped output
     go): a fresh `python -m cpgjax.cli --version` prints its one line."""
-    r = subprocess.run([sys.executable, "-m", "cpgjax.cli", "--version"], cwd=REPO, capture_output=True,
-                       text=True, timeout=300, stdin=subprocess.DEVNULL)
+    r = subprocess.run(
+        [sys.executable, "-m", "cpgjax.cli", "--version"],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        stdin=subprocess.DEVNULL,
+    )
     assert r.returncode == 0, r.stderr
     assert r.stdout == f"cpgjax {cpgjax.__version__}\n"
     assert "warp" not in r.stderr.lower()

@@ -3,6 +3,7 @@ each evaluation's batched MJX code path on a tiny setting with the reference pol
 
 Every simulation here is a batch of 3 lanes, so one compiled rollout program serves all of them
 (and the proxy: same model shapes)."""
+
 import numpy as np
 import pytest
 
@@ -17,6 +18,7 @@ def _rendered(res, tmp_path):
     import json
 
     from analysis import evaluations as figs
+
     res = json.loads(json.dumps(res))
     png = figs.figure(res, tmp_path / f"{res['what']}.png")
     assert png.stat().st_size > 5000
@@ -62,9 +64,24 @@ def test_walked_distance_along_a_turning_path():
     in_place = np.stack([0 * t, sway, 0 * t], -1)
     pel = np.stack([circle, in_place])
     z = np.zeros((2, T))
-    tr = ev.Trace(t=np.stack([t, t]), com=pel, pelvis=pel, yaw=z, soles=np.zeros((2, T, 2, 3)),
-                  f_z=np.zeros((2, T, 2)), fell=np.zeros((2, T), bool), v_x=z, v_x_stance=z, h1=z, a5=z,
-                  perturbing=np.zeros((2, T), bool), qpos=np.zeros((2, T, 1)), roll=z, dqz=z, dqx=z)
+    tr = ev.Trace(
+        t=np.stack([t, t]),
+        com=pel,
+        pelvis=pel,
+        yaw=z,
+        soles=np.zeros((2, T, 2, 3)),
+        f_z=np.zeros((2, T, 2)),
+        fell=np.zeros((2, T), bool),
+        v_x=z,
+        v_x_stance=z,
+        h1=z,
+        a5=z,
+        perturbing=np.zeros((2, T), bool),
+        qpos=np.zeros((2, T, 1)),
+        roll=z,
+        dqz=z,
+        dqx=z,
+    )
     ok, tt = ev.walks_distance(tr, 0.0, 3.0, along_path=True)
     assert ok.tolist() == [True, False]
     assert 29.0 < tt[0] < 31.5  # the chords of 0.8 s samples are a little shorter than the arc
@@ -100,10 +117,24 @@ def _trace(f_l, soles, yaw):
     T = len(f_l)
     z = np.zeros((1, T))
     f_z = np.stack([f_l, np.full(T, 30.0)], -1)[None]
-    return ev.Trace(t=np.arange(1, T + 1)[None] * robot.LEARN_DT, com=np.zeros((1, T, 3)), pelvis=np.zeros((1, T, 3)),
-                    yaw=np.full((1, T), yaw), soles=soles[None], f_z=f_z, fell=np.zeros((1, T), bool), v_x=z,
-                    v_x_stance=z, h1=z, a5=z, perturbing=np.zeros((1, T), bool), qpos=np.zeros((1, T, 1)), roll=z,
-                    dqz=z, dqx=z)
+    return ev.Trace(
+        t=np.arange(1, T + 1)[None] * robot.LEARN_DT,
+        com=np.zeros((1, T, 3)),
+        pelvis=np.zeros((1, T, 3)),
+        yaw=np.full((1, T), yaw),
+        soles=soles[None],
+        f_z=f_z,
+        fell=np.zeros((1, T), bool),
+        v_x=z,
+        v_x_stance=z,
+        h1=z,
+        a5=z,
+        perturbing=np.zeros((1, T), bool),
+        qpos=np.zeros((1, T, 1)),
+        roll=z,
+        dqz=z,
+        dqx=z,
+    )
 
 
 def test_touchdown_and_step_length_definition():
@@ -174,9 +205,13 @@ def test_turning_paths_curve_right_with_the_desired_radius(models, ref2, tmp_pat
 def test_turning_figure_draws_every_path(tmp_path):
     """Fig. 14 draws all its paths: a 7th path far from the others changes the image."""
     from analysis import evaluations as figs
+
     th = np.linspace(0, 6, 50)
-    row = lambda R, dx: {"R_desired": R, "radius": R, "path": np.stack(  # noqa: E731
-        [dx + R * np.sin(th), -R + R * np.cos(th)], 1).tolist()}
+
+    def row(R, dx):
+        path = np.stack([dx + R * np.sin(th), -R + R * np.cos(th)], 1)
+        return {"R_desired": R, "radius": R, "path": path.tolist()}
+
     base = {"what": "turning-paths", "rows": [row(0.3, 0.0)] * 6}
     far = {"what": "turning-paths", "rows": base["rows"] + [row(0.3, 2.0)]}
     a, b = figs.figure(base, tmp_path / "a.png"), figs.figure(far, tmp_path / "b.png")
@@ -217,8 +252,12 @@ def test_table2_from_run_directory_files(tmp_path):
     snap.mkdir(parents=True)
     g = np.linspace(-2, 2, 5)
     np.savez(snap / "final.npz", trial=20, grid_roll=g, grid_pitch=g, mu_grid=np.outer(g, np.ones(5)))
-    transfer = {"experiments": {"lane 0 (R0.3)": {"first": 2, "first_trial": 100},
-                                "lane 1 (R0.3)": {"first": None, "first_trial": None}}}
+    transfer = {
+        "experiments": {
+            "lane 0 (R0.3)": {"first": 2, "first_trial": 100},
+            "lane 1 (R0.3)": {"first": None, "first_trial": None},
+        }
+    }
     (tmp_path / "transfer.json").write_text(json.dumps(transfer))
     res = table2.turning_results(rundata.load_run(tmp_path))
     assert len(res) == 45 and sorted({r["R_desired"] for r in res}) == [0.3, 0.5, 1.0]
@@ -238,8 +277,10 @@ def test_exported_policy_file_is_an_evaluation_input(tmp_path):
     every evaluation runs unchanged on learned policies; here the file holds the reference weights."""
     from cpgjax import export, learner, sweep
 
-    sw = sweep.parse('[sweep]\nname = "t"\n[[experiment]]\nname = "R05"\nreward.k_S = 10.0\n'
-                     'env.mapper.R_desired = 0.5\nenv.mapper.lateral_correction = 0.0\n')
+    sw = sweep.parse(
+        '[sweep]\nname = "t"\n[[experiment]]\nname = "R05"\nreward.k_S = 10.0\n'
+        "env.mapper.R_desired = 0.5\nenv.mapper.lateral_correction = 0.0\n"
+    )
     lp = sw.params[0]
     ref = ev.reference_policy(2.0, net=lp.net, env=lp.env)
     state = learner.init(lp.net.centres.shape[0], 0.0)._replace(w_mu=ref.w_mu)
@@ -252,10 +293,15 @@ def test_exported_policy_file_is_an_evaluation_input(tmp_path):
 
 def test_transfer_by_group_counts_experiments():
     from analysis import evaluations as figs
+
     sweep = {"lanes": [{"lane": i, "params": {"reward.k_S": k}} for i, k in enumerate([1.0, 1.0, 10.0])]}
-    transfer = {"experiments": {"lane 0 (kS1)": {"first": 1, "first_trial": 100},
-                                "lane 1 (kS1)": {"first": 0, "first_trial": 50},
-                                "lane 2 (kS10)": {"first": None, "first_trial": None}}}
+    transfer = {
+        "experiments": {
+            "lane 0 (kS1)": {"first": 1, "first_trial": 100},
+            "lane 1 (kS1)": {"first": 0, "first_trial": 50},
+            "lane 2 (kS10)": {"first": None, "first_trial": None},
+        }
+    }
     md = figs.transfer_by_group(transfer, sweep, paper={1.0: (3, 1600), 10.0: (5, 460)})
     assert "| 1 | 2 | 2 | 75 | 3 (1,600) |" in md and "| 10 | 1 | 0 | — | 5 (460) |" in md
     assert "| **all** | 3 | 2 | 75 | |" in md

@@ -8,6 +8,7 @@
   docs/design-notes.md, 'The learner');
 - every malformed-file error, and `cpgjax export` on a run directory in the batch engine's format.
 """
+
 import hashlib
 import json
 import os
@@ -35,9 +36,14 @@ GAIN = 2.0  # policy mean mu(x) = GAIN * roll rate on the grid (the learned shap
 
 
 def make_lane_params(**trial_kw):
-    return trial.LaneParams(env=robot.env_params(), learner=learner.kimura_params(rate_scale=0.1),
-                            reward=reward.reward_params(k_S=1.0), startup=startup.startup_params(),
-                            trial=trial.trial_params(**trial_kw), net=ngnet.ngnet_grid())
+    return trial.LaneParams(
+        env=robot.env_params(),
+        learner=learner.kimura_params(rate_scale=0.1),
+        reward=reward.reward_params(k_S=1.0),
+        startup=startup.startup_params(),
+        trial=trial.trial_params(**trial_kw),
+        net=ngnet.ngnet_grid(),
+    )
 
 
 def make_learner_state(net, seed=0):
@@ -45,7 +51,9 @@ def make_learner_state(net, seed=0):
     K = net.centres.shape[0]
     return learner.init(net)._replace(
         w_mu=GAIN * net.centres[:, 0] + jnp.asarray(rng.normal(0, 1e-3, K), jnp.float32),
-        w_sigma=jnp.float32(-1.7), w_c=jnp.asarray(rng.normal(0, 0.1, K), jnp.float32))
+        w_sigma=jnp.float32(-1.7),
+        w_c=jnp.asarray(rng.normal(0, 0.1, K), jnp.float32),
+    )
 
 
 @pytest.fixture(scope="module")
@@ -56,8 +64,12 @@ def lane_params():
 @pytest.fixture(scope="module")
 def policy_path(tmp_path_factory, lane_params):
     path = tmp_path_factory.mktemp("export") / "policy.npz"
-    export_policy(path, make_learner_state(lane_params.net), lane_params,
-                  {"run_dir": "/nowhere", "sweep": "test", "lane": 3, "trial": 150})
+    export_policy(
+        path,
+        make_learner_state(lane_params.net),
+        lane_params,
+        {"run_dir": "/nowhere", "sweep": "test", "lane": 3, "trial": 150},
+    )
     return path
 
 
@@ -69,6 +81,7 @@ def loaded(policy_path):
 # ------------------------------------------------------------------------------------------------
 # round trip
 # ------------------------------------------------------------------------------------------------
+
 
 def _same_tree(a, b):
     """Identical structure, types and values (compared as float32, what the JAX side uses)."""
@@ -129,15 +142,18 @@ def test_write_is_atomic_and_validated(tmp_path, lane_params, policy_path):
 
 
 def test_numpy_side_never_imports_jax(policy_path):
-    code = (f"import sys; from cpgjax import numpy_controller as nc; p = nc.Policy.from_file({str(policy_path)!r});"
-            "r = nc.run_policy(p, walk_time=0.2, switch_step=5); assert not r.fell;"
-            "assert not any(m == 'jax' or m.startswith('jax.') for m in sys.modules), 'jax imported'")
+    code = (
+        f"import sys; from cpgjax import numpy_controller as nc; p = nc.Policy.from_file({str(policy_path)!r});"
+        "r = nc.run_policy(p, walk_time=0.2, switch_step=5); assert not r.fell;"
+        "assert not any(m == 'jax' or m.startswith('jax.') for m in sys.modules), 'jax imported'"
+    )
     subprocess.run([sys.executable, "-c", code], check=True, capture_output=True)
 
 
 # ------------------------------------------------------------------------------------------------
 # NumPy controller == JAX modules, piece by piece
 # ------------------------------------------------------------------------------------------------
+
 
 def test_cpg_trajectory_matches(loaded):
     P = loaded.controller.params.env.cpg
@@ -154,19 +170,25 @@ def test_cpg_trajectory_matches(loaded):
     q_jax = np.asarray(q_jax)
     assert np.ptp(q_jax[:, 0] - q_jax[:, 1]) > 1.0  # it oscillates
     np.testing.assert_allclose(np.array(q), q_jax, rtol=0, atol=1e-5)  # measured 1.6e-6 over 2 s
-    np.testing.assert_allclose(nc.feedback_vector(0.3, -0.7), np.asarray(osc.feedback_vector(0.3, -0.7)),
-                               rtol=0, atol=1e-7)
+    np.testing.assert_allclose(
+        nc.feedback_vector(0.3, -0.7), np.asarray(osc.feedback_vector(0.3, -0.7)), rtol=0, atol=1e-7
+    )
 
 
 @pytest.mark.parametrize("R", [float("inf"), 0.3, -0.5])
 def test_mapper_matches(R):
     mp_j = mapper.mapper_params(R_desired=R, X0=-0.004, A_x=0.02)
     from cpgjax.policy import _build_params, tree_from_json, tree_to_json
+
     mp_n = tree_from_json(tree_to_json(mp_j), _build_params)
     f = jax.jit(mapper.foot_targets)
     for dq_z, dq_x in np.random.default_rng(2).normal(0.0, 1.0, (50, 2)):
-        np.testing.assert_allclose(nc.foot_targets(mp_n, dq_z, dq_x),
-                                   np.asarray(f(mp_j, jnp.float32(dq_z), jnp.float32(dq_x))), rtol=0, atol=1e-7)
+        np.testing.assert_allclose(
+            nc.foot_targets(mp_n, dq_z, dq_x),
+            np.asarray(f(mp_j, jnp.float32(dq_z), jnp.float32(dq_x))),
+            rtol=0,
+            atol=1e-7,
+        )
 
 
 def test_reflex_saturation_startup_match(loaded):
@@ -175,11 +197,13 @@ def test_reflex_saturation_startup_match(loaded):
     for f_r, f_l, roll, v, rr in np.random.default_rng(3).normal(0.0, [30.0, 30.0, 0.1, 3.0, 2.0], (50, 5)):
         assert nc.a1_reflex(fb_n, f_r, f_l, 68.6, roll) == pytest.approx(
             float(feedback.a1_reflex(fb_j, jnp.float32(f_r), jnp.float32(f_l), jnp.float32(68.6), jnp.float32(roll))),
-            abs=1e-5)
+            abs=1e-5,
+        )
         assert nc.saturate(v, 2.0) == pytest.approx(float(feedback.saturate(jnp.float32(v), 2.0)), abs=1e-6)
         obs = np.array([rr, -rr])
         assert nc.startup_a5(sp_n, fb_n, obs) == pytest.approx(
-            float(startup.startup_a5(sp_j, fb_j, jnp.asarray(obs, jnp.float32))), abs=1e-6)
+            float(startup.startup_a5(sp_j, fb_j, jnp.asarray(obs, jnp.float32))), abs=1e-6
+        )
 
 
 def test_ngnet_policy_matches(loaded):
@@ -214,6 +238,7 @@ def test_ik_matches(loaded):
 # ------------------------------------------------------------------------------------------------
 # a whole trial: native MuJoCo + NumPy against MJX + JAX
 # ------------------------------------------------------------------------------------------------
+
 
 @pytest.fixture(scope="module")
 def mjx_run(loaded):
@@ -265,11 +290,13 @@ def test_native_turning_walk_follows_mjx(tmp_path, loaded, mjx_run):
     qpos_j, _, ended_j = mjx_run(loaded.learner_state, load_policy(path).lane_params)
     r = nc.run_policy(path, switch_step=SWITCH_STEP, walk_time=WALK_STEPS * 0.016, record=True)
     assert not r.fell and not ended_j[:-1].any()
+
     # both walk a right-hand circle: the heading turns by more than pi (yaw < 0 is a right turn) and
     # they end at the same point. Measured: turned -4.48 rad (native), end points 47 mm apart at 22.4 s.
     def turned(q):  # unwrapped pelvis yaw change over the trial, rad
         yaw = np.arctan2(2 * (q[:, 0] * q[:, 3] + q[:, 1] * q[:, 2]), 1 - 2 * (q[:, 2] ** 2 + q[:, 3] ** 2))
         return np.unwrap(yaw)[-1] - yaw[0]
+
     assert turned(qpos_j[:, 3:]) < -np.pi and turned(r.trace["quat"]) < -np.pi
     assert turned(r.trace["quat"]) == pytest.approx(turned(qpos_j[:, 3:]), abs=0.1)
     assert np.linalg.norm(r.trace["pos"][-1, :2] - qpos_j[-1, :2]) < 0.1
@@ -295,6 +322,7 @@ def test_native_rollout_falls_where_mjx_falls(loaded, mjx_run, policy_path):
 # ------------------------------------------------------------------------------------------------
 # malformed files
 # ------------------------------------------------------------------------------------------------
+
 
 def _contents(path):
     with np.load(path, allow_pickle=False) as z:
@@ -325,29 +353,32 @@ def _edit(md, dotted, value):
     return md
 
 
-@pytest.mark.parametrize("dotted, value, message", [
-    ("format", "something-else", r"format is 'something-else', expected 'cpgjax-policy'"),
-    ("version", FORMAT_VERSION + 1, r"format version 2 is newer than this cpgjax reads \(1\); upgrade"),
-    ("version", "1", r"format version '1' is not an integer"),
-    ("version", 0, r"unsupported format version 0"),
-    ("version", KeyError, r"format version None is not an integer"),
-    ("params", KeyError, r"metadata lacks keys \['params'\]"),
-    ("model.sha256", KeyError, r"metadata 'model' lacks keys \['sha256'\]"),
-    ("controller.physics_dt", KeyError, r"metadata 'controller' lacks keys \['physics_dt'\]"),
-    ("controller.kinematics.L_SHANK", KeyError, r"controller.kinematics must hold"),
-    ("controller.physics_dt", "fast", r"controller.physics_dt must be finite number"),
-    ("params.startup", KeyError, r"metadata 'params' lacks keys \['startup'\]"),
-    ("a5_max", -1.0, r"a5_max must be a finite number > 0"),
-    ("a5_max", 1.5, r"a5_max = 1.5 but params.env.feedback.a5_max = 2.0"),
-    ("policy.n_basis", 100, r"metadata says 100 basis functions, the arrays hold 225"),
-    ("params.env.fields.cpg.fields.tau_cpg", float("nan"), r"params.env.cpg.tau_cpg is nan"),
-    ("params.env.fields.robot.fields.kp", float("inf"), r"params.env.robot.kp is inf"),
-    ("params.env.fields.mapper.fields.R_desired", {"__float__": "nan"}, r"only 'inf' and '-inf'"),
-    ("params.env.fields.robot.fields.kp", [1.0, 2.0], r"params.env.robot.kp is not a number"),
-    ("params.env.fields.cpg", {"fields": {}}, r"params.env.cpg is not a number"),
-    ("model.proxy", {"friction": 0.6}, r"model.proxy must be null or hold the numbers"),
-    ("model.proxy", "carpet", r"model.proxy must be null or hold the numbers"),
-])
+@pytest.mark.parametrize(
+    "dotted, value, message",
+    [
+        ("format", "something-else", r"format is 'something-else', expected 'cpgjax-policy'"),
+        ("version", FORMAT_VERSION + 1, r"format version 2 is newer than this cpgjax reads \(1\); upgrade"),
+        ("version", "1", r"format version '1' is not an integer"),
+        ("version", 0, r"unsupported format version 0"),
+        ("version", KeyError, r"format version None is not an integer"),
+        ("params", KeyError, r"metadata lacks keys \['params'\]"),
+        ("model.sha256", KeyError, r"metadata 'model' lacks keys \['sha256'\]"),
+        ("controller.physics_dt", KeyError, r"metadata 'controller' lacks keys \['physics_dt'\]"),
+        ("controller.kinematics.L_SHANK", KeyError, r"controller.kinematics must hold"),
+        ("controller.physics_dt", "fast", r"controller.physics_dt must be finite number"),
+        ("params.startup", KeyError, r"metadata 'params' lacks keys \['startup'\]"),
+        ("a5_max", -1.0, r"a5_max must be a finite number > 0"),
+        ("a5_max", 1.5, r"a5_max = 1.5 but params.env.feedback.a5_max = 2.0"),
+        ("policy.n_basis", 100, r"metadata says 100 basis functions, the arrays hold 225"),
+        ("params.env.fields.cpg.fields.tau_cpg", float("nan"), r"params.env.cpg.tau_cpg is nan"),
+        ("params.env.fields.robot.fields.kp", float("inf"), r"params.env.robot.kp is inf"),
+        ("params.env.fields.mapper.fields.R_desired", {"__float__": "nan"}, r"only 'inf' and '-inf'"),
+        ("params.env.fields.robot.fields.kp", [1.0, 2.0], r"params.env.robot.kp is not a number"),
+        ("params.env.fields.cpg", {"fields": {}}, r"params.env.cpg is not a number"),
+        ("model.proxy", {"friction": 0.6}, r"model.proxy must be null or hold the numbers"),
+        ("model.proxy", "carpet", r"model.proxy must be null or hold the numbers"),
+    ],
+)
 def test_malformed_metadata_refused(tmp_path, policy_path, dotted, value, message):
     c = _contents(policy_path)
     bad = _write(tmp_path / "bad.npz", c, _edit(_meta(c), dotted, value))
@@ -356,20 +387,23 @@ def test_malformed_metadata_refused(tmp_path, policy_path, dotted, value, messag
     assert str(bad) in str(err.value)
 
 
-@pytest.mark.parametrize("key, value, message", [
-    ("w_mu", KeyError, r"missing arrays \['w_mu'\]"),
-    ("w_mu", np.zeros(224, np.float32), r"array 'w_mu' has shape \(224,\), expected \('K',\)"),
-    ("centres", np.zeros((225, 3), np.float32), r"array 'centres' has shape \(225, 3\)"),
-    ("w_sigma", np.zeros(1, np.float32), r"array 'w_sigma' has shape \(1,\), expected \(\)"),
-    ("w_c", np.full(225, np.nan, np.float32), r"array 'w_c' holds NaN or infinite values"),
-    ("scales", np.full((225, 2), 7, np.int64), r"array 'scales' has dtype int64, expected float"),
-    ("metadata", KeyError, r"not a cpgjax policy file \(no 'metadata' entry\)"),
-    ("metadata", np.array("{not json"), r"metadata is not valid JSON"),
-    ("metadata", np.array("[1, 2]"), r"metadata is not a JSON object"),
-    ("metadata", np.array(5.0), r"'metadata' must be a unicode string, got float64\[\]"),
-    ("model_xml", KeyError, r"missing the embedded model"),
-    ("model_xml", np.array("<mujoco/>"), r"embedded model's sha256 does not match"),
-])
+@pytest.mark.parametrize(
+    "key, value, message",
+    [
+        ("w_mu", KeyError, r"missing arrays \['w_mu'\]"),
+        ("w_mu", np.zeros(224, np.float32), r"array 'w_mu' has shape \(224,\), expected \('K',\)"),
+        ("centres", np.zeros((225, 3), np.float32), r"array 'centres' has shape \(225, 3\)"),
+        ("w_sigma", np.zeros(1, np.float32), r"array 'w_sigma' has shape \(1,\), expected \(\)"),
+        ("w_c", np.full(225, np.nan, np.float32), r"array 'w_c' holds NaN or infinite values"),
+        ("scales", np.full((225, 2), 7, np.int64), r"array 'scales' has dtype int64, expected float"),
+        ("metadata", KeyError, r"not a cpgjax policy file \(no 'metadata' entry\)"),
+        ("metadata", np.array("{not json"), r"metadata is not valid JSON"),
+        ("metadata", np.array("[1, 2]"), r"metadata is not a JSON object"),
+        ("metadata", np.array(5.0), r"'metadata' must be a unicode string, got float64\[\]"),
+        ("model_xml", KeyError, r"missing the embedded model"),
+        ("model_xml", np.array("<mujoco/>"), r"embedded model's sha256 does not match"),
+    ],
+)
 def test_malformed_arrays_refused(tmp_path, policy_path, key, value, message):
     c = _contents(policy_path)
     if value is KeyError:
@@ -389,6 +423,7 @@ def test_a_proxy_learned_policy_replays_on_the_proxy_model(tmp_path, lane_params
     import mujoco
 
     from cpgjax import proxy
+
     p = proxy.proxy_params()
     path = export_policy(tmp_path / "proxy.npz", make_learner_state(lane_params.net), lane_params, proxy=p)
     pol = nc.Policy.from_file(path)
@@ -418,17 +453,24 @@ def test_missing_and_foreign_files_refused(tmp_path):
         read_policy_file(tmp_path / "broken.npz")
 
 
-@pytest.mark.parametrize("edit, message", [
-    (lambda md: md["params"]["env"]["fields"]["cpg"]["fields"].update(w_extra=1.0),
-     r"params.env.cpg \(cpgjax.oscillator.MatsuokaParams\) does not match this cpgjax: missing fields \[\], "
-     r"unknown fields \['w_extra'\]"),
-    (lambda md: md["params"]["env"]["fields"]["cpg"]["fields"].pop("tau_cpg"),
-     r"missing fields \['tau_cpg'\]"),
-    (lambda md: md["params"]["reward"].update(__type__="os.system"), r"not a cpgjax parameter set"),
-    (lambda md: md["params"]["reward"].update(__type__="cpgjax.reward.NoSuchParams"), r"which this cpgjax lacks"),
-    (lambda md: md["params"]["reward"].update(__type__="cpgjax.reward.reward_params"), r"not a cpgjax parameter set"),
-    (lambda md: md["params"]["env"]["fields"]["cpg"]["fields"].pop("w_ring"), r"missing fields \['w_ring'\]"),
-])
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        (
+            lambda md: md["params"]["env"]["fields"]["cpg"]["fields"].update(w_extra=1.0),
+            r"params.env.cpg \(cpgjax.oscillator.MatsuokaParams\) does not match this cpgjax: missing fields \[\], "
+            r"unknown fields \['w_extra'\]",
+        ),
+        (lambda md: md["params"]["env"]["fields"]["cpg"]["fields"].pop("tau_cpg"), r"missing fields \['tau_cpg'\]"),
+        (lambda md: md["params"]["reward"].update(__type__="os.system"), r"not a cpgjax parameter set"),
+        (lambda md: md["params"]["reward"].update(__type__="cpgjax.reward.NoSuchParams"), r"which this cpgjax lacks"),
+        (
+            lambda md: md["params"]["reward"].update(__type__="cpgjax.reward.reward_params"),
+            r"not a cpgjax parameter set",
+        ),
+        (lambda md: md["params"]["env"]["fields"]["cpg"]["fields"].pop("w_ring"), r"missing fields \['w_ring'\]"),
+    ],
+)
 def test_load_policy_refuses_mismatched_parameter_sets(tmp_path, policy_path, edit, message):
     c = _contents(policy_path)
     md = _meta(c)
@@ -444,8 +486,11 @@ def test_numpy_controller_refuses_parameters_it_does_not_implement(tmp_path, pol
     md["params"]["env"]["fields"]["robot"]["fields"]["foot_friction"] = 0.8
     bad = _write(tmp_path / "newer.npz", c, md)
     read_policy_file(bad)  # a well-formed file ...
-    with pytest.raises(ValueError, match=r"newer.npz: params.env.robot has fields .*'foot_friction'.*; this NumPy "
-                                         r"controller implements exactly"):
+    with pytest.raises(
+        ValueError,
+        match=r"newer.npz: params.env.robot has fields .*'foot_friction'.*; this NumPy "
+        r"controller implements exactly",
+    ):
         nc.Policy.from_file(bad)  # ... that this controller cannot run faithfully
 
 
@@ -485,18 +530,25 @@ def run_dir(tmp_path_factory):
 
 def test_cli_exports_a_snapshot(run_dir, tmp_path, capsys):
     out = tmp_path / "lane1_t50.npz"
-    assert cli.main(["export", str(run_dir), "--lane", "1", "--trial", "50", "--out", str(out),
-                     "--check", "0.5"]) == 0
+    assert cli.main(["export", str(run_dir), "--lane", "1", "--trial", "50", "--out", str(out), "--check", "0.5"]) == 0
     said = capsys.readouterr().out
     assert f"wrote {out}: lane 1 (kS1, seed 1), after 50 trials (trial_000050.npz)" in said
-    assert re.search(r"native MuJoCo, NumPy controller, noise off: walked 0\.\d\d s after the switch at 4\.\d\d s,"
-                     r" distance [+-]\d\.\d{3} m, mean speed [+-]\d\.\d{4} m/s", said)
+    assert re.search(
+        r"native MuJoCo, NumPy controller, noise off: walked 0\.\d\d s after the switch at 4\.\d\d s,"
+        r" distance [+-]\d\.\d{3} m, mean speed [+-]\d\.\d{4} m/s",
+        said,
+    )
     pf = read_policy_file(out)
     np.testing.assert_array_equal(pf.arrays["w_mu"], np.full(225, 1.5, np.float32))
     np.testing.assert_array_equal(pf.arrays["w_c"], np.full(225, -1.5, np.float32))
     src = pf.metadata["source"]
-    assert (src["lane"], src["trial"], src["from"], src["sweep"], src["seed"]) == (1, 50, "trial_000050.npz",
-                                                                                    "export_test", 1)
+    assert (src["lane"], src["trial"], src["from"], src["sweep"], src["seed"]) == (
+        1,
+        50,
+        "trial_000050.npz",
+        "export_test",
+        1,
+    )
     assert src["values"] == {"learner.rate_scale": 0.1, "reward.k_S": 1.0}
     assert load_policy(out).lane_params.learner.rate_scale == pytest.approx(0.1)
 
@@ -510,13 +562,16 @@ def test_cli_exports_from_an_orbax_checkpoint(run_dir, tmp_path, capsys):
     S = jax.tree.map(lambda a: np.zeros(a.shape, a.dtype), shapes)
     K = sw.params[0].net.centres.shape[0]
     w_mu = np.stack([np.full(K, 0.5, np.float32), np.linspace(-1, 1, K, dtype=np.float32)])
-    S = S._replace(trial=np.array([11, 13], np.int32),
-                   learner=S.learner._replace(w_mu=w_mu, w_sigma=np.array([-1.0, -3.0], np.float32)))
+    S = S._replace(
+        trial=np.array([11, 13], np.int32),
+        learner=S.learner._replace(w_mu=w_mu, w_sigma=np.array([-1.0, -3.0], np.float32)),
+    )
     ckdir = tmp_path / "run"
     (ckdir / "checkpoints").mkdir(parents=True)
     for name in ("sweep.toml", "sweep.json"):
         (ckdir / name).write_bytes((run_dir / name).read_bytes())
     from cpgjax import checkpoint
+
     checkpoint.save(ckdir / "checkpoints", 640, S, {"sweep_id": "-"})
     out = tmp_path / "ck.npz"
     assert cli.main(["export", str(ckdir), "--lane", "1", "--checkpoint", "--out", str(out)]) == 0
@@ -537,11 +592,14 @@ def test_cli_latest_picks_the_newest(run_dir, tmp_path):
         assert float(pf.arrays["w_mu"][0]) == pytest.approx(w)
 
 
-@pytest.mark.parametrize("args, message", [
-    (["--lane", "2", "--latest"], r"--lane must be in \[0, 1\], got 2"),
-    (["--lane", "0", "--trial", "75"], r"lane 0 has no snapshot after 75 trials; saved: \[50, 100\]"),
-    (["--lane", "0", "--final"], r"lane 0 has no final policy"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--lane", "2", "--latest"], r"--lane must be in \[0, 1\], got 2"),
+        (["--lane", "0", "--trial", "75"], r"lane 0 has no snapshot after 75 trials; saved: \[50, 100\]"),
+        (["--lane", "0", "--final"], r"lane 0 has no final policy"),
+    ],
+)
 def test_cli_errors(run_dir, tmp_path, capsys, args, message):
     assert cli.main(["export", str(run_dir), *args, "--out", str(tmp_path / "x.npz")]) == 2
     assert re.search(message, capsys.readouterr().err)
@@ -562,11 +620,14 @@ def test_cli_refuses_a_non_run_directory(tmp_path, capsys):
     assert "not a run directory of `cpgjax sweep` (no sweep.json)" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("args, damaged, how", [
-    (["--lane", "1", "--latest"], "lane_001/last.npz", "truncated"),  # the newest: what --latest reads
-    (["--lane", "1", "--latest"], "lane_001/trial_000050.npz", "random"),  # any candidate could be newest
-    (["--lane", "0", "--trial", "100"], "lane_000/trial_000100.npz", "truncated"),
-])
+@pytest.mark.parametrize(
+    "args, damaged, how",
+    [
+        (["--lane", "1", "--latest"], "lane_001/last.npz", "truncated"),  # the newest: what --latest reads
+        (["--lane", "1", "--latest"], "lane_001/trial_000050.npz", "random"),  # any candidate could be newest
+        (["--lane", "0", "--trial", "100"], "lane_000/trial_000100.npz", "truncated"),
+    ],
+)
 def test_cli_names_a_damaged_snapshot(run_dir, tmp_path, capsys, args, damaged, how):
     d = tmp_path / "run"
     shutil.copytree(run_dir, d)
@@ -591,8 +652,7 @@ def read_only_dir(tmp_path):
         yield d
         d.chmod(0o755)
         return
-    r = subprocess.run(["mount", "-t", "tmpfs", "-o", "ro,size=64k", "tmpfs", str(d)],
-                       capture_output=True, text=True)
+    r = subprocess.run(["mount", "-t", "tmpfs", "-o", "ro,size=64k", "tmpfs", str(d)], capture_output=True, text=True)
     if r.returncode != 0:
         pytest.skip(f"root ignores chmod, and mounting a read-only tmpfs is not permitted: {r.stderr}")
     yield d

@@ -1,4 +1,5 @@
 """Reflex feedback eq 14 and saturation eq 15."""
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -45,8 +46,13 @@ def test_vmap_over_gains_equals_loop():
 
 @pytest.mark.parametrize(
     "kw, match",
-    [(dict(a5_max=0.0), "a5_max"), (dict(a5_max=-1.0), "a5_max"), (dict(h_ER=float("nan")), "NaN"),
-     (dict(h_VSR=float("inf")), "h_VSR"), (dict(k_S=1.0), "k_S")],
+    [
+        (dict(a5_max=0.0), "a5_max"),
+        (dict(a5_max=-1.0), "a5_max"),
+        (dict(h_ER=float("nan")), "NaN"),
+        (dict(h_VSR=float("inf")), "h_VSR"),
+        (dict(k_S=1.0), "k_S"),
+    ],
 )
 def test_invalid_parameters_raise(kw, match):
     with pytest.raises(ValueError, match=match):

@@ -16,6 +16,7 @@
 Faults are the operating system's: a tmpfs mounted in the test (skipped where mounting is not
 permitted), a read-only remount, RLIMIT_FSIZE in a subprocess.
 """
+
 import argparse
 import contextlib
 import errno
@@ -43,8 +44,9 @@ def tmpfs(path, size: int):
     (it needs root with CAP_SYS_ADMIN)."""
     path.mkdir(parents=True, exist_ok=True)
     try:
-        r = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(path)],
-                           capture_output=True, text=True)
+        r = subprocess.run(
+            ["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(path)], capture_output=True, text=True
+        )
     except FileNotFoundError:
         pytest.skip("no mount command to make a small filesystem")
     if r.returncode != 0:
@@ -70,6 +72,7 @@ def one_line(exc) -> str:
 # ------------------------------------------------------------------------------------------------
 # reading .npz files
 # ------------------------------------------------------------------------------------------------
+
 
 def _npz_bytes(save=np.savez, **arrays) -> bytes:
     buf = io.BytesIO()
@@ -132,6 +135,7 @@ def run_dir(tmp_path):
     out.mkdir()
     rundir.write_json(out / "sweep.json", sweep.resolved(sw))
     from cpgjax import batch
+
     pol = batch.SnapshotWriter(sw.params[0].net)
     w = np.zeros(sw.params[0].net.centres.shape[0], np.float32)
     for n in (50, 100):
@@ -162,12 +166,18 @@ def test_evaluate_names_an_unreadable_sweep_json(run_dir):
 # writing policy files
 # ------------------------------------------------------------------------------------------------
 
+
 @pytest.fixture(scope="module")
 def lane_and_state():
     net = ngnet.ngnet_grid()
-    lp = trial.LaneParams(env=robot.env_params(), learner=learner.kimura_params(),
-                          startup=startup.startup_params(), reward=reward.reward_params(k_S=1.0),
-                          trial=trial.trial_params(), net=net)
+    lp = trial.LaneParams(
+        env=robot.env_params(),
+        learner=learner.kimura_params(),
+        startup=startup.startup_params(),
+        reward=reward.reward_params(k_S=1.0),
+        trial=trial.trial_params(),
+        net=net,
+    )
     return lp, learner.init(net)
 
 
@@ -216,6 +226,7 @@ def test_a_policy_write_to_a_read_only_directory_is_one_line(tmp_path, lane_and_
 # ------------------------------------------------------------------------------------------------
 # checkpoints
 # ------------------------------------------------------------------------------------------------
+
 
 def _state(n: int) -> dict:
     return {"w": np.random.default_rng(n).random(n).astype(np.float32), "trial": np.int32(n)}
@@ -337,23 +348,27 @@ def test_a_corrupt_checkpoint_names_the_step_to_delete_and_the_one_resumed(tmp_p
 # `cpgjax evaluate` options
 # ------------------------------------------------------------------------------------------------
 
-@pytest.mark.parametrize("what, args, message", [
-    ("stability", ["--n-perturb", "0"], r"argument --n-perturb: must be an integer >= 1, got '0'"),
-    ("slope", ["--seeds", "-2"], r"argument --seeds: must be an integer >= 1, got '-2'"),
-    ("slope", ["--seeds", "1.5"], r"argument --seeds: must be an integer >= 1, got '1.5'"),
-    ("slope", ["--max-walk-time", "0"], r"argument --max-walk-time: must be a finite number of seconds > 0"),
-    ("transfer", ["--max-walk-time", "nan"], r"argument --max-walk-time: must be a finite number of seconds"),
-    ("turning-paths", ["--duration", "inf"], r"argument --duration: must be a finite number of seconds > 0"),
-    ("turning-paths", ["--radii", "0.5", "0"], r"argument --radii: must be a nonzero radius in m"),
-    ("velocity", ["--seed", "-1"], r"argument --seed: must be an integer in \[0, 2\*\*63\), got '-1'"),
-    ("velocity", ["--reference", "nan"], r"argument --reference: must be a finite number, got 'nan'"),
-    ("velocity", ["--run", "R", "--lanes", "-1"], r"argument --lanes: must be a lane index >= 0, got '-1'"),
-    ("slope", ["--slopes", "-8", "8", "0"], r"LO <= HI and STEP > 0, got -8 8 0$"),
-    ("slope", ["--slopes", "8", "-8", "1"], r"--slopes takes LO HI STEP .*, got 8 -8 1$"),
-    ("slope", ["--slopes", "-8", "30", "1"], r"--slopes HI = 30 degrees: slope must be in \[-0.3, 0.3\]"),
-    ("slope", ["--slopes", "-8", "inf", "1"], r"argument --slopes: must be a finite number, got 'inf'"),
-    ("velocity", ["--lanes", "1"], r"--lanes selects lanes of --run: give --run too"),
-])
+
+@pytest.mark.parametrize(
+    "what, args, message",
+    [
+        ("stability", ["--n-perturb", "0"], r"argument --n-perturb: must be an integer >= 1, got '0'"),
+        ("slope", ["--seeds", "-2"], r"argument --seeds: must be an integer >= 1, got '-2'"),
+        ("slope", ["--seeds", "1.5"], r"argument --seeds: must be an integer >= 1, got '1.5'"),
+        ("slope", ["--max-walk-time", "0"], r"argument --max-walk-time: must be a finite number of seconds > 0"),
+        ("transfer", ["--max-walk-time", "nan"], r"argument --max-walk-time: must be a finite number of seconds"),
+        ("turning-paths", ["--duration", "inf"], r"argument --duration: must be a finite number of seconds > 0"),
+        ("turning-paths", ["--radii", "0.5", "0"], r"argument --radii: must be a nonzero radius in m"),
+        ("velocity", ["--seed", "-1"], r"argument --seed: must be an integer in \[0, 2\*\*63\), got '-1'"),
+        ("velocity", ["--reference", "nan"], r"argument --reference: must be a finite number, got 'nan'"),
+        ("velocity", ["--run", "R", "--lanes", "-1"], r"argument --lanes: must be a lane index >= 0, got '-1'"),
+        ("slope", ["--slopes", "-8", "8", "0"], r"LO <= HI and STEP > 0, got -8 8 0$"),
+        ("slope", ["--slopes", "8", "-8", "1"], r"--slopes takes LO HI STEP .*, got 8 -8 1$"),
+        ("slope", ["--slopes", "-8", "30", "1"], r"--slopes HI = 30 degrees: slope must be in \[-0.3, 0.3\]"),
+        ("slope", ["--slopes", "-8", "inf", "1"], r"argument --slopes: must be a finite number, got 'inf'"),
+        ("velocity", ["--lanes", "1"], r"--lanes selects lanes of --run: give --run too"),
+    ],
+)
 def test_evaluate_refuses_bad_numbers_before_any_work(tmp_path, capsys, what, args, message):
     out = tmp_path / "out"
     # the missing policy file would be the first thing the work reads

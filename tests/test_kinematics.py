@@ -1,4 +1,5 @@
 """Analytic leg IK/FK of cpgjax.kinematics against itself and against MuJoCo's own kinematics."""
+
 import itertools
 
 import jax
@@ -47,13 +48,16 @@ def test_geometry_constants_match_the_xml(mj):
     assert np.allclose(m.body("shank_l").pos, [0, 0, -K.L_THIGH])
     assert np.allclose(m.body("ankle_l").pos, [0, 0, -K.L_SHANK])
     assert np.allclose(m.site("sole_l").pos, [0, 0, -K.ANKLE_H])
-    axes = [m.jnt_axis[m.joint(f"{j}_l").id]
-            for j in ("hip_yaw", "hip_roll", "hip_pitch", "knee", "ankle_pitch", "ankle_roll")]
+    axes = [
+        m.jnt_axis[m.joint(f"{j}_l").id]
+        for j in ("hip_yaw", "hip_roll", "hip_pitch", "knee", "ankle_pitch", "ankle_roll")
+    ]
     assert np.allclose(axes, [[0, 0, 1], [1, 0, 0], [0, 1, 0], [0, 1, 0], [0, 1, 0], [1, 0, 0]])
     # actuator i drives leg joint i (qpos 7 + i) in the order of kinematics.ik
     assert [int(m.jnt_qposadr[m.actuator_trnid[i, 0]]) for i in range(12)] == list(range(7, 19))
-    names = [f"{j}_{s}" for s in "lr"
-             for j in ("hip_yaw", "hip_roll", "hip_pitch", "knee", "ankle_pitch", "ankle_roll")]
+    names = [
+        f"{j}_{s}" for s in "lr" for j in ("hip_yaw", "hip_roll", "hip_pitch", "knee", "ankle_pitch", "ankle_roll")
+    ]
     assert [m.joint(int(m.actuator_trnid[i, 0])).name for i in range(12)] == names
 
 

@@ -1,6 +1,7 @@
 """The package's import layers: every import of one of our modules (at top level or inside a
 function) points to the same layer or a lower one, no import cycle exists, and a module imports
 one of ours inside a function only where it must (`LAZY`). Reads the sources; imports nothing."""
+
 from __future__ import annotations
 
 import ast
@@ -11,20 +12,58 @@ ROOT = Path(__file__).resolve().parent.parent
 # Lowest first (docs/architecture.md, "Layers"). Every module of cpgjax/ and analysis/ is in one. The
 # package itself is core: its public API is imported by name on first use (cpgjax/__init__.py).
 LAYERS = {
-    "core": ["cpgjax", "cpgjax.checks", "cpgjax.oscillator", "cpgjax.mapper", "cpgjax.feedback", "cpgjax.reward",
-             "cpgjax.ngnet", "cpgjax.learner", "cpgjax.kinematics", "cpgjax.startup", "cpgjax.paths",
-             "cpgjax.native.kernel"],
+    "core": [
+        "cpgjax",
+        "cpgjax.checks",
+        "cpgjax.oscillator",
+        "cpgjax.mapper",
+        "cpgjax.feedback",
+        "cpgjax.reward",
+        "cpgjax.ngnet",
+        "cpgjax.learner",
+        "cpgjax.kinematics",
+        "cpgjax.startup",
+        "cpgjax.paths",
+        "cpgjax.native.kernel",
+    ],
     "env": ["cpgjax.mjx_step", "cpgjax.robot", "cpgjax.proxy", "cpgjax.trial"],
     "run directory and policy file": ["cpgjax.rundir", "cpgjax.checkpoint", "cpgjax.policy"],
     "config": ["cpgjax.sweep"],
-    "engines": ["cpgjax.native", "cpgjax.native.params", "cpgjax.native.lane", "cpgjax.native.team",
-                "cpgjax.native.worker", "cpgjax.numpy_controller", "cpgjax.batch", "cpgjax.export",
-                "cpgjax.native.engine", "cpgjax.footprint", "cpgjax.backend", "cpgjax.evaluate"],
-    "analysis": ["analysis", "analysis.rundata", "analysis.figures", "analysis.progress", "analysis.table1",
-                 "analysis.table2", "analysis.online", "analysis.compare", "analysis.evaluations",
-                 "analysis.report"],
-    "commands": ["cpgjax.cli", "cpgjax.demo", "cpgjax.render", "cpgjax.commands",
-                 "cpgjax.commands.sweep", "cpgjax.commands.export", "cpgjax.commands.evaluate"],
+    "engines": [
+        "cpgjax.native",
+        "cpgjax.native.params",
+        "cpgjax.native.lane",
+        "cpgjax.native.team",
+        "cpgjax.native.worker",
+        "cpgjax.numpy_controller",
+        "cpgjax.batch",
+        "cpgjax.export",
+        "cpgjax.native.engine",
+        "cpgjax.footprint",
+        "cpgjax.backend",
+        "cpgjax.evaluate",
+    ],
+    "analysis": [
+        "analysis",
+        "analysis.rundata",
+        "analysis.figures",
+        "analysis.progress",
+        "analysis.table1",
+        "analysis.table2",
+        "analysis.online",
+        "analysis.compare",
+        "analysis.evaluations",
+        "analysis.report",
+    ],
+    "commands": [
+        "cpgjax.cli",
+        "cpgjax.demo",
+        "cpgjax.render",
+        "cpgjax.commands",
+        "cpgjax.commands.sweep",
+        "cpgjax.commands.export",
+        "cpgjax.commands.evaluate",
+    ],
 }
 # module -> why it imports our modules inside functions
 LAZY = {"cpgjax.render": "mujoco fixes its GL backend at its first import: the choice comes first"}
@@ -122,8 +161,12 @@ def test_every_module_has_a_layer():
 def test_imports_point_down():
     edges, _ = import_graph()
     layer, names = _layer_of(), list(LAYERS)
-    upward = [f"{a} ({names[layer[a]]}) imports {b} ({names[layer[b]]})"
-              for a, bs in sorted(edges.items()) for b in sorted(bs) if layer[b] > layer[a]]
+    upward = [
+        f"{a} ({names[layer[a]]}) imports {b} ({names[layer[b]]})"
+        for a, bs in sorted(edges.items())
+        for b in sorted(bs)
+        if layer[b] > layer[a]
+    ]
     assert upward == []
 
 

@@ -1,5 +1,6 @@
 """Kimura actor-critic (eqs 16-28): exact update arithmetic, terminal rule, critic fixed point,
 vmap over parameter sets, validation, and learning on a small partially observed control task."""
+
 import math
 
 import jax
@@ -18,10 +19,17 @@ def _state(K=4, seed=0):
     rng = np.random.default_rng(seed)
     f = lambda *s: jnp.asarray(rng.normal(size=s), jnp.float32)  # noqa: E731
     b_prev = jnp.asarray(rng.dirichlet(np.ones(K)), jnp.float32)
-    return learner.LearnerState(w_c=f(K), w_mu=f(K), w_sigma=jnp.asarray(-0.3, jnp.float32),
-                                e_c=f(K) * 0.1, e_mu=f(K) * 0.1, e_sigma=jnp.asarray(0.05, jnp.float32),
-                                b_prev=b_prev, has_prev=jnp.asarray(True),
-                                delta=jnp.asarray(0.0, jnp.float32))
+    return learner.LearnerState(
+        w_c=f(K),
+        w_mu=f(K),
+        w_sigma=jnp.asarray(-0.3, jnp.float32),
+        e_c=f(K) * 0.1,
+        e_mu=f(K) * 0.1,
+        e_sigma=jnp.asarray(0.05, jnp.float32),
+        b_prev=b_prev,
+        has_prev=jnp.asarray(True),
+        delta=jnp.asarray(0.0, jnp.float32),
+    )
 
 
 def test_init_and_begin_trial():
@@ -51,14 +59,14 @@ def test_update_arithmetic():
     s2 = update_j(p, s, b, r, False)
     w = np.asarray(s.w_c, np.float64)
     v_now, v_prev = w @ np.asarray(b, np.float64), w @ np.asarray(s.b_prev, np.float64)
-    delta = r + ((1 - p.dt / p.tau) * v_now - v_prev) / p.dt          # eq 22, backward Euler
+    delta = r + ((1 - p.dt / p.tau) * v_now - v_prev) / p.dt  # eq 22, backward Euler
     np.testing.assert_allclose(float(s2.delta), delta, rtol=2e-5)
     k = p.dt * p.rate_scale * delta
     np.testing.assert_allclose(np.asarray(s2.w_c), w + k * p.alpha * np.asarray(s.e_c), rtol=1e-5, atol=1e-6)
-    np.testing.assert_allclose(np.asarray(s2.w_mu), np.asarray(s.w_mu) + k * p.beta_mu * np.asarray(s.e_mu),
-                               rtol=1e-5, atol=1e-6)
-    np.testing.assert_allclose(float(s2.w_sigma), float(s.w_sigma) + k * p.beta_sigma * float(s.e_sigma),
-                               rtol=1e-5)
+    np.testing.assert_allclose(
+        np.asarray(s2.w_mu), np.asarray(s.w_mu) + k * p.beta_mu * np.asarray(s.e_mu), rtol=1e-5, atol=1e-6
+    )
+    np.testing.assert_allclose(float(s2.w_sigma), float(s.w_sigma) + k * p.beta_sigma * float(s.e_sigma), rtol=1e-5)
     # update leaves traces and the previous basis alone (they move in `act`)
     for name in ("e_c", "e_mu", "e_sigma", "b_prev"):
         np.testing.assert_array_equal(np.asarray(getattr(s2, name)), np.asarray(getattr(s, name)))
@@ -74,8 +82,9 @@ def test_terminal_step_uses_terminal_value(v_term):
         expect = -1.0 + ((1 - p.dt / p.tau) * v_term - v_prev) / p.dt
         np.testing.assert_allclose(float(s2.delta), expect, rtol=2e-5)
         k = p.dt * expect
-        np.testing.assert_allclose(np.asarray(s2.w_c), np.asarray(s.w_c) + k * p.alpha * np.asarray(s.e_c),
-                                   rtol=1e-5, atol=1e-5)
+        np.testing.assert_allclose(
+            np.asarray(s2.w_c), np.asarray(s.w_c) + k * p.alpha * np.asarray(s.e_c), rtol=1e-5, atol=1e-5
+        )
 
 
 def test_no_update_on_first_step():
@@ -102,16 +111,17 @@ def test_act_sample_and_traces():
     s2, v = act_j(p, s, b, n)
     mu = float(np.asarray(s.w_mu, np.float64) @ np.asarray(b, np.float64))
     sig = 1 / (1 + math.exp(-float(s.w_sigma)))
-    np.testing.assert_allclose(float(v), mu + sig * n, rtol=1e-5)                         # eq 17
+    np.testing.assert_allclose(float(v), mu + sig * n, rtol=1e-5)  # eq 17
     bn = np.asarray(b, np.float64)
-    np.testing.assert_allclose(np.asarray(s2.e_c), (1 - p.dt / p.kappa_c) * np.asarray(s.e_c) + p.dt * bn,
-                               rtol=1e-5, atol=1e-7)                                      # eq 23
-    np.testing.assert_allclose(np.asarray(s2.e_mu),
-                               (1 - p.dt / p.kappa_mu) * np.asarray(s.e_mu) + p.dt * n / sig * bn,
-                               rtol=1e-5, atol=1e-7)                                      # eq 27
-    np.testing.assert_allclose(float(s2.e_sigma),
-                               (1 - p.dt / p.kappa_sigma) * float(s.e_sigma) + p.dt * (n**2 - 1) * (1 - sig),
-                               rtol=1e-5)                                                 # eq 27
+    np.testing.assert_allclose(
+        np.asarray(s2.e_c), (1 - p.dt / p.kappa_c) * np.asarray(s.e_c) + p.dt * bn, rtol=1e-5, atol=1e-7
+    )  # eq 23
+    np.testing.assert_allclose(
+        np.asarray(s2.e_mu), (1 - p.dt / p.kappa_mu) * np.asarray(s.e_mu) + p.dt * n / sig * bn, rtol=1e-5, atol=1e-7
+    )  # eq 27
+    np.testing.assert_allclose(
+        float(s2.e_sigma), (1 - p.dt / p.kappa_sigma) * float(s.e_sigma) + p.dt * (n**2 - 1) * (1 - sig), rtol=1e-5
+    )  # eq 27
     np.testing.assert_array_equal(np.asarray(s2.b_prev), np.asarray(b))
     assert bool(s2.has_prev)
     # weights do not move in act
@@ -120,10 +130,12 @@ def test_act_sample_and_traces():
 
 def _critic_run(p, bs, r):
     """Alternate update/act along the basis sequence bs (T, K) with constant reward r, noise 0."""
+
     def step(s, b):
         s = learner.update(p, s, b, r, False)
         s, _ = learner.act(p, s, b, 0.0)
         return s, (ngnet.value(s.w_c, b), s.delta)
+
     return jax.lax.scan(step, learner.init(bs.shape[1]), bs)
 
 
@@ -159,7 +171,8 @@ def test_critic_fixed_point_on_a_moving_state():
     np.testing.assert_allclose(np.asarray(vs[-500:]), r * p.tau, atol=2e-3)
     s0 = learner.init(9)._replace(w_c=jnp.full(9, r * p.tau), b_prev=bs[0], has_prev=jnp.asarray(True))
     d = jax.jit(jax.vmap(lambda b, bp: learner.update(p, s0._replace(b_prev=bp), b, r, False).delta))(
-        bs[1:200], bs[:199])
+        bs[1:200], bs[:199]
+    )
     assert float(jnp.abs(d).max()) < 1e-4
 
 
@@ -176,13 +189,16 @@ def _sequence(p, seed, T=40, K=6):
         s, v = learner.act(p, s, b, n)
         s = learner.begin_trial_where(t, s)
         return s, (v, s.delta)
+
     return jax.lax.scan(step, learner.init(K), (bs, rs, ns, term))
 
 
 def test_vmap_over_params_equals_loop():
-    ps = [learner.kimura_params(),
-          learner.kimura_params(alpha=30.0, tau=0.7, rate_scale=0.1, terminal_value=-1.0),
-          learner.kimura_params(beta_mu=50.0, beta_sigma=20.0, kappa_sigma=0.05, dt=0.008)]
+    ps = [
+        learner.kimura_params(),
+        learner.kimura_params(alpha=30.0, tau=0.7, rate_scale=0.1, terminal_value=-1.0),
+        learner.kimura_params(beta_mu=50.0, beta_sigma=20.0, kappa_sigma=0.05, dt=0.008),
+    ]
     stacked = jax.tree.map(lambda *a: jnp.asarray(a, jnp.float32), *ps)
     batched = jax.jit(jax.vmap(_sequence, in_axes=(0, None)))(stacked, 7)
     run1 = jax.jit(_sequence, static_argnums=1)
@@ -194,12 +210,22 @@ def test_vmap_over_params_equals_loop():
     assert float(jnp.abs(batched[0].w_c[0] - batched[0].w_c[1]).max()) > 1e-3
 
 
-@pytest.mark.parametrize("kw, name", [
-    (dict(tau=0.0), "tau"), (dict(tau=-1.0), "tau"), (dict(alpha=float("nan")), "alpha"),
-    (dict(beta_mu=float("inf")), "beta_mu"), (dict(beta_sigma=0.0), "beta_sigma"),
-    (dict(kappa_c=-0.5), "kappa_c"), (dict(rate_scale=0.0), "rate_scale"), (dict(dt=0.0), "dt"),
-    (dict(dt=0.1), "kappa_sigma"), (dict(kappa_mu=0.01), "kappa_mu"),
-    (dict(terminal_value=float("nan")), "terminal_value")])
+@pytest.mark.parametrize(
+    "kw, name",
+    [
+        (dict(tau=0.0), "tau"),
+        (dict(tau=-1.0), "tau"),
+        (dict(alpha=float("nan")), "alpha"),
+        (dict(beta_mu=float("inf")), "beta_mu"),
+        (dict(beta_sigma=0.0), "beta_sigma"),
+        (dict(kappa_c=-0.5), "kappa_c"),
+        (dict(rate_scale=0.0), "rate_scale"),
+        (dict(dt=0.0), "dt"),
+        (dict(dt=0.1), "kappa_sigma"),
+        (dict(kappa_mu=0.01), "kappa_mu"),
+        (dict(terminal_value=float("nan")), "terminal_value"),
+    ],
+)
 def test_invalid_params_raise(kw, name):
     with pytest.raises(ValueError, match=name):
         learner.kimura_params(**kw)
@@ -238,7 +264,7 @@ def _trial(kp, rp, st, key):
     def step(c, kk):
         st, q, qd, alive, ret, n = c
         kn, kw = jax.random.split(kk)
-        b = ngnet.basis(TOY_NET, qd)                     # the agent sees only the rates
+        b = ngnet.basis(TOY_NET, qd)  # the agent sees only the rates
         fell = jnp.abs(q[0]) > PHI_FALL
         r = reward.reward(rp, L * jnp.cos(q[0]), V_WALK, fell)  # eq 29, -1 at the fall
         st_u = learner.update(kp, st, b, r, fell)
@@ -251,10 +277,12 @@ def _trial(kp, rp, st, key):
 
         def sub(_, s):
             q, qd = s
-            acc = jnp.array([-W0**2 * q[0] + C_NEG * qd[0] + K_U * u + w[0],
-                             -W1**2 * q[1] - D_PITCH * qd[1] + w[1]])
+            acc = jnp.array(
+                [-(W0**2) * q[0] + C_NEG * qd[0] + K_U * u + w[0], -(W1**2) * q[1] - D_PITCH * qd[1] + w[1]]
+            )
             qd = qd + h * acc
             return q + h * qd, qd
+
         q2, qd2 = jax.lax.fori_loop(0, SUB, sub, (q, qd))
         q, qd = jnp.where(go, q2, q), jnp.where(go, qd2, qd)
         ret = ret + jnp.where(alive, r * kp.dt, 0.0)
@@ -268,8 +296,7 @@ def _trial(kp, rp, st, key):
 def _learn(key):
     kp = learner.kimura_params(rate_scale=0.1)
     rp = reward.reward_params()
-    return jax.lax.scan(lambda s, k: _trial(kp, rp, s, k), learner.init(TOY_NET),
-                        jax.random.split(key, N_TRIALS))
+    return jax.lax.scan(lambda s, k: _trial(kp, rp, s, k), learner.init(TOY_NET), jax.random.split(key, N_TRIALS))
 
 
 _learn_seeds = jax.jit(jax.vmap(_learn))
@@ -295,7 +322,7 @@ def test_toy_task_learning_raises_reward(toy):
     # the learned mean damps the roll (v opposes phi') and is nearly flat along the pitch rate
     mu = lambda x: ngnet.policy_mean(st.w_mu, ngnet.basis(TOY_NET, jnp.asarray(x)))  # (seeds,)  # noqa: E731
     # (some seeds also learn an offset, which shifts the roll's centre without harm)
-    roll_span = np.asarray(mu([-1.0, 0.0]) - mu([1.0, 0.0]))   # > 0: v opposes phi'
+    roll_span = np.asarray(mu([-1.0, 0.0]) - mu([1.0, 0.0]))  # > 0: v opposes phi'
     pitch_span = np.abs(np.asarray(mu([0.0, 1.0]) - mu([0.0, -1.0])))
     assert np.all(roll_span > 0.5), roll_span
     assert np.all(pitch_span < 0.25 * roll_span), (pitch_span, roll_span)

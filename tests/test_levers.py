@@ -8,6 +8,7 @@ backend (tests/test_warp_pipeline.py `_warp_unavailable`: the CI case has no war
 compile with jax_disable_most_optimizations: they check the rows, not the speed, and XLA's CPU
 optimisation passes are most of the JAX run's compile time.
 """
+
 import argparse
 import json
 import math
@@ -34,7 +35,8 @@ def _attrib(tmp_path, capsys, impl: str) -> dict:
             assert math.isfinite(r[k]) and r[k] > 0, (r["variant"], k, r[k])
         assert r["us_per_lane_step"] == pytest.approx(1e6 / r["lane_steps_per_s"])
     assert rows[0]["finite"] and rows[0]["ms_per_physics_step"] == pytest.approx(  # of the 2 lanes' batch
-        2 * rows[0]["us_per_lane_step"] / 1e3 / robot.N_SUBSTEPS)
+        2 * rows[0]["us_per_lane_step"] / 1e3 / robot.N_SUBSTEPS
+    )
     assert rows[0]["us_over_previous"] == rows[0]["us_per_lane_step"]
     assert sum(r["us_over_previous"] for r in rows) == pytest.approx(rows[-1]["us_per_lane_step"])
     for a, b in zip(rows, rows[1:]):
@@ -59,8 +61,9 @@ def test_attrib_on_warp(tmp_path, capsys, fast_compile):
     assert h["warp"] and h["warp_graph_mode"]
 
 
-@pytest.mark.parametrize("part, why", [("options", "mjx.make_data inside jit"),
-                                       ("learn", r"physics_impl = \"warp\" there")])
+@pytest.mark.parametrize(
+    "part, why", [("options", "mjx.make_data inside jit"), ("learn", r"physics_impl = \"warp\" there")]
+)
 def test_a_part_warp_cannot_run_is_refused(part, why, capsys):
     with pytest.raises(SystemExit) as e:
         lv.main([part, "--impl", "warp"])
@@ -84,9 +87,16 @@ def test_the_constraint_attributions_drop_their_rows():
     (32 of the 8 sole contacts, 12 friction losses, 12 joint limits); the rows are those MJX
     allocates for the variant model (the count `options` reports as nefc)."""
     from mujoco import mjx
+
     mj, _ = robot.load_model()
-    names = ["base (Newton, 2 it, 5 ls)", "frictionloss off (attribution)",
-             "joint limits off (attribution)", "contacts off (attribution)"]
-    nefc = [int(mjx.make_data(mjx.put_model(lv.variant_model(mj, lv.OPTION_VARIANTS[n])))._impl.efc_J.shape[-2])
-            for n in names]
+    names = [
+        "base (Newton, 2 it, 5 ls)",
+        "frictionloss off (attribution)",
+        "joint limits off (attribution)",
+        "contacts off (attribution)",
+    ]
+    nefc = [
+        int(mjx.make_data(mjx.put_model(lv.variant_model(mj, lv.OPTION_VARIANTS[n])))._impl.efc_J.shape[-2])
+        for n in names
+    ]
     assert nefc == [56, 44, 44, 24]

@@ -1,5 +1,6 @@
 """Trajectory mapper and turning controller, eqs 4-12, against an independent float64 NumPy
 transcription of the paper's equations."""
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -103,8 +104,12 @@ def test_lateral_correction_drops_eq12_second_term():
 
 
 def test_vmap_over_mapper_params_equals_loop():
-    sets = [mp.mapper_params(), mp.mapper_params(R_desired=0.3), mp.mapper_params(R_desired=-0.5, A_x=0.02),
-            mp.mapper_params(R_desired=1.0, lateral_correction=0.0, Z0=0.25)]
+    sets = [
+        mp.mapper_params(),
+        mp.mapper_params(R_desired=0.3),
+        mp.mapper_params(R_desired=-0.5, A_x=0.02),
+        mp.mapper_params(R_desired=1.0, lateral_correction=0.0, Z0=0.25),
+    ]
     stacked = jax.tree.map(lambda *x: jnp.array(x, jnp.float32), *sets)
     dq_z, dq_x = jnp.array([0.1, -0.5, 0.9, 0.3]), jnp.array([0.7, -1.0, 0.2, 0.0])
     batch = jax.jit(jax.vmap(mp.foot_targets))(stacked, dq_z, dq_x)

@@ -1,6 +1,7 @@
 """cpgjax.mjx_step against mjx.step: the same numbers bit for bit (the robot walking with contacts,
 and a solver that stops early by its tolerance), and no data-dependent while loop left in the
 vmapped step (what `robot.Physics(solver_loop="fixed")` is for)."""
+
 import copy
 
 import jax
@@ -18,8 +19,11 @@ STEPS = 40  # learning steps of the robot rollout: 160 physics steps, the lanes 
 
 def _differing(a, b) -> list[str]:
     la, lb = jax.tree_util.tree_flatten_with_path(a)[0], jax.tree.leaves(b)
-    return [jax.tree_util.keystr(p) for (p, x), y in zip(la, lb)
-            if not np.array_equal(np.asarray(x), np.asarray(y), equal_nan=True)]
+    return [
+        jax.tree_util.keystr(p)
+        for (p, x), y in zip(la, lb)
+        if not np.array_equal(np.asarray(x), np.asarray(y), equal_nan=True)
+    ]
 
 
 @pytest.fixture(scope="module")
@@ -84,8 +88,10 @@ def _primitives(jaxpr) -> set[str]:
 
 def test_no_data_dependent_loop_left(lanes):
     _, model, _, S = lanes
-    prims = {f: _primitives(jax.make_jaxpr(jax.vmap(f, in_axes=(None, 0)))(model, S.env.data).jaxpr)
-             for f in (mjx.step, mjx_step.step)}
+    prims = {
+        f: _primitives(jax.make_jaxpr(jax.vmap(f, in_axes=(None, 0)))(model, S.env.data).jaxpr)
+        for f in (mjx.step, mjx_step.step)
+    }
     assert "while" in prims[mjx.step]  # what the module replaces; if MJX drops it, so can we
     assert "while" not in prims[mjx_step.step] and "cond" not in prims[mjx_step.step]
     assert "scan" in prims[mjx_step.step]

@@ -1,4 +1,5 @@
 """mjcf/qrio_like.xml: loads, and has the size, masses, contacts and options the spec asks for."""
+
 import jax.numpy as jnp
 import mujoco
 import numpy as np
@@ -88,8 +89,9 @@ def test_sole_spheres_sit_at_the_sole_corners(models):
     m, _ = models
     for s in "lr":
         pos = np.array([m.geom(f"sole_{s}_{c}").pos for c in ("fl", "fr", "bl", "br")])
-        assert np.allclose(pos, [[0.065, 0.03, -0.03], [0.065, -0.03, -0.03],
-                                 [-0.045, 0.03, -0.03], [-0.045, -0.03, -0.03]])
+        assert np.allclose(
+            pos, [[0.065, 0.03, -0.03], [0.065, -0.03, -0.03], [-0.045, 0.03, -0.03], [-0.045, -0.03, -0.03]]
+        )
 
 
 def test_actuator_model(models):

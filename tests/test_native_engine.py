@@ -7,6 +7,7 @@ discarded by the resume, end with the files of the uninterrupted run; a [proxy] 
 and noise) runs; the refusal and the backend choice. Teams: tests/test_native_team.py and
 tests/test_workers.py. The kill -9 resume is in tests/test_rundir.py.
 """
+
 import json
 import re
 from pathlib import Path
@@ -38,7 +39,8 @@ def full(sw, tmp_path_factory):
 
 def _files(out) -> dict[str, bytes]:
     names = ["trials.csv", "lanes.json", "eval.csv"] + sorted(
-        str(p.relative_to(out)) for p in out.glob("snapshots/*/*.npz"))
+        str(p.relative_to(out)) for p in out.glob("snapshots/*/*.npz")
+    )
     return {n: (out / n).read_bytes() for n in names if (out / n).exists()}
 
 
@@ -54,7 +56,7 @@ def test_the_native_sweep_end_to_end(sw, full):
         assert [x["trial"] for x in mine] == list(range(1, ln["trials"] + 1)) and ln["stopped"]
         if ln["success_trial"] is not None:  # stop rule: 1 trial after success, or 4 without one
             assert ln["trials"] == ln["success_trial"] + 1
-            assert not any(x["fell"] for x in mine[ln["success_trial"] - 2:ln["success_trial"]])
+            assert not any(x["fell"] for x in mine[ln["success_trial"] - 2 : ln["success_trial"]])
         else:
             assert ln["trials"] == 4
         assert ln["steps"] == mine[-1]["step"] and ln["falls"] == sum(x["fell"] for x in mine)
@@ -67,7 +69,8 @@ def test_the_native_sweep_end_to_end(sw, full):
             assert int(z["trial"]) == ln["trials"] and z["mu_grid"].shape == (batch.GRID_N,) * 2
     ev = rundata._read_csv(out / "eval.csv")
     assert sorted((x["phase"], x["lane"]) for x in ev) == sorted(
-        (ph, i) for ph in ("reference", "final") for i in range(3))
+        (ph, i) for ph in ("reference", "final") for i in range(3)
+    )
     assert all(x["speed"] > 0.01 for x in ev if x["phase"] == "reference")  # the start-up walk goes forward
     runs = json.loads((out / "run.json").read_text())
     assert [r["sweep_backend"] for r in runs] == ["native"] and runs[0]["processes"] == 1
@@ -88,8 +91,9 @@ def test_the_files_do_not_depend_on_processes_or_chunks(sw, full, tmp_path):
 
 
 def test_a_capped_run_resumes_to_the_uninterrupted_files(sw, full, tmp_path):
-    r = engine.run_native(sw, tmp_path, chunk_steps=50, max_steps=120, checkpoint_every=1, processes=1,
-                          progress=False, finish=True)
+    r = engine.run_native(
+        sw, tmp_path, chunk_steps=50, max_steps=120, checkpoint_every=1, processes=1, progress=False, finish=True
+    )
     assert not r.complete and r.steps == 150  # whole chunks: 3 x 50
     runs = json.loads((tmp_path / "run.json").read_text())
     assert runs[0]["evaluated_at_cap"] and (tmp_path / "eval.csv").exists()
@@ -117,8 +121,9 @@ def test_lane_states_round_trip_through_the_checkpoint_arrays(tmp_path):
 
 def test_export_reads_a_native_checkpoint(full, tmp_path, capsys):
     out = full[0]
-    assert cli.main(["export", str(out), "--lane", "1", "--checkpoint", "latest",
-                     "--out", str(tmp_path / "c.npz")]) == 0
+    assert (
+        cli.main(["export", str(out), "--lane", "1", "--checkpoint", "latest", "--out", str(tmp_path / "c.npz")]) == 0
+    )
     assert cli.main(["export", str(out), "--lane", "1", "--final", "--out", str(tmp_path / "f.npz")]) == 0
     a, b = policy.read_policy_file(tmp_path / "c.npz").arrays, policy.read_policy_file(tmp_path / "f.npz").arrays
     for k in ("w_mu", "w_c", "w_sigma"):
@@ -137,8 +142,9 @@ def test_a_proxy_sweep_with_input_delay_and_noise(tmp_path):
     assert json.loads((tmp_path / "a" / "run.json").read_text())[0]["proxy"] == sw.proxy._asdict()
     pf = policy.read_policy_file(engine.write_lane_files(sw, tmp_path / "files")[0])
     assert pf.metadata["model"]["proxy"] == pytest.approx(sw.proxy._asdict())
-    nominal = engine.run_native(sweep.parse(MINI_SWEEP), tmp_path / "c", chunk_steps=40, max_steps=200,
-                                processes=1, progress=False)
+    nominal = engine.run_native(
+        sweep.parse(MINI_SWEEP), tmp_path / "c", chunk_steps=40, max_steps=200, processes=1, progress=False
+    )
     assert nominal.trials > 0
     assert (tmp_path / "c" / "trials.csv").read_bytes() != (tmp_path / "a" / "trials.csv").read_bytes()
 
@@ -171,8 +177,10 @@ def test_the_native_engine_refuses_warp_and_runs_teams(sw, tmp_path):
 def test_auto_chooses_by_accelerator_lanes_and_run_directory(tmp_path):
     sw = sweep.parse(MINI_SWEEP)  # 3 lanes
     out = tmp_path / "run"
-    assert backend.choose(sw, None, out, accelerator="cpu") == ("native",
-                                                                "no accelerator: native lanes on the CPU cores")
+    assert backend.choose(sw, None, out, accelerator="cpu") == (
+        "native",
+        "no accelerator: native lanes on the CPU cores",
+    )
     assert backend.choose(sw, "auto", out, accelerator="gpu", cores=1).backend == "native"  # 3 <= 40
     many = sw._replace(lanes=sw.lanes * 14, params=sw.params * 14)  # 42 lanes
     assert backend.choose(many, None, out, accelerator="gpu", cores=1).backend == "mjx"
@@ -213,12 +221,12 @@ def test_a_worker_evaluates_both_phases_with_the_lanes_sensor(tmp_path):
 
 def test_compare_puts_two_runs_side_by_side(full, tmp_path):
     from analysis import compare
+
     out = full[0]
     same = compare.compare_markdown(out, out)
     rows = [r for r in same.splitlines() if r.startswith("| ")][1:]
     assert [r.split(" | ")[0] for r in rows] == ["| 0", "| 1", "| **all**"]
-    assert all(r.endswith("| yes | —") or r.endswith("| yes | yes |") or r.endswith("| yes | — |")
-               for r in rows), rows
+    assert all(r.endswith("| yes | —") or r.endswith("| yes | yes |") or r.endswith("| yes | — |") for r in rows), rows
     # censored at step 1: no lane had succeeded yet
     none = compare.compare_markdown(out, out, at_step=1)
     assert "| **all** | 0/3 [0.00, 0.56] | — | 0/3 [0.00, 0.56] | — |" in none
@@ -234,9 +242,16 @@ def test_the_checked_in_run_directory_has_the_engines_format(full):
     fixture = Path(__file__).resolve().parent / "data" / "mini_run"
 
     def names(d):
-        return sorted(str(p.relative_to(d)) for p in d.rglob("*") if p.is_file()
-                      and p.relative_to(d).parts[0] not in ("checkpoints", "lock")
-                      and not p.name.startswith("trial_") and p.suffix != ".png" and p.name != "report.md")
+        return sorted(
+            str(p.relative_to(d))
+            for p in d.rglob("*")
+            if p.is_file()
+            and p.relative_to(d).parts[0] not in ("checkpoints", "lock")
+            and not p.name.startswith("trial_")
+            and p.suffix != ".png"
+            and p.name != "report.md"
+        )
+
     assert names(out) == names(fixture)
     for f in ("trials.csv", "eval.csv", "progress.csv"):
         assert (out / f).read_text().splitlines()[0] == (fixture / f).read_text().splitlines()[0], f

@@ -1,5 +1,6 @@
 """cpgjax/native: the kernel held to the JAX pieces function by function, one lane following the MJX
 lane over its first 2 s, the protocol's stop rules and snapshots, seeding, and save/restore."""
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -14,9 +15,14 @@ LP = learner.kimura_params(rate_scale=0.1)
 
 
 def lane_params(trial_kw=None, **env_kw):
-    return trial.LaneParams(env=robot.env_params(**env_kw), learner=LP, reward=reward.reward_params(k_S=1.0),
-                            startup=startup.startup_params(), trial=trial.trial_params(**(trial_kw or {})),
-                            net=ngnet.ngnet_grid())
+    return trial.LaneParams(
+        env=robot.env_params(**env_kw),
+        learner=LP,
+        reward=reward.reward_params(k_S=1.0),
+        startup=startup.startup_params(),
+        trial=trial.trial_params(**(trial_kw or {})),
+        net=ngnet.ngnet_grid(),
+    )
 
 
 @pytest.fixture(scope="module")
@@ -26,8 +32,15 @@ def policy(tmp_path_factory):
 
 # Short trials (the switch 0-0.5 s after the 1.3 s settle and ramp, then 0.5 s of walking) and tiny
 # rules, so that a lane ends trials and stops within a few hundred steps.
-SHORT = dict(switch_min=0.0, switch_max=0.5, walk_time=0.5, success_trials=2, trials_after_success=1,
-             max_trials_without_success=4, snapshot_every=2)
+SHORT = dict(
+    switch_min=0.0,
+    switch_max=0.5,
+    walk_time=0.5,
+    success_trials=2,
+    trials_after_success=1,
+    max_trials_without_success=4,
+    snapshot_every=2,
+)
 
 
 @pytest.fixture(scope="module")
@@ -39,6 +52,7 @@ def short_policy(tmp_path_factory):
 # the kernel against the JAX pieces
 # ----------------------------------------------------------------------------------------------
 
+
 def test_cpg_euler_follows_oscillator_step(policy):
     cp = robot.env_params().cpg
     rng = np.random.default_rng(1)
@@ -48,19 +62,40 @@ def test_cpg_euler_follows_oscillator_step(policy):
     z, zp = native.lane.cpg_init()
     q = []
     for a in a_seq:
-        kn.cpg_euler(W, float(cp.tau_cpg), float(cp.tau_prime_cpg), float(cp.c), float(cp.gamma), z, zp,
-                     a.astype(np.float64), 1e-3, 1)
+        kn.cpg_euler(
+            W,
+            float(cp.tau_cpg),
+            float(cp.tau_prime_cpg),
+            float(cp.c),
+            float(cp.gamma),
+            z,
+            zp,
+            a.astype(np.float64),
+            1e-3,
+            1,
+        )
         q.append(np.maximum(z, 0.0))
     q_jax = np.asarray(q_jax)
     assert np.ptp(q_jax[:, 0] - q_jax[:, 1]) > 1.0  # it oscillates
     np.testing.assert_allclose(np.array(q), q_jax, rtol=0, atol=1e-5)
     z4, zp4 = native.lane.cpg_init()  # n steps in one call = n calls of one
-    kn.cpg_euler(W, float(cp.tau_cpg), float(cp.tau_prime_cpg), float(cp.c), float(cp.gamma), z4, zp4,
-                 np.full(6, 0.3), 1e-3, 4)
+    kn.cpg_euler(
+        W, float(cp.tau_cpg), float(cp.tau_prime_cpg), float(cp.c), float(cp.gamma), z4, zp4, np.full(6, 0.3), 1e-3, 4
+    )
     z1, zp1 = native.lane.cpg_init()
     for _ in range(4):
-        kn.cpg_euler(W, float(cp.tau_cpg), float(cp.tau_prime_cpg), float(cp.c), float(cp.gamma), z1, zp1,
-                     np.full(6, 0.3), 1e-3, 1)
+        kn.cpg_euler(
+            W,
+            float(cp.tau_cpg),
+            float(cp.tau_prime_cpg),
+            float(cp.c),
+            float(cp.gamma),
+            z1,
+            zp1,
+            np.full(6, 0.3),
+            1e-3,
+            1,
+        )
     assert np.array_equal(z4, z1) and np.array_equal(zp4, zp1)
 
 
@@ -88,9 +123,16 @@ def policy_constants(policy, **mapper_kw):
     """The kernel constants of `policy` with the mapper's slots from mapper.mapper_params(**mapper_kw)."""
     mp = mapper.mapper_params(**mapper_kw)
     cst = native.Lane(policy, 0).cst.copy()
-    for slot, v in ((kn.C_X0, mp.X0), (kn.C_Z0, mp.Z0), (kn.C_A_X, mp.A_x), (kn.C_A_Z, mp.A_z),
-                    (kn.C_Y0_L, mp.Y0_l), (kn.C_Y0_R, mp.Y0_r), (kn.C_KAPPA, 1.0 / np.float64(mp.R_desired)),
-                    (kn.C_LAT_CORR, mp.lateral_correction)):
+    for slot, v in (
+        (kn.C_X0, mp.X0),
+        (kn.C_Z0, mp.Z0),
+        (kn.C_A_X, mp.A_x),
+        (kn.C_A_Z, mp.A_z),
+        (kn.C_Y0_L, mp.Y0_l),
+        (kn.C_Y0_R, mp.Y0_r),
+        (kn.C_KAPPA, 1.0 / np.float64(mp.R_desired)),
+        (kn.C_LAT_CORR, mp.lateral_correction),
+    ):
         cst[slot] = float(v)
     return cst
 
@@ -108,11 +150,13 @@ def test_basis_reflex_saturation_startup_reward_follow_jax(policy):
     cst = native.Lane(policy, 0).cst.copy()
     for f_r, f_l, roll, v, h1, v_x, v_st in rng.normal(0.0, [30.0, 30.0, 0.1, 3.0, 0.01, 0.1, 0.1], (30, 7)):
         assert kn.a1_reflex(float(fb.h_ER), float(fb.h_VSR), f_r, f_l, 68.6, roll) == pytest.approx(
-            float(feedback.a1_reflex(fb, jnp.float32(f_r), jnp.float32(f_l), jnp.float32(68.6),
-                                     jnp.float32(roll))), abs=1e-5)
+            float(feedback.a1_reflex(fb, jnp.float32(f_r), jnp.float32(f_l), jnp.float32(68.6), jnp.float32(roll))),
+            abs=1e-5,
+        )
         assert kn.saturate(v, 2.0) == pytest.approx(float(feedback.saturate(jnp.float32(v), 2.0)), abs=1e-6)
         assert kn.startup_a5(1.7, float(fb.a5_max), v) == pytest.approx(
-            float(startup.startup_a5(sp, fb, jnp.asarray([v, -v], jnp.float32))), abs=1e-6)
+            float(startup.startup_a5(sp, fb, jnp.asarray([v, -v], jnp.float32))), abs=1e-6
+        )
         h1 += 0.272
         for src, rp in rw.items():
             cst[kn.C_K_S], cst[kn.C_VX_SRC] = 3.0, src
@@ -131,15 +175,30 @@ def test_learner_follows_jax_with_terminals(policy):
     lw[kn.L_E_C], lw[kn.L_E_MU] = f32(rng.normal(0, 0.1, K)), f32(rng.normal(0, 0.1, K))
     st[kn.S_W_SIGMA], st[kn.S_E_SIGMA] = f32(-1.0), f32(0.05)
     j32 = lambda a: jnp.asarray(a, jnp.float32)  # noqa: E731
-    sj = learner.LearnerState(w_c=j32(lw[kn.L_W_C]), w_mu=j32(lw[kn.L_W_MU]), w_sigma=j32(-1.0),
-                              e_c=j32(lw[kn.L_E_C]), e_mu=j32(lw[kn.L_E_MU]), e_sigma=j32(0.05),
-                              b_prev=jnp.zeros(K, jnp.float32), has_prev=jnp.asarray(False), delta=j32(0))
+    sj = learner.LearnerState(
+        w_c=j32(lw[kn.L_W_C]),
+        w_mu=j32(lw[kn.L_W_MU]),
+        w_sigma=j32(-1.0),
+        e_c=j32(lw[kn.L_E_C]),
+        e_mu=j32(lw[kn.L_E_MU]),
+        e_sigma=j32(0.05),
+        b_prev=jnp.zeros(K, jnp.float32),
+        has_prev=jnp.asarray(False),
+        delta=j32(0),
+    )
     j_act, j_upd = jax.jit(learner.act), jax.jit(learner.update)
     j_begin = jax.jit(learner.begin_trial_where)
-    fields = {"w_c": lambda: lw[kn.L_W_C], "w_mu": lambda: lw[kn.L_W_MU], "w_sigma": lambda: st[kn.S_W_SIGMA],
-              "e_c": lambda: lw[kn.L_E_C], "e_mu": lambda: lw[kn.L_E_MU], "e_sigma": lambda: st[kn.S_E_SIGMA],
-              "b_prev": lambda: lw[kn.L_B_PREV], "has_prev": lambda: st[kn.S_HAS_PREV],
-              "delta": lambda: st[kn.S_DELTA]}
+    fields = {
+        "w_c": lambda: lw[kn.L_W_C],
+        "w_mu": lambda: lw[kn.L_W_MU],
+        "w_sigma": lambda: st[kn.S_W_SIGMA],
+        "e_c": lambda: lw[kn.L_E_C],
+        "e_mu": lambda: lw[kn.L_E_MU],
+        "e_sigma": lambda: st[kn.S_E_SIGMA],
+        "b_prev": lambda: lw[kn.L_B_PREV],
+        "has_prev": lambda: st[kn.S_HAS_PREV],
+        "delta": lambda: st[kn.S_DELTA],
+    }
     moved = 0.0
     for k in range(steps):
         b, b2 = (f32(rng.dirichlet(np.ones(K) * 0.3)) for _ in range(2))
@@ -155,17 +214,18 @@ def test_learner_follows_jax_with_terminals(policy):
             kn.begin_trial(st, lw)
         sj, vj = j_act(LP, sj, jnp.asarray(b, jnp.float32), jnp.float32(noise))
         assert v == pytest.approx(float(vj), rel=1e-5, abs=1e-5)
-        sj = j_begin(jnp.asarray(terminal), j_upd(LP, sj, jnp.asarray(b2, jnp.float32), jnp.float32(r),
-                                                  jnp.asarray(terminal)))
+        sj = j_begin(
+            jnp.asarray(terminal), j_upd(LP, sj, jnp.asarray(b2, jnp.float32), jnp.float32(r), jnp.asarray(terminal))
+        )
         for name, get in fields.items():
             want = np.asarray(getattr(sj, name), np.float64)
-            np.testing.assert_allclose(get(), want, rtol=1e-4, atol=1e-4 * max(np.abs(want).max(), 1e-3),
-                                       err_msg=name)
+            np.testing.assert_allclose(get(), want, rtol=1e-4, atol=1e-4 * max(np.abs(want).max(), 1e-3), err_msg=name)
     assert moved > 1e-3  # the updates did something
 
 
 def test_max_delay_is_the_proxys():
     from cpgjax import proxy
+
     assert kn.MAX_DELAY == proxy.MAX_DELAY
 
 
@@ -184,11 +244,11 @@ def test_policy_input_and_its_ring_follow_jax(delay):
         np.testing.assert_array_equal(kn.policy_input(cst, st, float(obs[0]), float(obs[1])), x_j)
         buf = trial.push_input(buf, jnp.asarray(obs))
         kn.push_input(cst, st, float(obs[0]), float(obs[1]))
-        ring = st[kn.S_RING:kn.S_RING + 2 * delay].reshape(-1, 2)
+        ring = st[kn.S_RING : kn.S_RING + 2 * delay].reshape(-1, 2)
         np.testing.assert_array_equal(ring, np.asarray(buf)[:delay])
     st[kn.S_XN], st[kn.S_XN + 1] = 0.25, -0.5  # the drawn noise is added as it is
     x0, x1 = kn.policy_input(cst, st, 1.0, 2.0)
-    base = (1.0, 2.0) if delay == 0 else tuple(st[kn.S_RING + 2 * (delay - 1):kn.S_RING + 2 * delay])
+    base = (1.0, 2.0) if delay == 0 else tuple(st[kn.S_RING + 2 * (delay - 1) : kn.S_RING + 2 * delay])
     assert (x0, x1) == (base[0] + 0.25, base[1] - 0.5)
 
 
@@ -201,7 +261,7 @@ def test_input_noise_draws_two_normals_per_step_only_where_asked(short_policy):
     g = native.lane_rng(3)
     g.uniform()  # the first trial's switch time
     n0 = 0.03 * g.standard_normal(2)
-    assert np.array_equal(noisy.st[kn.S_XN:kn.S_XN + 2], n0)
+    assert np.array_equal(noisy.st[kn.S_XN : kn.S_XN + 2], n0)
     with pytest.raises(ValueError, match="sensor"):
         native.Lane(short_policy, seed=3, sensor=(kn.MAX_DELAY + 1, 0.0))
 
@@ -210,9 +270,10 @@ def test_startup_a5_of_the_kernel_drives_before_the_switch(policy):
     lane = native.Lane(policy, 0)
     lane.st[kn.S_NOISE] = 0.7
     kn.act(lane.cst, lane.st, lane.lw, lane.net, 0.4, -0.2, False)
-    assert lane.st[kn.S_A5] == pytest.approx(float(startup.startup_a5(startup.startup_params(),
-                                                                      robot.env_params().feedback,
-                                                                      jnp.asarray([0.4, -0.2]))), abs=1e-6)
+    assert lane.st[kn.S_A5] == pytest.approx(
+        float(startup.startup_a5(startup.startup_params(), robot.env_params().feedback, jnp.asarray([0.4, -0.2]))),
+        abs=1e-6,
+    )
     kn.act(lane.cst, lane.st, lane.lw, lane.net, 0.4, -0.2, True)  # w_mu = 0: mu = 0, a5 = g(sigma n)
     assert lane.st[kn.S_A5] == pytest.approx(kn.saturate(0.5 * lane.st[kn.S_NOISE], 2.0), abs=1e-12)
 
@@ -228,7 +289,8 @@ TRACK_STEPS = 94  # 1.5 s over which the two trajectories are held together (flo
 @pytest.mark.parametrize("delay", [0, 2])
 def test_lane_follows_the_mjx_lane(tmp_path, delay):
     lp = lane_params(dict(switch_min=0.4, switch_max=0.4, noise_scale=0.0))._replace(
-        sensor=trial.sensor_params(obs_delay=delay))
+        sensor=trial.sensor_params(obs_delay=delay)
+    )
     pol = export.policy_from_lane_params(tmp_path / "e2e.npz", lp)
     _, mx = robot.load_model()
 
@@ -247,7 +309,7 @@ def test_lane_follows_the_mjx_lane(tmp_path, delay):
     for _ in range(E2E_STEPS):
         assert not lane.run(1).records
         qpos_n.append(lane.env.data.qpos[:7].copy())
-        z_n.append(lane.st[kn.S_Z:kn.S_Z + 6].copy())
+        z_n.append(lane.st[kn.S_Z : kn.S_Z + 6].copy())
     assert not np.asarray(ended_j).any()
     assert int(lane.ctr[native.lane.CTR_SWITCH]) == int(s_j.switch_step) == round(1.7 / 0.016)
     qpos_j, qpos_n = np.asarray(qpos_j, np.float64), np.array(qpos_n)
@@ -278,6 +340,7 @@ def test_lane_follows_the_mjx_lane(tmp_path, delay):
 # protocol, seeding, state
 # ----------------------------------------------------------------------------------------------
 
+
 def _run_to_stop(lane, chunk=97):
     recs, snaps = [], []
     while not lane.stopped:
@@ -307,8 +370,7 @@ def test_lane_runs_to_its_stop_rule_with_records_and_snapshots(short_policy):
 
 
 def test_a_non_finite_update_is_discarded_and_the_lane_stops_diverged(tmp_path):
-    pol = export.policy_from_lane_params(tmp_path / "d.npz",
-                                         lane_params(dict(switch_min=0.0, switch_max=0.0)))
+    pol = export.policy_from_lane_params(tmp_path / "d.npz", lane_params(dict(switch_min=0.0, switch_max=0.0)))
     lane = native.Lane(pol, seed=0)
     w_c = lane.lw[kn.L_W_C].copy()
     recs = lane.run(round(1.3 / 0.016)).records  # up to the switch
@@ -357,11 +419,17 @@ def test_the_plain_python_kernel_gives_the_compiled_numbers(short_policy, tmp_pa
     import sys
 
     out = tmp_path / "plain.npy"
-    code = ("import sys, numpy as np; from cpgjax import native;"
-            f"ln = native.Lane(native.Policy.from_file({str(short_policy.path)!r}), seed=4); ln.run(200);"
-            "np.save(sys.argv[1], np.concatenate([ln.st, ln.lw.ravel(), ln.get_state()['physics']]))")
-    subprocess.run([sys.executable, "-c", code, str(out)], check=True, capture_output=True,
-                   env={**os.environ, "NUMBA_DISABLE_JIT": "1"})
+    code = (
+        "import sys, numpy as np; from cpgjax import native;"
+        f"ln = native.Lane(native.Policy.from_file({str(short_policy.path)!r}), seed=4); ln.run(200);"
+        "np.save(sys.argv[1], np.concatenate([ln.st, ln.lw.ravel(), ln.get_state()['physics']]))"
+    )
+    subprocess.run(
+        [sys.executable, "-c", code, str(out)],
+        check=True,
+        capture_output=True,
+        env={**os.environ, "NUMBA_DISABLE_JIT": "1"},
+    )
     ln = native.Lane(short_policy, seed=4)
     ln.run(200)
     mine = np.concatenate([ln.st, ln.lw.ravel(), ln.get_state()["physics"]])
@@ -397,8 +465,8 @@ def test_an_ended_trial_resets_the_robot_and_the_traces_in_place(short_policy):
     fresh = nc.NativeEnv(short_policy)
     st = fresh.reset()
     np.testing.assert_array_equal(lane.env.data.qpos, fresh.data.qpos)
-    np.testing.assert_array_equal(lane.st[kn.S_F_L:kn.S_F_R + 1], st.f_z)
-    np.testing.assert_array_equal(lane.st[kn.S_Z:kn.S_Z + 6], native.lane.cpg_init()[0])
+    np.testing.assert_array_equal(lane.st[kn.S_F_L : kn.S_F_R + 1], st.f_z)
+    np.testing.assert_array_equal(lane.st[kn.S_Z : kn.S_Z + 6], native.lane.cpg_init()[0])
     assert lane.st[kn.S_T] == 0.0 and lane.st[kn.S_RET] == 0.0 and lane.st[kn.S_HAS_PREV] == 0.0
     assert not lane.lw[[kn.L_E_C, kn.L_E_MU, kn.L_B_PREV]].any() and lane.st[kn.S_E_SIGMA] == 0.0
     assert np.abs(lane.lw[kn.L_W_C]).max() > 0  # the weights learned in the ended trial carry over
@@ -419,7 +487,7 @@ def test_native_env_replays_a_lanes_robot(policy):
         lane.run(1)
         st = env.step(lane.st[kn.S_A5])
         np.testing.assert_array_equal(env.data.qpos, lane.env.data.qpos)
-        np.testing.assert_array_equal(st.obs, lane.st[kn.S_FILT:kn.S_FILT + 2])
+        np.testing.assert_array_equal(st.obs, lane.st[kn.S_FILT : kn.S_FILT + 2])
     assert np.abs(lane.lw[kn.L_W_MU]).max() > 0  # the learner did drive and learn
 
 
@@ -427,11 +495,14 @@ def test_turning_walk_reward_velocity_follows_mjx(tmp_path):
     # v_x_stance (sec. 4.5's reward velocity, v_x_source = 1) of a turning lane (Table 2's mapper,
     # R = 0.5 m) against robot.step replaying the same a5 in MJX: the start-up controller drives
     # 150 steps (settle, ramp, walking)
-    lp = trial.LaneParams(env=robot.env_params(R_desired=0.5, A_x=0.015, Y0_l=0.04, Y0_r=-0.04,
-                                               lateral_correction=0.0),
-                          learner=LP, reward=reward.reward_params(k_S=10.0, v_x_source=1.0),
-                          startup=startup.startup_params(), trial=trial.trial_params(),
-                          net=ngnet.ngnet_grid())
+    lp = trial.LaneParams(
+        env=robot.env_params(R_desired=0.5, A_x=0.015, Y0_l=0.04, Y0_r=-0.04, lateral_correction=0.0),
+        learner=LP,
+        reward=reward.reward_params(k_S=10.0, v_x_source=1.0),
+        startup=startup.startup_params(),
+        trial=trial.trial_params(),
+        net=ngnet.ngnet_grid(),
+    )
     lane = native.Lane(export.policy_from_lane_params(tmp_path / "turn.npz", lp), seed=0)
     lane.ctr[native.lane.CTR_SWITCH] = 10**6
     rows = []

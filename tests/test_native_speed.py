@@ -1,5 +1,6 @@
 """benchmarks/native_speed.py: the timer of the native kernel against its bare physics, in process
 and through the real worker processes; the bare-physics rounds leave the lanes as they were."""
+
 import json
 import math
 
@@ -47,8 +48,15 @@ def test_time_lanes_reports_kernel_bare_and_ratio(policy):
 
 def test_tiny_benchmark_through_worker_processes(policy_path, tmp_path, capsys):
     row = ns.run_config(policy_path, workers=1, lanes_per_worker=2, steps=10, warmup=2, repeats=2)
-    for key in ("kernel_us_per_lane_step", "bare_us_per_lane_step", "bare_loop_us_per_lane_step", "ratio",
-                "ratio_loop", "lane_steps_per_s", "realtime_x_per_lane"):
+    for key in (
+        "kernel_us_per_lane_step",
+        "bare_us_per_lane_step",
+        "bare_loop_us_per_lane_step",
+        "ratio",
+        "ratio_loop",
+        "lane_steps_per_s",
+        "realtime_x_per_lane",
+    ):
         assert math.isfinite(row[key]) and row[key] > 0, key
     assert row["lanes"] == 2 and row["finite"] and row["lane_steps_min"] == row["lane_steps_max"] == 22
     assert row["lane_steps_per_s"] == pytest.approx(1e6 / row["kernel_us_per_lane_step"])

@@ -2,6 +2,7 @@
 bookkeeping held to trial.team_counters, the shared step re-derived from each worker's own step,
 a team of one is the lane, and a diverging worker stops alone. The team sweep end to end on both
 engines is tests/test_workers.py's."""
+
 import random
 
 import jax
@@ -15,14 +16,23 @@ from test_native_kernel import lane_params
 
 # trials of about 1 s (the switch 0-0.3 s after a 0.4 s settle and ramp, 0.3 s of walking), the
 # noise of tests/test_workers.py so that some fall
-SHORT = dict(switch_min=0.0, switch_max=0.3, walk_time=0.3, noise_scale=8.0, success_trials=3,
-             trials_after_success=2, max_trials_without_success=8, snapshot_every=2)
+SHORT = dict(
+    switch_min=0.0,
+    switch_max=0.3,
+    walk_time=0.3,
+    noise_scale=8.0,
+    success_trials=3,
+    trials_after_success=2,
+    max_trials_without_success=8,
+    snapshot_every=2,
+)
 
 
 @pytest.fixture(scope="module")
 def policy(tmp_path_factory):
-    return export.policy_from_lane_params(tmp_path_factory.mktemp("team") / "p.npz",
-                                          lane_params(SHORT, settle_time=0.1, ramp_time=0.3))
+    return export.policy_from_lane_params(
+        tmp_path_factory.mktemp("team") / "p.npz", lane_params(SHORT, settle_time=0.1, ramp_time=0.3)
+    )
 
 
 def test_worker_updates_are_the_jax_engines():

@@ -1,4 +1,5 @@
 """NGnet (eqs 30-33): normalisation, grid layout and widths, clipping, policy gradients."""
+
 import math
 
 import jax
@@ -28,10 +29,10 @@ def test_grid_centres_and_widths():
     h = 4.0 / 14.0
     assert c.shape == (225, 2)
     np.testing.assert_allclose(c[0], [-2.0, -2.0], atol=1e-6)
-    np.testing.assert_allclose(c[1], [-2.0, -2.0 + h], atol=1e-6)     # pitch rate index fastest
-    np.testing.assert_allclose(c[15], [-2.0 + h, -2.0], atol=1e-6)    # roll rate index slowest
+    np.testing.assert_allclose(c[1], [-2.0, -2.0 + h], atol=1e-6)  # pitch rate index fastest
+    np.testing.assert_allclose(c[15], [-2.0 + h, -2.0], atol=1e-6)  # roll rate index slowest
     np.testing.assert_allclose(c[-1], [2.0, 2.0], atol=1e-6)
-    np.testing.assert_allclose(c[112], [0.0, 0.0], atol=1e-6)         # centre of the grid
+    np.testing.assert_allclose(c[112], [0.0, 0.0], atol=1e-6)  # centre of the grid
     np.testing.assert_allclose(np.asarray(NET.scales), 3.5, rtol=1e-6)  # s = overlap / spacing
     np.testing.assert_allclose(np.asarray(NET.x_low), -2.0)
     np.testing.assert_allclose(np.asarray(NET.x_high), 2.0)
@@ -56,8 +57,7 @@ def test_gaussian_profile_is_squared_norm():
 
 def test_inputs_are_clipped_to_the_box():
     x = jnp.array([[3.0, -0.5], [-9.0, 2.5], [0.3, -40.0]])
-    np.testing.assert_array_equal(np.asarray(basis_j(NET, x)),
-                                  np.asarray(basis_j(NET, jnp.clip(x, -2.0, 2.0))))
+    np.testing.assert_array_equal(np.asarray(basis_j(NET, x)), np.asarray(basis_j(NET, jnp.clip(x, -2.0, 2.0))))
 
 
 def test_value_mean_sigma():
@@ -96,9 +96,20 @@ def test_act_uses_the_analytic_gradient():
     np.testing.assert_allclose(float(st2.e_sigma), p.dt * float(g_sigma), rtol=2e-5)
 
 
-@pytest.mark.parametrize("kw", [dict(n=1), dict(n=2.5), dict(n=float("nan")), dict(low=2.0, high=2.0),
-                                dict(low=1.0, high=-1.0), dict(overlap=0.0), dict(overlap=-1.0),
-                                dict(overlap=float("inf")), dict(high=float("nan"))])
+@pytest.mark.parametrize(
+    "kw",
+    [
+        dict(n=1),
+        dict(n=2.5),
+        dict(n=float("nan")),
+        dict(low=2.0, high=2.0),
+        dict(low=1.0, high=-1.0),
+        dict(overlap=0.0),
+        dict(overlap=-1.0),
+        dict(overlap=float("inf")),
+        dict(high=float("nan")),
+    ],
+)
 def test_invalid_grid_raises(kw):
     with pytest.raises(ValueError):
         ngnet.ngnet_grid(**kw)

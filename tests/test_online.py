@@ -1,5 +1,6 @@
 """analysis/online.py (Figs 16-17) on a run directory with the real resolved sweeps/proxy_online.toml
 and a hand-written trial log whose first/last-20 means and falls are known."""
+
 import csv
 import json
 

@@ -1,6 +1,7 @@
 """Matsuoka CPG (eqs 1-3, 13): frequency formula, amplitude ~ c, Fig. 4 entrainment, quad phase,
 vmap, validation. Explicit Euler at dt = 1 ms (docs/design-notes.md, 'Matsuoka
 oscillator': within 0.1 % of 0.1 ms)."""
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -89,8 +90,10 @@ def fig4_entrained():
 
 def test_fig4_entrainment_locks_frequency_and_phase(fig4_entrained):
     y = fig4_entrained[:, 0] - fig4_entrained[:, 1]
+
     def window(t):  # the last 2.4 input cycles
         return t[(t > 8.1) & (t < 14.1)]
+
     up, down = window(crossings(y)), window(crossings(y, upward=False))
     assert len(up) >= 2 and len(down) >= 2
     for t_cross in (up, down):
@@ -138,8 +141,18 @@ def test_quad_period_differs_from_pair(free_runs):
 def test_weight_matrix_convention():
     W = np.asarray(osc.weight_matrix(osc.matsuoka_params("walking")))
     expected = np.zeros((6, 6))
-    for j, k, w in [(1, 2, 2.0), (2, 1, 2.0), (3, 4, 2.0), (4, 3, 2.0), (5, 6, 2.0), (6, 5, 2.0),
-                    (3, 5, 0.5), (6, 3, 0.5), (4, 6, 0.5), (5, 4, 0.5)]:
+    for j, k, w in [
+        (1, 2, 2.0),
+        (2, 1, 2.0),
+        (3, 4, 2.0),
+        (4, 3, 2.0),
+        (5, 6, 2.0),
+        (6, 5, 2.0),
+        (3, 5, 0.5),
+        (6, 3, 0.5),
+        (4, 6, 0.5),
+        (5, 4, 0.5),
+    ]:
         expected[j - 1, k - 1] = w  # w_jk: from unit k to unit j
     np.testing.assert_array_equal(W, expected)
 
@@ -151,8 +164,11 @@ def test_feedback_vector_symmetry():
 
 
 def test_vmap_over_parameter_sets_equals_loop():
-    sets = [osc.matsuoka_params("walking"), osc.matsuoka_params("fig4"),
-            osc.matsuoka_params("walking", c=1.5, tau_cpg=0.09)]
+    sets = [
+        osc.matsuoka_params("walking"),
+        osc.matsuoka_params("fig4"),
+        osc.matsuoka_params("walking", c=1.5, tau_cpg=0.09),
+    ]
     stacked = jax.tree.map(lambda *x: jnp.stack([jnp.float32(v) for v in x]), *sets)
     n = 2000
     t = jnp.arange(n) * DT

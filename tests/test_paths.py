@@ -1,5 +1,6 @@
 """Data folders (cpgjax/paths.py): found beside the package in a checkout, inside it in a wheel,
 and a built wheel carries them."""
+
 import shutil
 import subprocess
 import sys
@@ -26,8 +27,11 @@ def test_wheel_carries_the_model_and_sweeps(tmp_path):
         shutil.copytree(root / name, src / name, ignore=shutil.ignore_patterns("__pycache__"))
     for name in ("pyproject.toml", "README.md"):
         shutil.copy(root / name, src / name)
-    subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q",
-                    "-w", str(tmp_path), str(src)], check=True, capture_output=True)
+    subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(tmp_path), str(src)],
+        check=True,
+        capture_output=True,
+    )
     (whl,) = tmp_path.glob("cpgjax-*.whl")
     names = set(zipfile.ZipFile(whl).namelist())
     assert "cpgjax/mjcf/qrio_like.xml" in names

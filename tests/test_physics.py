@@ -3,6 +3,7 @@ nominal 4 ms unchanged (values, sweep ids), an 8 ms step is 2 physics steps of 8
 sweep end to end (run directory records, trial lengths, evaluation and export use its physics).
 One compiled 8 ms chunk program (3 lanes, 40 steps) for the module. Also the MJX implementation
 option (`impl`, `[sweep] physics_impl`): its validation and unchanged ids, without warp."""
+
 import json
 from functools import partial
 from pathlib import Path
@@ -30,10 +31,15 @@ def test_physics_values_and_validation():
     assert (robot.physics(0.016).n_substeps, robot.physics(0.002).n_substeps) == (1, 8)
     assert robot.physics(0.008, 0.002).cpg_substeps == 4
     hash(PHYS8)  # a static jit argument
-    for dt, needle in ((0.005, "must divide the 0.016 s learning step"),
-                       (0.032, "must divide the 0.016 s learning step"),
-                       (0.0, "positive number"), (-0.004, "positive number"), ("0.008", "positive number"),
-                       (float("nan"), "positive number"), (True, "positive number")):
+    for dt, needle in (
+        (0.005, "must divide the 0.016 s learning step"),
+        (0.032, "must divide the 0.016 s learning step"),
+        (0.0, "positive number"),
+        (-0.004, "positive number"),
+        ("0.008", "positive number"),
+        (float("nan"), "positive number"),
+        (True, "positive number"),
+    ):
         with pytest.raises(ValueError, match=needle):
             robot.physics(dt)
     with pytest.raises(ValueError, match="cpg_dt = 0.003 s must divide physics_dt = 0.008"):
@@ -44,8 +50,11 @@ def test_physics_values_and_validation():
 
 def test_sweep_physics_dt_key_and_unchanged_ids(tmp_path):
     # ids computed with the code before physics_dt existed: existing run directories still resume
-    for name, sid in (("demo", "069ebb003eed3ce7"), ("workers_lever", "222ad5e6993fe1d6"),
-                      ("proxy_online", "538021509f7bcab7")):
+    for name, sid in (
+        ("demo", "069ebb003eed3ce7"),
+        ("workers_lever", "222ad5e6993fe1d6"),
+        ("proxy_online", "538021509f7bcab7"),
+    ):
         sw = sweep.load(REPO / "sweeps" / f"{name}.toml")
         assert sw.physics == robot.NOMINAL
         res = sweep.resolved(sw)
@@ -77,10 +86,12 @@ def test_physics_impl_validation_and_unchanged_ids(monkeypatch):
         with pytest.raises(ValueError, match=r"physics_impl must be one of \['jax', 'warp'\]"):
             robot.physics(impl=bad)
     import mujoco.mjx.warp as mjxw
+
     with monkeypatch.context() as mp:  # what a machine without warp-lang (CI) answers
         mp.setattr(mjxw, "WARP_INSTALLED", False)
-        with pytest.raises(ValueError,
-                           match=r"physics_impl 'warp' cannot run here: .*pip install 'mujoco-mjx\[warp\]'"):
+        with pytest.raises(
+            ValueError, match=r"physics_impl 'warp' cannot run here: .*pip install 'mujoco-mjx\[warp\]'"
+        ):
             robot.physics(impl="warp")
     with monkeypatch.context() as mp:
         mp.setattr(mjxw, "WARP_INSTALLED", True)
@@ -117,8 +128,11 @@ def test_load_model_and_sweep_model_set_the_timestep(models):
     for ph, (mj, mx) in models.items():
         assert mj.opt.timestep == ph.physics_dt and float(mx.opt.timestep) == pytest.approx(ph.physics_dt, abs=1e-9)
     demo = REPO / "sweeps" / "demo.toml"
-    for over, dt in (({}, 0.004), ({"sweep.physics_dt": 0.008}, 0.008),
-                     ({"sweep.physics_dt": 0.008, "proxy.torque_limit": 4.8}, 0.008)):
+    for over, dt in (
+        ({}, 0.004),
+        ({"sweep.physics_dt": 0.008}, 0.008),
+        ({"sweep.physics_dt": 0.008, "proxy.torque_limit": 4.8}, 0.008),
+    ):
         sw = sweep.load(demo, over)
         mx, info = batch.sweep_model(sw)
         assert float(mx.opt.timestep) == pytest.approx(dt, abs=1e-9) and info["physics_dt"] == dt
@@ -132,6 +146,7 @@ def _one_step(model, physics=None):
     def run(m):
         st = robot.reset(m, p, jax.random.PRNGKey(0))
         return robot.step(m, p, st, 0.2) if physics is None else robot.step(m, p, st, 0.2, physics)
+
     return jax.jit(run)(model)
 
 

@@ -5,6 +5,7 @@ parts and adds up to the device-busy total.
 The run compiles with jax_disable_most_optimizations (it checks the split, not the speed), as
 tests/test_levers.py does.
 """
+
 import json
 
 import pytest

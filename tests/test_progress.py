@@ -1,5 +1,6 @@
 """analysis/progress.py: wall time of a run directory across invocations, and the protocol time
 (every lane that succeeded has met its stop rule), from a hand-written progress.csv."""
+
 import pytest
 
 from analysis import progress
@@ -66,21 +67,43 @@ def test_stop_bounds_follow_the_rules_and_bound_an_open_lane():
 
 
 def test_trial_steps_max_is_reset_to_switch_plus_walk():
-    p = {"env.robot.settle_time": 0.3, "env.robot.ramp_time": 1.0, "trial.switch_max": 4.0,
-         "trial.walk_time": 20.0, "learner.dt": 0.016}
+    p = {
+        "env.robot.settle_time": 0.3,
+        "env.robot.ramp_time": 1.0,
+        "trial.switch_max": 4.0,
+        "trial.walk_time": 20.0,
+        "learner.dt": 0.016,
+    }
     assert progress.trial_steps_max(p) == 1582  # 25.3 s / 16 ms = 1581.25
 
 
 def test_bounds_markdown_of_a_run_directory_and_the_cli(tmp_path, capsys):
     import json
-    p = {"env.robot.settle_time": 0.3, "env.robot.ramp_time": 1.0, "trial.switch_max": 4.0,
-         "trial.walk_time": 20.0, "learner.dt": 0.016, "trial.success_trials": 3}
-    lanes = [{"lane": i, "experiment": "kS1", "group": "kS1", "seed": i,
-              "params": {**p, "reward.k_S": 1.0, "learner.rate_scale": r}} for i, r in enumerate((0.1, 0.1, 1.0))]
+
+    p = {
+        "env.robot.settle_time": 0.3,
+        "env.robot.ramp_time": 1.0,
+        "trial.switch_max": 4.0,
+        "trial.walk_time": 20.0,
+        "learner.dt": 0.016,
+        "trial.success_trials": 3,
+    }
+    lanes = [
+        {
+            "lane": i,
+            "experiment": "kS1",
+            "group": "kS1",
+            "seed": i,
+            "params": {**p, "reward.k_S": 1.0, "learner.rate_scale": r},
+        }
+        for i, r in enumerate((0.1, 0.1, 1.0))
+    ]
     (tmp_path / "sweep.json").write_text(json.dumps({"lanes": lanes}))
     rows = [(0, _trials([0, 0, 0, 0, 0])), (1, _trials([1, 1])), (2, _trials([1] * 9))]
-    (tmp_path / "trials.csv").write_text("lane,trial,step,return,length,switch_time,fell,nan,speed,sigma\n" + "".join(
-        f"{lane},{r['trial']},{r['step']},0,1,3,{r['fell']},0,0,0.3\n" for lane, rs in rows for r in rs))
+    (tmp_path / "trials.csv").write_text(
+        "lane,trial,step,return,length,switch_time,fell,nan,speed,sigma\n"
+        + "".join(f"{lane},{r['trial']},{r['step']},0,1,3,{r['fell']},0,0,0.3\n" for lane, rs in rows for r in rs)
+    )
     text = progress.bounds_markdown(tmp_path, 2, 4, {"learner.rate_scale": 0.1}, (200.0,))
     # lane 0: success at trial 3, stops at 5 (step 500); lane 1: open, at most (4 + 2 - 2) more trials
     assert "open 1, success 1" in text and "at least 500, at most 6,528" in text
@@ -99,6 +122,7 @@ def test_bounds_markdown_of_a_run_directory_and_the_cli(tmp_path, capsys):
 # ---------------------------------------------------------------- wall time, killed and resumed
 def _dir(tmp_path, rows: str, runs: list[dict]):
     import json
+
     (tmp_path / "run.json").write_text(json.dumps(runs))
     return _write(tmp_path, rows)
 
@@ -107,12 +131,26 @@ def test_a_killed_invocation_counts_and_an_entry_gives_its_own_wall_time(tmp_pat
     # invocation 0 was killed (kill -9) at its last progress row, 67 s in: its entry is the one rebuilt
     # from that row; invocation 1 resumed from the checkpoint at chunk 2 and ended 15 s after its last
     # chunk (final checkpoint, evaluation), which its run.json wall_s holds
-    rows = "0,1,500,20.0,15.0,4,0,0,10\n0,2,1000,40.0,15.0,4,1,0,20\n0,3,1500,67.0,15.0,4,1,0,30\n" \
-           "1,3,1500,30.0,12.0,4,1,0,30\n1,4,2000,40.0,12.0,3,1,1,40\n"
-    d = _dir(tmp_path, rows, [{"invocation": 0, "killed": True, "wall_s": 67.0, "compile_s": 15.0,
-                               "steps_to": 1500},
-                              {"invocation": 1, "wall_s": 55.0, "compile_s": 12.0, "chunks_run": 2,
-                               "steps_from": 1000, "steps_to": 2000, "complete": False}])
+    rows = (
+        "0,1,500,20.0,15.0,4,0,0,10\n0,2,1000,40.0,15.0,4,1,0,20\n0,3,1500,67.0,15.0,4,1,0,30\n"
+        "1,3,1500,30.0,12.0,4,1,0,30\n1,4,2000,40.0,12.0,3,1,1,40\n"
+    )
+    d = _dir(
+        tmp_path,
+        rows,
+        [
+            {"invocation": 0, "killed": True, "wall_s": 67.0, "compile_s": 15.0, "steps_to": 1500},
+            {
+                "invocation": 1,
+                "wall_s": 55.0,
+                "compile_s": 12.0,
+                "chunks_run": 2,
+                "steps_from": 1000,
+                "steps_to": 2000,
+                "complete": False,
+            },
+        ],
+    )
     assert [r["wall_total_s"] for r in progress.read(d)] == [20, 40, 67, 97, 107]
     text = "\n".join(progress.markdown(d, 4))
     assert "Wall time: 122 s, the sum over 2 invocations (1 killed)" in text
@@ -121,31 +159,42 @@ def test_a_killed_invocation_counts_and_an_entry_gives_its_own_wall_time(tmp_pat
     assert [(i["number"], i["wall_s"], i["killed"]) for i in invs] == [(0, 67.0, True), (1, 55.0, False)]
 
 
-@pytest.mark.parametrize("rows, walls, totals", [
-    # killed at 67 s; the resumed invocation reused number 0 and started its wall clock again at 0
-    ("0,1,500,20.0,15.0,4,0,0,10\n0,2,1000,40.0,15.0,4,1,0,20\n0,3,1500,67.0,15.0,4,1,0,30\n"
-     "0,3,1500,30.0,12.0,4,1,0,30\n0,4,2000,40.0,12.0,3,1,1,40\n", [67.0, 41.0], [20, 40, 67, 97, 107]),
-    # killed after its first chunk (no checkpoint yet): the resumed one's first chunk came later on its
-    # own clock (65 s > 63 s), but its chunk count started again at 1
-    ("0,1,500,63.0,60.0,4,0,0,10\n0,1,500,65.0,62.0,4,0,0,10\n0,2,1000,67.0,62.0,4,1,0,20\n",
-     [63.0, 41.0], [63, 128, 130]),
-])
+@pytest.mark.parametrize(
+    "rows, walls, totals",
+    [
+        # killed at 67 s; the resumed invocation reused number 0 and started its wall clock again at 0
+        (
+            "0,1,500,20.0,15.0,4,0,0,10\n0,2,1000,40.0,15.0,4,1,0,20\n0,3,1500,67.0,15.0,4,1,0,30\n"
+            "0,3,1500,30.0,12.0,4,1,0,30\n0,4,2000,40.0,12.0,3,1,1,40\n",
+            [67.0, 41.0],
+            [20, 40, 67, 97, 107],
+        ),
+        # killed after its first chunk (no checkpoint yet): the resumed one's first chunk came later on its
+        # own clock (65 s > 63 s), but its chunk count started again at 1
+        (
+            "0,1,500,63.0,60.0,4,0,0,10\n0,1,500,65.0,62.0,4,0,0,10\n0,2,1000,67.0,62.0,4,1,0,20\n",
+            [63.0, 41.0],
+            [63, 128, 130],
+        ),
+    ],
+)
 def test_an_old_progress_file_with_a_reused_invocation_number(tmp_path, rows, walls, totals):
     """Before run.json recorded killed invocations, the one resuming a killed one reused its number;
     its run.json entry (no `invocation` key) holds its own wall time only."""
     d = _dir(tmp_path, rows, [{"wall_s": 41.0, "compile_s": 12.0, "chunks_run": 2}])
     assert [r["wall_total_s"] for r in progress.read(d)] == totals
-    assert f"Wall time: {sum(walls):.0f} s, the sum over 2 invocations (1 killed)" in "\n".join(
-        progress.markdown(d, 4))
+    assert f"Wall time: {sum(walls):.0f} s, the sum over 2 invocations (1 killed)" in "\n".join(progress.markdown(d, 4))
     invs = progress.invocations(d)
-    assert [(i["number"], i["wall_s"], i["killed"]) for i in invs] == [(0, walls[0], True),
-                                                                        (0, walls[1], False)]
+    assert [(i["number"], i["wall_s"], i["killed"]) for i in invs] == [(0, walls[0], True), (0, walls[1], False)]
 
 
 def test_an_invocation_that_ran_no_chunk_adds_its_wall_time(tmp_path):
     # a second invocation on a run that had stopped at its cap: no progress rows, 5 s (restore, report)
-    d = _dir(tmp_path, "0,1,500,20.0,15.0,4,0,0,10\n0,2,1000,40.0,15.0,4,1,0,20\n",
-             [{"wall_s": 48.0, "chunks_run": 2}, {"wall_s": 5.0, "chunks_run": 0, "resumed_from": 1000}])
+    d = _dir(
+        tmp_path,
+        "0,1,500,20.0,15.0,4,0,0,10\n0,2,1000,40.0,15.0,4,1,0,20\n",
+        [{"wall_s": 48.0, "chunks_run": 2}, {"wall_s": 5.0, "chunks_run": 0, "resumed_from": 1000}],
+    )
     assert "Wall time: 53 s, the sum over 2 invocations (0 killed)" in "\n".join(progress.markdown(d, 4))
     invs = progress.invocations(d)
     assert [(len(i["rows"]), i["wall_s"], i["killed"]) for i in invs] == [(2, 48.0, False), (0, 5.0, False)]

@@ -1,5 +1,6 @@
 """The hardware-proxy model (cpgjax/proxy.py): differs from the nominal model exactly as documented,
 keeps its shapes (one compiled program serves both), and the nominal ProxyParams change nothing."""
+
 import jax
 import mujoco
 import numpy as np
@@ -21,8 +22,17 @@ def _colliding(m):
 def test_nominal_proxy_changes_nothing(nominal):
     m, _, env = nominal
     s = proxy.apply_proxy(m, env, proxy.nominal_proxy())
-    for name in ("body_mass", "body_inertia", "body_ipos", "dof_frictionloss", "dof_damping", "geom_friction",
-                 "geom_solref", "geom_solimp", "body_subtreemass"):
+    for name in (
+        "body_mass",
+        "body_inertia",
+        "body_ipos",
+        "dof_frictionloss",
+        "dof_damping",
+        "geom_friction",
+        "geom_solref",
+        "geom_solimp",
+        "body_subtreemass",
+    ):
         np.testing.assert_allclose(getattr(s.mj_model, name), getattr(m, name), rtol=0, atol=1e-12, err_msg=name)
     assert s.env == env
     assert (s.obs_delay, s.obs_noise) == (0, 0.0)
@@ -86,10 +96,18 @@ def test_carpet_is_softer(nominal):
     np.testing.assert_allclose(sink, 0.00218, atol=0.0003)
 
 
-@pytest.mark.parametrize("kw,name", [(dict(friction=0.0), "friction"), (dict(torque_limit=-1.0), "torque_limit"),
-                                     (dict(gyro_delay=8), "gyro_delay"), (dict(gyro_delay=1.5), "gyro_delay"),
-                                     (dict(solref_timeconst=0.004), "solref_timeconst"),
-                                     (dict(gyro_noise=float("nan")), "gyro_noise"), (dict(bogus=1.0), "bogus")])
+@pytest.mark.parametrize(
+    "kw,name",
+    [
+        (dict(friction=0.0), "friction"),
+        (dict(torque_limit=-1.0), "torque_limit"),
+        (dict(gyro_delay=8), "gyro_delay"),
+        (dict(gyro_delay=1.5), "gyro_delay"),
+        (dict(solref_timeconst=0.004), "solref_timeconst"),
+        (dict(gyro_noise=float("nan")), "gyro_noise"),
+        (dict(bogus=1.0), "bogus"),
+    ],
+)
 def test_invalid_proxy_params_raise(kw, name):
     with pytest.raises(ValueError, match=name):
         proxy.proxy_params(**kw)

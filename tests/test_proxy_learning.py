@@ -3,6 +3,7 @@ its [proxy] section and the learner's input delay and noise (cpgjax/sweep.py, tr
 
 Every compiled program here has 2 lanes and 1-step chunks, so the module compiles four: the
 initialiser and the step for a batch without an input ring (D = 0) and with one (D = 1)."""
+
 import hashlib
 import json
 import shutil
@@ -24,7 +25,8 @@ CHUNK = 1  # one learning step per chunk: the per-step test and the sweeps share
 
 # sec. 4.6 shrunk: both experiments from an initial policy, on the default proxy, k_S = k_H = 10,
 # h' = 0.275, a few trials each
-ONLINE = """
+ONLINE = (
+    """
 [sweep]
 name = "online_tiny"
 eval_trials = 1
@@ -35,7 +37,9 @@ reward.k_S = 10.0
 reward.k_H = 10.0
 reward.h_prime = 0.275
 trial.max_trials = 3
-""" + SHORT_TRIALS + """
+"""
+    + SHORT_TRIALS
+    + """
 [[experiment]]
 name = "straight"
 [[experiment]]
@@ -45,9 +49,11 @@ env.mapper.R_desired = 0.3
 env.mapper.lateral_correction = 0.0
 reward.v_x_source = 1.0
 """
+)
 
 # the tests/test_batch.py protocol with 2 lanes and no new keys (the pre-existing program)
-PLAIN = """
+PLAIN = (
+    """
 [sweep]
 name = "plain"
 eval_trials = 1
@@ -55,7 +61,9 @@ eval_trials = 1
 trial.success_trials = 2
 trial.trials_after_success = 1
 trial.max_trials_without_success = 3
-""" + SHORT_TRIALS + """
+"""
+    + SHORT_TRIALS
+    + """
 [[experiment]]
 name = "kS1"
 reward.k_S = 1.0
@@ -63,12 +71,18 @@ reward.k_S = 1.0
 name = "kS10"
 reward.k_S = 10.0
 """
+)
 
 
 def lane_params():
-    return trial.LaneParams(env=robot.env_params(), learner=learner.kimura_params(rate_scale=0.1),
-                            reward=reward.reward_params(), startup=startup.startup_params(),
-                            trial=trial.trial_params(), net=ngnet.ngnet_grid())
+    return trial.LaneParams(
+        env=robot.env_params(),
+        learner=learner.kimura_params(rate_scale=0.1),
+        reward=reward.reward_params(),
+        startup=startup.startup_params(),
+        trial=trial.trial_params(),
+        net=ngnet.ngnet_grid(),
+    )
 
 
 def weights(seed: int):
@@ -77,9 +91,11 @@ def weights(seed: int):
     rng = np.random.default_rng(seed)
     w_mu, _ = fit_roll_gain_weights(net, 2.0)
     K = w_mu.shape[0]
-    return trial.PolicyWeights(w_mu=(w_mu + rng.normal(0, 0.01, K)).astype(np.float32),
-                               w_c=rng.normal(0, 0.1, K).astype(np.float32),
-                               w_sigma=np.float32(-1.0 - seed))
+    return trial.PolicyWeights(
+        w_mu=(w_mu + rng.normal(0, 0.01, K)).astype(np.float32),
+        w_c=rng.normal(0, 0.1, K).astype(np.float32),
+        w_sigma=np.float32(-1.0 - seed),
+    )
 
 
 @pytest.fixture(scope="module")
@@ -104,8 +120,11 @@ def nominal():
 
 
 def _lane_rows(out: Path, name: str, lane: int) -> list[str]:
-    return [r for r in (out / name).read_text().splitlines()[1:]
-            if r.split(",")[1 if name == "eval.csv" else 0] == str(lane)]
+    return [
+        r
+        for r in (out / name).read_text().splitlines()[1:]
+        if r.split(",")[1 if name == "eval.csv" else 0] == str(lane)
+    ]
 
 
 # ------------------------------------------------------------------ initial policy (parse only)
@@ -144,16 +163,19 @@ def test_init_policy_weights_reach_the_sweep_and_its_identity(files, online, mon
         batch.run_sweep(online, run_dir, progress=False)
     # --set sweep.init_policy (relative to the current directory) replaces every lane's
     monkeypatch.chdir(files / "same")
-    over = sweep.parse(ONLINE, str(files / "online.toml"),
-                       sweep.parse_overrides(['sweep.init_policy="../snapshot.npz"']))
+    over = sweep.parse(
+        ONLINE, str(files / "online.toml"), sweep.parse_overrides(['sweep.init_policy="../snapshot.npz"'])
+    )
     assert [ln.init.weights_sha256 for ln in over.lanes] == [online.lanes[1].init.weights_sha256] * 2
     assert over.lanes[0].init.path == str((files / "snapshot.npz").resolve())
     monkeypatch.undo()
     # lanes without an init_policy start from learner.init's weights
-    mixed = sweep.parse(ONLINE.replace('init_policy = "policy.npz"\n', "")
-                        .replace("[[experiment]]\nname = \"straight\"",
-                                 "[[experiment]]\nname = \"straight\"\ntrial.w_sigma0 = 0.5"),
-                        str(files / "online.toml"))
+    mixed = sweep.parse(
+        ONLINE.replace('init_policy = "policy.npz"\n', "").replace(
+            '[[experiment]]\nname = "straight"', '[[experiment]]\nname = "straight"\ntrial.w_sigma0 = 0.5'
+        ),
+        str(files / "online.toml"),
+    )
     W = sweep.init_weights(mixed)
     np.testing.assert_array_equal(np.asarray(W.w_mu[0]), 0.0)
     np.testing.assert_array_equal(np.asarray(W.w_c[0]), 0.0)
@@ -165,6 +187,7 @@ def test_proxy_online_file_is_sec_4_6():
     R = 0.3 m (Table 2's settings), the default proxy, each experiment from its shipped policy
     learned in simulation (sweeps/policies/tables_gpu_*.npz, exported from the GPU run)."""
     from cpgjax import export
+
     sw = sweep.load(ROOT / "sweeps" / "proxy_online.toml")
     assert sw.proxy == proxy.proxy_params() and sw.n_lanes == 10
     assert sorted({ln.group for ln in sw.lanes}) == ["circle_R0.3", "straight"]
@@ -190,6 +213,7 @@ def test_shipped_reference_policy_is_mu_2_roll_rate():
     """sweeps/policies/reference_k2.npz (make_reference.py): w_mu of mu = 2 x roll rate, no critic."""
     from cpgjax import export
     from cpgjax.evaluate import reference_policy
+
     lp = export.load_policy(ROOT / "sweeps" / "policies" / "reference_k2.npz")
     np.testing.assert_allclose(lp.learner_state.w_mu, reference_policy(2.0).w_mu, atol=1e-5)
     assert not np.any(lp.learner_state.w_c) and float(lp.learner_state.w_sigma) == 0.0
@@ -201,10 +225,15 @@ def test_sweep_ids_without_the_new_keys_are_the_old_formula():
     for f in ("table1_straight", "table2_turning", "tables_gpu"):
         res = sweep.resolved(sweep.load(ROOT / "sweeps" / f"{f}.toml"))
         assert res["physics_dt"] == 0.004  # recorded always, hashed only when not the nominal step
-        old = {k: v for k, v in res.items()  # the per-lane form sweep.json had: its keys but the compact ones
-               if k not in ("sweep_id", "physics_dt", "n_lanes", "common", "points")}
-        old["lanes"] = [{**e, "params": {k: v for k, v in e["params"].items()
-                                         if not k.startswith("sensor.")}} for e in sweep.lane_entries(res)]
+        old = {
+            k: v
+            for k, v in res.items()  # the per-lane form sweep.json had: its keys but the compact ones
+            if k not in ("sweep_id", "physics_dt", "n_lanes", "common", "points")
+        }
+        old["lanes"] = [
+            {**e, "params": {k: v for k, v in e["params"].items() if not k.startswith("sensor.")}}
+            for e in sweep.lane_entries(res)
+        ]
         assert hashlib.sha256(json.dumps(old, sort_keys=True).encode()).hexdigest()[:16] == res["sweep_id"]
     plain = sweep.parse(PLAIN, "x.toml")
     delayed = sweep.parse(PLAIN + "sensor.obs_delay = 1\n", "x.toml")
@@ -234,9 +263,11 @@ def test_init_policy_errors_name_the_file(files, tmp_path):
     assert str(tmp_path / "policy.npz") in msg and "not a readable .npz" in msg
     # a snapshot lacking an array, one with NaN, one with wrong shapes
     good = dict(np.load(files / "snapshot.npz"))
-    for edit, needle in ((lambda d: d.pop("w_c"), "missing arrays ['w_c']"),
-                         (lambda d: d.__setitem__("w_mu", d["w_mu"] * np.nan), "NaN"),
-                         (lambda d: d.__setitem__("w_mu", d["w_mu"][:10]), "shape")):
+    for edit, needle in (
+        (lambda d: d.pop("w_c"), "missing arrays ['w_c']"),
+        (lambda d: d.__setitem__("w_mu", d["w_mu"] * np.nan), "NaN"),
+        (lambda d: d.__setitem__("w_mu", d["w_mu"][:10]), "shape"),
+    ):
         bad = dict(good)
         edit(bad)
         np.savez(tmp_path / "policy.npz", **bad)
@@ -251,9 +282,11 @@ def test_init_policy_errors_name_the_file(files, tmp_path):
     assert str(tmp_path / "policy.npz") in msg and "metadata is not valid JSON" in msg
     # another NGnet layout (5 x 5 basis functions) than the sweep's 15 x 15
     lp = lane_params()._replace(net=ngnet.ngnet_grid(n=5))
-    export.export_policy(tmp_path / "policy.npz", trial.PolicyWeights(np.zeros(25, np.float32),
-                                                                      np.zeros(25, np.float32),
-                                                                      np.float32(0)), lp)
+    export.export_policy(
+        tmp_path / "policy.npz",
+        trial.PolicyWeights(np.zeros(25, np.float32), np.zeros(25, np.float32), np.float32(0)),
+        lp,
+    )
     msg = _err(one, toml)
     assert "25 basis functions" in msg and "225" in msg and "ngnet.n" in msg
     five = one.replace("[defaults]\n", "[defaults]\nngnet.n = 5\n")
@@ -261,17 +294,19 @@ def test_init_policy_errors_name_the_file(files, tmp_path):
     # a non-string path, and w_sigma0 beside an initial policy
     assert "init_policy must be a path" in _err(one.replace('"policy.npz"', "3"), toml)
     shutil.copy(files / "policy.npz", tmp_path / "policy.npz")
-    msg = _err(one.replace("[[experiment]]\nname = \"straight\"",
-                           "[[experiment]]\nname = \"straight\"\ntrial.w_sigma0 = 1.0"), toml)
+    msg = _err(
+        one.replace('[[experiment]]\nname = "straight"', '[[experiment]]\nname = "straight"\ntrial.w_sigma0 = 1.0'),
+        toml,
+    )
     assert "'straight'" in msg and "trial.w_sigma0 has no effect" in msg
 
 
 # ------------------------------------------------------------------ the proxy section (parse only)
 def _same(a, b) -> bool:
     """Two parameter trees with equal structure and leaves."""
-    return (jax.tree.structure(a) == jax.tree.structure(b)
-            and all(np.array_equal(np.asarray(x), np.asarray(y))
-                    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b))))
+    return jax.tree.structure(a) == jax.tree.structure(b) and all(
+        np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b))
+    )
 
 
 def test_proxy_section_model_and_lane_values(files, online, nominal, tmp_path):
@@ -298,9 +333,12 @@ def test_proxy_section_model_and_lane_values(files, online, nominal, tmp_path):
     np.testing.assert_array_equal(np.asarray(P.env.robot.torque_limit), np.float32(4.8))
     assert batch.delay_slots(P) == 1 and batch.delay_slots(sweep.stacked(nom.params)) == 0
     # fields set, a lane key still wins over [proxy], --set proxy.* turns it on
-    sw = sweep.parse(ONLINE.replace("[proxy]\n", "[proxy]\ntorque_limit = 3.5\ngyro_delay = 2\n")
-                     .replace('name = "circle"', 'name = "circle"\nsensor.obs_noise = 0.1'),
-                     where)
+    sw = sweep.parse(
+        ONLINE.replace("[proxy]\n", "[proxy]\ntorque_limit = 3.5\ngyro_delay = 2\n").replace(
+            'name = "circle"', 'name = "circle"\nsensor.obs_noise = 0.1'
+        ),
+        where,
+    )
     assert [float(p.env.robot.torque_limit) for p in sw.params] == [3.5, 3.5]
     assert [p.sensor for p in sw.params] == [trial.SensorParams(2, 0.03), trial.SensorParams(2, 0.1)]
     on = sweep.parse(ONLINE.replace("[proxy]\n", ""), where, {"proxy.friction": 0.8})
@@ -312,26 +350,35 @@ def test_proxy_section_model_and_lane_values(files, online, nominal, tmp_path):
     assert not (tmp_path / "run").exists()
 
 
-@pytest.mark.parametrize("section, needles", [
-    ("[proxy]\nbogus = 1.0\n", ["[proxy]", "unknown key 'bogus'", "torque_limit"]),
-    ("[proxy]\nfriction = 0.0\n", ["[proxy]", "friction", "[0.05, 3.0]"]),
-    ("[proxy]\ngyro_delay = 1.5\n", ["[proxy]", "gyro_delay must be an integer"]),
-    ("[proxy]\ntorque_limit = \"weak\"\n", ["[proxy]", "torque_limit must be a number"]),
-    ("proxy = 1\n", ["[proxy]", "must be a table"]),
-])
+@pytest.mark.parametrize(
+    "section, needles",
+    [
+        ("[proxy]\nbogus = 1.0\n", ["[proxy]", "unknown key 'bogus'", "torque_limit"]),
+        ("[proxy]\nfriction = 0.0\n", ["[proxy]", "friction", "[0.05, 3.0]"]),
+        ("[proxy]\ngyro_delay = 1.5\n", ["[proxy]", "gyro_delay must be an integer"]),
+        ('[proxy]\ntorque_limit = "weak"\n', ["[proxy]", "torque_limit must be a number"]),
+        ("proxy = 1\n", ["[proxy]", "must be a table"]),
+    ],
+)
 def test_proxy_section_errors(section, needles, tmp_path):
-    text = ONLINE.replace("[proxy]\n", "").replace('init_policy = "policy.npz"\n', "").replace(
-        'init_policy = "snapshot.npz"\n', "")
+    text = (
+        ONLINE.replace("[proxy]\n", "")
+        .replace('init_policy = "policy.npz"\n', "")
+        .replace('init_policy = "snapshot.npz"\n', "")
+    )
     msg = _err(section + text, tmp_path / "x.toml")  # a section first, or a top-level key
     for n in needles:
         assert n in msg, (n, msg)
 
 
-@pytest.mark.parametrize("body, needle", [
-    ("sensor.obs_delay = 8\n", "obs_delay must be an integer in [0, 7]"),
-    ("sensor.obs_delay = 1.0\n", "sensor.obs_delay must be an integer"),
-    ("sensor.obs_noise = -0.1\n", "obs_noise must be in [0.0, 5.0]"),
-])
+@pytest.mark.parametrize(
+    "body, needle",
+    [
+        ("sensor.obs_delay = 8\n", "obs_delay must be an integer in [0, 7]"),
+        ("sensor.obs_delay = 1.0\n", "sensor.obs_delay must be an integer"),
+        ("sensor.obs_noise = -0.1\n", "obs_noise must be in [0.0, 5.0]"),
+    ],
+)
 def test_sensor_errors(body, needle):
     with pytest.raises(ValueError) as exc:
         sweep.parse(PLAIN + body, "x.toml")
@@ -359,8 +406,9 @@ def online_full(online, tmp_path_factory):
 
 def test_init_policy_lanes_start_with_the_files_weights(online, nominal):
     P = sweep.stacked(online.params)
-    S = batch.init_batch(nominal[1], P, sweep.lane_keys(online), sweep.init_weights(online),
-                         n_delay=batch.delay_slots(P))
+    S = batch.init_batch(
+        nominal[1], P, sweep.lane_keys(online), sweep.init_weights(online), n_delay=batch.delay_slots(P)
+    )
     for i, seed in enumerate((1, 2)):
         w = weights(seed)
         for k in ("w_mu", "w_c", "w_sigma"):
@@ -398,6 +446,7 @@ def test_export_of_a_proxy_lane_records_the_proxy(online_full, tmp_path):
     """`cpgjax export` of a lane learned on the proxy writes the run's ProxyParams into the file,
     so the NumPy side replays it on the proxy's model, not on the embedded nominal XML alone."""
     from cpgjax import cli, numpy_controller
+
     out, _ = online_full
     assert cli.main(["export", str(out), "--lane", "0", "--latest", "--out", str(tmp_path / "p.npz")]) == 0
     pol = numpy_controller.Policy.from_file(tmp_path / "p.npz")
@@ -411,8 +460,9 @@ def test_the_proxy_lanes_learn_on_the_proxy_model(files, online, online_full, tm
     give other trials: the proxy's model, not only its lane values, is what the lanes walk on."""
     pp = proxy.proxy_params()
     by_hand = "".join(f"{k} = {getattr(pp, f)!r}\n" for f, k in sweep.PROXY_LANE_KEYS.items())
-    nom = sweep.parse(ONLINE.replace("[proxy]\n", "").replace("[defaults]\n", "[defaults]\n" + by_hand),
-                      str(files / "online.toml"))
+    nom = sweep.parse(
+        ONLINE.replace("[proxy]\n", "").replace("[defaults]\n", "[defaults]\n" + by_hand), str(files / "online.toml")
+    )
     assert all(_same(p, q) for p, q in zip(nom.params, online.params))
     out = tmp_path / "nominal"
     batch.run_sweep(nom, out, chunk_steps=CHUNK, checkpoint_every=1000, progress=False)
@@ -425,8 +475,7 @@ def test_the_proxy_lanes_learn_on_the_proxy_model(files, online, online_full, tm
 def test_online_sweep_resumes_bit_identically(online, online_full, nominal, tmp_path):
     out_full, _ = online_full
     out = tmp_path / "resumed"
-    r1 = batch.run_sweep(online, out, chunk_steps=CHUNK, max_steps=150, checkpoint_every=50,
-                         progress=False)
+    r1 = batch.run_sweep(online, out, chunk_steps=CHUNK, max_steps=150, checkpoint_every=50, progress=False)
     assert not r1.complete and r1.steps == 150
     ck = out / "checkpoints"
     shutil.rmtree(ck / "150")  # "killed" after step 150 was logged, before its checkpoint
@@ -435,8 +484,9 @@ def test_online_sweep_resumes_bit_identically(online, online_full, nominal, tmp_
     assert r2.complete and r2.resumed_from == 100
     _sweep_files_equal(out_full, out)
     P = sweep.stacked(online.params)
-    template = jax.eval_shape(lambda m, p, k: batch.init_batch(m, p, k, n_delay=1), nominal[1], P,
-                              sweep.lane_keys(online))
+    template = jax.eval_shape(
+        lambda m, p, k: batch.init_batch(m, p, k, n_delay=1), nominal[1], P, sweep.lane_keys(online)
+    )
     sa, _, _ = checkpoint.restore(out_full / "checkpoints", template)
     sb, _, _ = checkpoint.restore(ck, template)
     for a, b in zip(jax.tree.leaves(sa), jax.tree.leaves(sb)):
@@ -450,9 +500,12 @@ def test_delay_and_noise_zero_leave_a_lane_bit_for_bit(tmp_path):
     pre-existing program's results equal those of the code before these keys existed (checked
     by hand when they were added: the trials.csv, eval.csv and snapshots of PLAIN, byte for byte)."""
     plain = sweep.parse(PLAIN, "plain.toml")
-    mixed = sweep.parse(PLAIN.replace('reward.k_S = 10.0', 'reward.k_S = 10.0\nsensor.obs_delay = 1')
-                        .replace('reward.k_S = 1.0', 'reward.k_S = 1.0\nsensor.obs_delay = 0\n'
-                                 'sensor.obs_noise = 0.0'), "mixed.toml")
+    mixed = sweep.parse(
+        PLAIN.replace("reward.k_S = 10.0", "reward.k_S = 10.0\nsensor.obs_delay = 1").replace(
+            "reward.k_S = 1.0", "reward.k_S = 1.0\nsensor.obs_delay = 0\nsensor.obs_noise = 0.0"
+        ),
+        "mixed.toml",
+    )
     P = sweep.stacked(mixed.params)
     assert batch.delay_slots(P) == 1 and batch.delay_slots(sweep.stacked(plain.params)) == 0
     a, b = tmp_path / "plain", tmp_path / "mixed"
@@ -468,9 +521,11 @@ def test_policy_and_td_inputs_are_delayed_and_noisy(files, nominal):
     """Step by step: the basis the policy acted on (learner.b_prev) is that of obs_{k-1} with
     sensor.obs_delay = 1 and of obs_k + noise with obs_noise > 0, and the TD error of the step
     bootstraps on the next input corrupted the same way."""
-    text = ONLINE.replace("[proxy]\n", "").replace('name = "straight"', 'name = "straight"\n'
-                                                   'sensor.obs_noise = 0.05').replace(
-        'name = "circle"', 'name = "circle"\nsensor.obs_delay = 1')
+    text = (
+        ONLINE.replace("[proxy]\n", "")
+        .replace('name = "straight"', 'name = "straight"\nsensor.obs_noise = 0.05')
+        .replace('name = "circle"', 'name = "circle"\nsensor.obs_delay = 1')
+    )
     sw = sweep.parse(text, str(files / "online.toml"))
     assert [p.sensor for p in sw.params] == [trial.SensorParams(0, 0.05), trial.SensorParams(1, 0.0)]
     model = nominal[1]
@@ -496,9 +551,9 @@ def test_policy_and_td_inputs_are_delayed_and_noisy(files, nominal):
                 x2 = obs2[0] + np.asarray(noise(S.key[0], S.step[0] + 1))
             else:
                 x, x2 = prev_obs[1], obs[1]
-                delayed_differs += not np.allclose(np.asarray(S2.learner.b_prev[1]),
-                                                   np.asarray(ngnet.basis(net, jnp.asarray(obs[1]))),
-                                                   atol=1e-4)
+                delayed_differs += not np.allclose(
+                    np.asarray(S2.learner.b_prev[1]), np.asarray(ngnet.basis(net, jnp.asarray(obs[1]))), atol=1e-4
+                )
             b = np.asarray(ngnet.basis(net, jnp.asarray(x)))
             np.testing.assert_allclose(np.asarray(S2.learner.b_prev[i]), b, atol=2e-6)
             # delta_k = r + ((1 - dt/tau) V(x_{k+1}) - V(x_k)) / dt with the weights before the step

@@ -3,6 +3,7 @@ cpgjax/evaluate.py (start-up feedback until the switch, then the policy's mean),
 are one-line errors. Real clips (MP4 and GIF) are rendered by `python -m cpgjax.cli render` in fresh
 interpreters with MuJoCo's offscreen renderer: EGL with Mesa's software rasteriser on the CI machine
 (.ci/run installs it where missing)."""
+
 import os
 import subprocess
 import sys
@@ -23,9 +24,14 @@ CLIP_FRAMES, CLIP_SIZE = 11, (64, 48)
 
 
 def _policy_file(tmp_path, w_mu_of):
-    lp = trial.LaneParams(env=robot.env_params(), learner=learner.kimura_params(rate_scale=0.1),
-                          reward=reward.reward_params(k_S=1.0), startup=startup.startup_params(),
-                          trial=trial.trial_params(), net=ngnet.ngnet_grid())
+    lp = trial.LaneParams(
+        env=robot.env_params(),
+        learner=learner.kimura_params(rate_scale=0.1),
+        reward=reward.reward_params(k_S=1.0),
+        startup=startup.startup_params(),
+        trial=trial.trial_params(),
+        net=ngnet.ngnet_grid(),
+    )
     state = learner.init(lp.net)._replace(w_mu=jnp.asarray(w_mu_of(lp.net), jnp.float32))
     return export_policy(tmp_path / "policy.npz", state, lp, {"run_dir": "/nowhere", "lane": 0, "trial": 1})
 
@@ -68,14 +74,17 @@ def test_figure_is_written(zero_policy_rollout, tmp_path):
     assert (tmp_path / "cpg.png").stat().st_size > 20000
 
 
-@pytest.mark.parametrize("argv, message", [
-    (["--policy", "p.npz", "--run", "r", "--lane", "0"], "not both"),
-    (["--run", "r"], "go together"),
-    (["--lane", "0"], "go together"),
-    (["--policy", "missing.npz"], "missing.npz: no such policy file"),
-    (["--run", ".", "--lane", "0"], "not a run directory"),
-    (["--policy", "p.npz", "--stepping"], "start-up controller"),
-])
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--policy", "p.npz", "--run", "r", "--lane", "0"], "not both"),
+        (["--run", "r"], "go together"),
+        (["--lane", "0"], "go together"),
+        (["--policy", "missing.npz"], "missing.npz: no such policy file"),
+        (["--run", ".", "--lane", "0"], "not a run directory"),
+        (["--policy", "p.npz", "--stepping"], "start-up controller"),
+    ],
+)
 def test_bad_choices_are_one_line_errors(argv, message, tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(tmp_path)
     (tmp_path / "p.npz").write_bytes(b"")
@@ -85,24 +94,27 @@ def test_bad_choices_are_one_line_errors(argv, message, tmp_path, capsys, monkey
     assert not (tmp_path / "out").exists()
 
 
-@pytest.mark.parametrize("argv, message", [
-    (["--duration", "nan"], "--duration must be a finite number"),
-    (["--duration", "inf"], "--duration must be a finite number"),
-    (["--duration", "0.01"], "--duration must be in [0.032, 120] s"),
-    (["--duration", "0"], "--duration must be in [0.032, 120] s"),
-    (["--fps", "0"], "--fps must be in (0, 62.5]"),
-    (["--fps", "-3"], "--fps must be in (0, 62.5]"),
-    (["--fps", "100"], "--fps must be in (0, 62.5]"),
-    (["--fps", "nan"], "--fps must be a finite number"),
-    (["--k5", "nan"], "--k5 must be a finite number"),
-    (["--slope", "inf"], "--slope must be a finite number"),
-    (["--lane", "-1", "--run", "r"], "--lane must be >= 0"),
-    (["--width", "0"], "--width must be a positive number of pixels"),
-    (["--height", "-48"], "--height must be a positive number of pixels"),
-    (["--width", "641"], "--width 641 exceeds the model's offscreen buffer (640 x 480 pixels"),
-    (["--height", "481", "--format", "gif"], "--height 481 exceeds the model's offscreen buffer"),
-    (["--width", "401", "--format", "mp4"], "--width must be even for MP4"),
-])
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--duration", "nan"], "--duration must be a finite number"),
+        (["--duration", "inf"], "--duration must be a finite number"),
+        (["--duration", "0.01"], "--duration must be in [0.032, 120] s"),
+        (["--duration", "0"], "--duration must be in [0.032, 120] s"),
+        (["--fps", "0"], "--fps must be in (0, 62.5]"),
+        (["--fps", "-3"], "--fps must be in (0, 62.5]"),
+        (["--fps", "100"], "--fps must be in (0, 62.5]"),
+        (["--fps", "nan"], "--fps must be a finite number"),
+        (["--k5", "nan"], "--k5 must be a finite number"),
+        (["--slope", "inf"], "--slope must be a finite number"),
+        (["--lane", "-1", "--run", "r"], "--lane must be >= 0"),
+        (["--width", "0"], "--width must be a positive number of pixels"),
+        (["--height", "-48"], "--height must be a positive number of pixels"),
+        (["--width", "641"], "--width 641 exceeds the model's offscreen buffer (640 x 480 pixels"),
+        (["--height", "481", "--format", "gif"], "--height 481 exceeds the model's offscreen buffer"),
+        (["--width", "401", "--format", "mp4"], "--width must be even for MP4"),
+    ],
+)
 def test_bad_numbers_are_one_line_errors(argv, message, tmp_path, capsys):
     """Every numeric option is checked before anything runs; the offscreen buffer is the model's
     <visual><global offwidth="640" offheight="480">."""
@@ -125,16 +137,24 @@ def test_a_policy_clip_must_last_past_the_switch(tmp_path, capsys):
 
 def _env(**set_vars):
     """The environment of a fresh `cpgjax render`: no GL choice, no display, `set_vars` on top."""
-    env = {k: v for k, v in os.environ.items()
-           if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM", "DISPLAY", "WAYLAND_DISPLAY")}
+    env = {
+        k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM", "DISPLAY", "WAYLAND_DISPLAY")
+    }
     return {**env, **set_vars}
 
 
 def _render(argv, env, timeout=900):
     with warnings.catch_warnings():  # fork + exec: JAX's at-fork warning does not apply
         warnings.filterwarnings("ignore", r"os\.fork\(\) was called", RuntimeWarning)
-        return subprocess.run([sys.executable, "-m", "cpgjax.cli", "render", *argv], cwd=REPO, env=env,
-                              capture_output=True, text=True, timeout=timeout, stdin=subprocess.DEVNULL)
+        return subprocess.run(
+            [sys.executable, "-m", "cpgjax.cli", "render", *argv],
+            cwd=REPO,
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=timeout,
+            stdin=subprocess.DEVNULL,
+        )
 
 
 def _chosen(stderr: str) -> str | None:
@@ -152,10 +172,11 @@ def clips(tmp_path_factory):
     env = _env(CPGJAX_COMPILATION_CACHE=str(root / "xla"))
     runs = {"mp4": _render(["--out", str(root / "mp4"), *CLIP], env)}
     backend = _chosen(runs["mp4"].stderr) or "egl"
-    runs["gif"] = _render(["--out", str(root / "gif"), "--format", "gif", *CLIP],
-                          {**env, "MUJOCO_GL": backend})
-    runs["no_encoder"] = _render(["--out", str(root / "no_encoder"), "--format", "mp4", *CLIP],
-                                 {**env, "MUJOCO_GL": backend, "IMAGEIO_FFMPEG_EXE": "/bin/false"})
+    runs["gif"] = _render(["--out", str(root / "gif"), "--format", "gif", *CLIP], {**env, "MUJOCO_GL": backend})
+    runs["no_encoder"] = _render(
+        ["--out", str(root / "no_encoder"), "--format", "mp4", *CLIP],
+        {**env, "MUJOCO_GL": backend, "IMAGEIO_FFMPEG_EXE": "/bin/false"},
+    )
     return root, runs
 
 
@@ -211,15 +232,17 @@ def test_an_encoder_failure_names_the_encoder(clips):
     assert sorted(p.name for p in (root / "no_encoder").iterdir()) == ["cpg.png"]
 
 
-@pytest.mark.parametrize("set_vars, message", [
-    ({}, "no MuJoCo GL backend can create an offscreen OpenGL context here (tried egl: "),
-    ({"MUJOCO_GL": "egl"}, "MUJOCO_GL=egl (set in the environment) cannot create an offscreen OpenGL"),
-])
+@pytest.mark.parametrize(
+    "set_vars, message",
+    [
+        ({}, "no MuJoCo GL backend can create an offscreen OpenGL context here (tried egl: "),
+        ({"MUJOCO_GL": "egl"}, "MUJOCO_GL=egl (set in the environment) cannot create an offscreen OpenGL"),
+    ],
+)
 def test_no_working_backend_is_one_error_line(set_vars, message, tmp_path):
     """PyOpenGL told to use GLX (PYOPENGL_PLATFORM=x11) and no display: neither EGL nor OSMesa can
     load. One line says what was tried and what to install, exit 2, before anything runs."""
-    r = _render(["--out", str(tmp_path / "out"), *CLIP], _env(PYOPENGL_PLATFORM="x11", **set_vars),
-                timeout=300)
+    r = _render(["--out", str(tmp_path / "out"), *CLIP], _env(PYOPENGL_PLATFORM="x11", **set_vars), timeout=300)
     assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
     assert r.stderr.count("\n") == 1 and r.stderr.startswith("cpgjax render: error: "), r.stderr
     assert message in r.stderr and "libegl1" in r.stderr and "libosmesa6" in r.stderr
@@ -228,12 +251,14 @@ def test_no_working_backend_is_one_error_line(set_vars, message, tmp_path):
     assert not (tmp_path / "out").exists()
 
 
-@pytest.mark.parametrize("fmt, blocked, message", [
-    ("mp4", "imageio_ffmpeg", "writing MP4 needs imageio-ffmpeg: pip install 'cpgjax[render]'"),
-    ("gif", "imageio", "writing GIF needs imageio: pip install 'cpgjax[render]'"),
-])
-def test_a_missing_video_writer_is_said_before_anything_runs(fmt, blocked, message, tmp_path, capsys,
-                                                            monkeypatch):
+@pytest.mark.parametrize(
+    "fmt, blocked, message",
+    [
+        ("mp4", "imageio_ffmpeg", "writing MP4 needs imageio-ffmpeg: pip install 'cpgjax[render]'"),
+        ("gif", "imageio", "writing GIF needs imageio: pip install 'cpgjax[render]'"),
+    ],
+)
+def test_a_missing_video_writer_is_said_before_anything_runs(fmt, blocked, message, tmp_path, capsys, monkeypatch):
     """Without the `render` extra the video cannot be written: one line naming the package, exit 2,
     before the rollout (a None in sys.modules makes the import fail as if it were not installed)."""
     monkeypatch.setitem(sys.modules, blocked, None)

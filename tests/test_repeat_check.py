@@ -1,6 +1,7 @@
 """benchmarks/repeat_check.py: its comparison finds a one-element change anywhere in a lane state
 and ignores nothing else; on the CPU (JAX) the engine's chunk run twice from the same lanes is
 bit-identical, past the first trial ends."""
+
 import json
 
 import jax

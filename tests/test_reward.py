@@ -1,4 +1,5 @@
 """Reward eq 29 and the fall penalty of sec. 3.3."""
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -34,9 +35,18 @@ def test_vmap_over_reward_params():
     np.testing.assert_allclose(np.asarray(r), [0.08, 0.18, 1.08], rtol=1e-5)
 
 
-@pytest.mark.parametrize("kw", [dict(k_H=0.0), dict(k_H=float("nan")), dict(h_prime=-0.1),
-                                dict(k_S=-1.0), dict(k_S=float("inf")), dict(fall_reward=0.0),
-                                dict(fall_reward=float("nan"))])
+@pytest.mark.parametrize(
+    "kw",
+    [
+        dict(k_H=0.0),
+        dict(k_H=float("nan")),
+        dict(h_prime=-0.1),
+        dict(k_S=-1.0),
+        dict(k_S=float("inf")),
+        dict(fall_reward=0.0),
+        dict(fall_reward=float("nan")),
+    ],
+)
 def test_invalid_params_raise(kw):
     name = next(iter(kw))
     with pytest.raises(ValueError, match=name):

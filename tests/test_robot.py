@@ -3,6 +3,7 @@ safety, and lanes with different parameters in one batch equal to the same lanes
 
 Compiles once per function via module fixtures: reset, step, and a 1 s chunk (62 steps) with and
 without vmap."""
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -28,14 +29,28 @@ def fns(model):
         def body(st, _):
             a5 = startup.startup_a5(s_par, params.feedback, st.obs)
             st = robot.step(model, params, st, a5)
-            rec = (st.h1, st.theta_roll, st.f_z, st.v_x, osc.pair_output(st.cpg), st.data.qpos, st.fell, st.nan,
-                   st.v_x_stance)
+            rec = (
+                st.h1,
+                st.theta_roll,
+                st.f_z,
+                st.v_x,
+                osc.pair_output(st.cpg),
+                st.data.qpos,
+                st.fell,
+                st.nan,
+                st.v_x_stance,
+            )
             return st, rec
 
         return jax.lax.scan(body, state, None, length=CHUNK)
 
-    return dict(reset=reset, step=step, chunk=jax.jit(chunk), vchunk=jax.jit(jax.vmap(chunk)),
-                vreset=jax.jit(jax.vmap(robot.reset, in_axes=(None, 0, 0))))
+    return dict(
+        reset=reset,
+        step=step,
+        chunk=jax.jit(chunk),
+        vchunk=jax.jit(jax.vmap(chunk)),
+        vreset=jax.jit(jax.vmap(robot.reset, in_axes=(None, 0, 0))),
+    )
 
 
 def f32(tree):

@@ -2,6 +2,7 @@
 learner's trials on Table 1's 27 lanes) summarise the trace, and
 the trace's joint-range margins are the leg joints' distances to their ranges (against the reset
 pose, from which the robot barely moves in one 16 ms learning step)."""
+
 import jax
 import numpy as np
 

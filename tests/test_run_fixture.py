@@ -4,6 +4,7 @@ the native backend, its checkpoints, lock and every-2-trials snapshot ring left 
 compiled. tests/test_native_engine.py holds the fixture to the engine's current format; to
 regenerate it: `cpgjax sweep tests/data/mini_run/sweep.toml --backend native --processes 1 --out DIR`,
 then remove DIR/checkpoints, DIR/lock and DIR/snapshots/*/trial_*."""
+
 import json
 import shutil
 from pathlib import Path
@@ -28,9 +29,11 @@ def test_report_rows_are_the_run_directorys_lanes(tmp_path):
     text = (d / "report.md").read_text()
     lanes = json.loads((d / "lanes.json").read_text())
     entries = sweep.lane_entries(json.loads((d / "sweep.json").read_text()))
-    rows = {int(r.split("|")[1]): [c.strip() for c in r.split("|")[1:-1]]
-            for r in text.split("## Per experiment")[1].split("##")[0].splitlines() if r.startswith("| ") and
-            r.split("|")[1].strip().isdigit()}
+    rows = {
+        int(r.split("|")[1]): [c.strip() for c in r.split("|")[1:-1]]
+        for r in text.split("## Per experiment")[1].split("##")[0].splitlines()
+        if r.startswith("| ") and r.split("|")[1].strip().isdigit()
+    }
     assert sorted(rows) == [ln["lane"] for ln in lanes]
     trials = rundata._read_csv(d / "trials.csv")
     for ln in lanes:  # lane | experiment | seed | k_S | trials run | trials to success | steps at success | falls

@@ -6,6 +6,7 @@ with SIGKILL, and a third run finishes the sweep; nothing is lost or doubled and
 invocations are accounted for. On the native backend the killed run's worker processes end with it,
 and the resumed directory holds the bytes of an uninterrupted run.
 """
+
 import json
 import os
 import signal
@@ -107,17 +108,31 @@ def test_two_runs_one_directory_kill_and_resume(tmp_path, backend):
     sweep_file = tmp_path / "mini.toml"
     sweep_file.write_text(MINI_SWEEP)
     out = tmp_path / "run"
-    sets = ["--set", "trial.max_trials_without_success=1000",  # no lane stops before it is killed
-            "--set", "trial.success_trials=1000"]
-    args = ["sweep", str(sweep_file), "--out", str(out), "--chunk-steps", str(CHUNK), "--checkpoint-every", "2",
-            "--backend", backend, *sets] + (["--processes", "2"] if backend == "native" else [])
+    sets = [
+        "--set",
+        "trial.max_trials_without_success=1000",  # no lane stops before it is killed
+        "--set",
+        "trial.success_trials=1000",
+    ]
+    args = [
+        "sweep",
+        str(sweep_file),
+        "--out",
+        str(out),
+        "--chunk-steps",
+        str(CHUNK),
+        "--checkpoint-every",
+        "2",
+        "--backend",
+        backend,
+        *sets,
+    ] + (["--processes", "2"] if backend == "native" else [])
     cmd, env = _cli(*args)
     first = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     workers = []
     try:
         prog = out / "progress.csv"
-        _wait(lambda: prog.exists() and len(prog.read_text().splitlines()) >= 4, 600,
-              "the first run's third chunk")
+        _wait(lambda: prog.exists() and len(prog.read_text().splitlines()) >= 4, 600, "the first run's third chunk")
         workers = _children(first.pid)
         second = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
         assert second.returncode == 2, second.stderr
@@ -154,6 +169,7 @@ def test_two_runs_one_directory_kill_and_resume(tmp_path, backend):
     if backend == "native":  # bit for bit the files of one uninterrupted run to the same cap
         from cpgjax import sweep
         from cpgjax.native import engine
+
         ref = tmp_path / "uninterrupted"
         sw = sweep.load(sweep_file, sweep.parse_overrides(sets[1::2]))
         engine.run_native(sw, ref, chunk_steps=CHUNK, max_steps=cap, processes=1, progress=False)
@@ -163,10 +179,17 @@ def test_two_runs_one_directory_kill_and_resume(tmp_path, backend):
 def test_remaining_steps_follows_the_stop_rules():
     # lane 0: 10 trials in 1,000 steps, no success, gives up at 20; lane 1: success at trial 5,
     # stops 3 trials later, 6 trials in 600 steps; lane 2 stopped (ignored)
-    H = NS(trial=np.array([10, 6, 4]), step=np.array([1000, 600, 50]),
-           stopped=np.array([False, False, True]), success_trial=np.array([-1, 5, -1]))
-    stop = NS(trials_after_success=np.array([3, 3, 3]), max_trials_without_success=np.array([20, 20, 20]),
-              max_trials=np.array([100, 100, 100]))
+    H = NS(
+        trial=np.array([10, 6, 4]),
+        step=np.array([1000, 600, 50]),
+        stopped=np.array([False, False, True]),
+        success_trial=np.array([-1, 5, -1]),
+    )
+    stop = NS(
+        trials_after_success=np.array([3, 3, 3]),
+        max_trials_without_success=np.array([20, 20, 20]),
+        max_trials=np.array([100, 100, 100]),
+    )
     assert batch.remaining_steps(H, stop, None) == 1000  # lane 0: 10 trials x 100 steps
     assert batch.remaining_steps(H, stop, 1500) == 500  # within the step cap
     stop.max_trials = np.array([12, 100, 100])

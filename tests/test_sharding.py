@@ -22,6 +22,7 @@ What holds (measured on the 2-core CPU, jax 0.10.2, whole mini sweep = 13 chunks
   it is held to LOOSE, about 4x those. How much a rounding difference grows depends on where it
   enters; the resumed state itself is complete (4 -> 4 and 1 -> 1 resumes are bit for bit).
 """
+
 import json
 import os
 import shutil
@@ -78,8 +79,10 @@ def _rows(out):
     as text, and (return, speed, sigma)."""
     lines = (Path(out) / "trials.csv").read_text().splitlines()[1:]
     cells = [ln.split(",") for ln in lines]
-    return ([tuple(c[i] for i in (0, 1, 2, 4, 5, 6, 7)) for c in cells],
-            np.array([[float(c[i]) for i in (3, 8, 9)] for c in cells]).reshape(-1, 3))
+    return (
+        [tuple(c[i] for i in (0, 1, 2, 4, 5, 6, 7)) for c in cells],
+        np.array([[float(c[i]) for i in (3, 8, 9)] for c in cells]).reshape(-1, 3),
+    )
 
 
 # absolute tolerances on (return, speed m/s, sigma, final weights): module docstring
@@ -95,8 +98,10 @@ def _assert_same_trials(a, b, tol=TIGHT):
         np.testing.assert_allclose(fb[:, i], fa[:, i], rtol=0, atol=tol[i])
     assert (Path(a) / "lanes.json").read_text() == (Path(b) / "lanes.json").read_text()
     for lane in range(3):
-        with np.load(Path(a) / f"snapshots/lane_{lane:03d}/last.npz") as x, \
-                np.load(Path(b) / f"snapshots/lane_{lane:03d}/last.npz") as y:
+        with (
+            np.load(Path(a) / f"snapshots/lane_{lane:03d}/last.npz") as x,
+            np.load(Path(b) / f"snapshots/lane_{lane:03d}/last.npz") as y,
+        ):
             assert int(x["trial"]) == int(y["trial"])
             for k in ("w_mu", "w_c", "w_sigma"):
                 np.testing.assert_allclose(y[k], x[k], rtol=0, atol=tol[3], err_msg=k)
@@ -123,12 +128,21 @@ def runs(tmp_path_factory):
     kw = dict(chunk_steps=CHUNK, checkpoint_every=3, progress=False, model=model)
     batch.run_sweep(sw, base / "one", max_steps=PART, **kw)
     shutil.copytree(base / "one", base / "one_then_four")
-    env = dict(os.environ, JAX_PLATFORMS="cpu",
-               XLA_FLAGS=(os.environ.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={N_DEV}").strip())
+    env = dict(
+        os.environ,
+        JAX_PLATFORMS="cpu",
+        XLA_FLAGS=(os.environ.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={N_DEV}").strip(),
+    )
     from conftest import _CACHE
-    proc = subprocess.Popen([sys.executable, "-c", SCRIPT, str(_CACHE), str(sw_file), str(base), str(CHUNK),
-                             str(PART)], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            cwd=Path(__file__).resolve().parent.parent)
+
+    proc = subprocess.Popen(
+        [sys.executable, "-c", SCRIPT, str(_CACHE), str(sw_file), str(base), str(CHUNK), str(PART)],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=Path(__file__).resolve().parent.parent,
+    )
     batch.run_sweep(sw, base / "one", **kw)  # meanwhile: the 1-device run to its end
     try:
         stdout, stderr = proc.communicate(timeout=1200)
@@ -158,16 +172,17 @@ def test_phantom_lanes_never_reach_the_run_directory(runs):
     assert {ln.split(",")[0] for ln in (four / "trials.csv").read_text().splitlines()[1:]} == {"0", "1", "2"}
     ev = (four / "eval.csv").read_text().splitlines()[1:]
     assert sorted((r.split(",")[0], r.split(",")[1]) for r in ev) == sorted(
-        (ph, str(i)) for ph in ("reference", "final") for i in range(3))
+        (ph, str(i)) for ph in ("reference", "final") for i in range(3)
+    )
     run = json.loads((four / "run.json").read_text())[-1]
     assert run["n_devices"] == N_DEV and run["lanes_padded"] == 4 and run["lanes"] == 3 and run["complete"]
     assert json.loads((base / "one" / "run.json").read_text())[-1]["n_devices"] == 1
     # the checkpoint holds the 3 real lanes: it restores with the 3-lane template
     import jax
     from cpgjax import checkpoint
+
     sw = sweep.load(base / "mini.toml")
-    template = jax.eval_shape(batch.init_batch, robot.load_model()[1], sweep.stacked(sw.params),
-                              sweep.lane_keys(sw))
+    template = jax.eval_shape(batch.init_batch, robot.load_model()[1], sweep.stacked(sw.params), sweep.lane_keys(sw))
     S, _, _ = checkpoint.restore(four / "checkpoints", template)
     assert np.asarray(S.stopped).shape == (3,)
 
@@ -184,8 +199,7 @@ def test_four_devices_run_the_same_trials_as_one(runs):
     assert np.any(fa != fb)  # documents the module docstring: not bitwise (remove if it becomes so)
 
 
-@pytest.mark.parametrize("resumed, first, tol", [("one_then_four", "one", TIGHT),
-                                                ("four_then_one", "four", LOOSE)])
+@pytest.mark.parametrize("resumed, first, tol", [("one_then_four", "one", TIGHT), ("four_then_one", "four", LOOSE)])
 def test_a_checkpoint_resumes_on_another_device_count(runs, resumed, first, tol):
     base, _ = runs
     _assert_same_trials(base / "one", base / resumed, tol)

@@ -1,4 +1,5 @@
 """Sweep files: the Table 1 sweep, replicates and grids, and every validation error (no compile)."""
+
 from pathlib import Path
 
 import jax
@@ -25,8 +26,13 @@ def test_table1_file_defines_the_papers_27_experiments():
     assert P.net.centres.shape == (27, 225, 2)
     # paper protocol and learning rates as defaults; rate_scale is the file's documented factor
     p = sw.params[0]
-    assert (p.trial.walk_time, p.trial.success_trials, p.trial.trials_after_success,
-            p.trial.max_trials_without_success, p.trial.snapshot_every) == (20.0, 20, 3000, 5000, 50)
+    assert (
+        p.trial.walk_time,
+        p.trial.success_trials,
+        p.trial.trials_after_success,
+        p.trial.max_trials_without_success,
+        p.trial.snapshot_every,
+    ) == (20.0, 20, 3000, 5000, 50)
     assert (p.learner.alpha, p.learner.beta_mu, p.learner.rate_scale) == (78.0, 195.0, 0.1)
 
 
@@ -36,10 +42,13 @@ def test_demo_file_is_small():
 
 
 def test_seeds_grid_dotted_keys_and_resolution():
-    text = HEAD + 'seed = 7\nseeds = 2\n[defaults]\n"learner.rate_scale" = 0.5\n' + \
-        '[[experiment]]\nname = "a"\ncount = 3\nreward.k_S = 2\nenv.robot.slope = 0.01\n' + \
-        '[experiment.grid]\n"learner.rate_scale" = [1.0, 0.1]\n' + \
-        '[[experiment]]\nname = "b"\n[experiment.reward]\nk_S = 4.5\n'
+    text = (
+        HEAD
+        + 'seed = 7\nseeds = 2\n[defaults]\n"learner.rate_scale" = 0.5\n'
+        + '[[experiment]]\nname = "a"\ncount = 3\nreward.k_S = 2\nenv.robot.slope = 0.01\n'
+        + '[experiment.grid]\n"learner.rate_scale" = [1.0, 0.1]\n'
+        + '[[experiment]]\nname = "b"\n[experiment.reward]\nk_S = 4.5\n'
+    )
     sw = sweep.parse(text, "x.toml")
     assert sw.n_lanes == 2 * 3 * 2 + 2
     assert [ln.seed for ln in sw.lanes] == list(range(7, 7 + 14))
@@ -57,10 +66,12 @@ def test_seeds_grid_dotted_keys_and_resolution():
 
 
 def test_set_overrides_win_over_defaults_and_experiments_and_change_identity():
-    text = HEAD + '[defaults]\ntrial.success_trials = 5\n[[experiment]]\nname = "a"\n' + \
-        'trial.trials_after_success = 7\n[experiment.grid]\n"reward.k_S" = [1.0, 2.0]\n'
-    over = sweep.parse_overrides(["trial.trials_after_success=100", "sweep.seeds=3",
-                                  "trial.success_trials = 9"])
+    text = (
+        HEAD
+        + '[defaults]\ntrial.success_trials = 5\n[[experiment]]\nname = "a"\n'
+        + 'trial.trials_after_success = 7\n[experiment.grid]\n"reward.k_S" = [1.0, 2.0]\n'
+    )
+    over = sweep.parse_overrides(["trial.trials_after_success=100", "sweep.seeds=3", "trial.success_trials = 9"])
     assert over == {"trial.trials_after_success": 100, "sweep.seeds": 3, "trial.success_trials": 9}
     sw = sweep.parse(text, "x.toml", over)
     assert sw.n_lanes == 2 * 3
@@ -82,8 +93,12 @@ def test_set_overrides_win_over_defaults_and_experiments_and_change_identity():
 
 def test_lane_parameters_rebuild_from_the_resolved_json():
     import json
-    sw = sweep.parse(HEAD + '[[experiment]]\nname = "a"\nreward.k_S = 3.5\nenv.robot.kp = 80.0\n'
-                     "env.mapper.R_desired = 0.5\ntrial.walk_time = 7.0\n", "x.toml")
+
+    sw = sweep.parse(
+        HEAD + '[[experiment]]\nname = "a"\nreward.k_S = 3.5\nenv.robot.kp = 80.0\n'
+        "env.mapper.R_desired = 0.5\ntrial.walk_time = 7.0\n",
+        "x.toml",
+    )
     res = json.loads(json.dumps(sweep.resolved(sw)))  # through JSON text, as in a run directory
     p = sweep.params_from_resolved(res, 0)
     for a, b in zip(jax.tree.leaves(p), jax.tree.leaves(sw.params[0])):
@@ -91,41 +106,44 @@ def test_lane_parameters_rebuild_from_the_resolved_json():
     assert jax.tree.structure(p) == jax.tree.structure(sw.params[0])
 
 
-@pytest.mark.parametrize("body, needles", [
-    ("[sweep\n", ["not valid TOML"]),
-    (ONE, ["missing [sweep]"]),
-    (HEAD + ONE + "[extra]\nx = 1\n", ["unknown section", "extra"]),
-    (HEAD + "colour = 1\n" + ONE, ["[sweep]", "colour", "allowed"]),
-    ('[sweep]\nname = "a b"\n' + ONE, ["name"]),
-    (HEAD + "seeds = 0\n" + ONE, ["seeds", "[1, 100000]"]),
-    (HEAD + "seed = 1.5\n" + ONE, ["seed", "integer"]),
-    (HEAD + "eval_trials = -1\n" + ONE, ["eval_trials", "[0, 1000]"]),
-    (HEAD, ["no [[experiment]]"]),
-    (HEAD + ONE + ONE, ["'a'", "duplicate"]),
-    (HEAD + '[[experiment]]\nname = 3\n', ["experiment 1", "name"]),
-    (HEAD + ONE + "count = 0\n", ["'a'", "count", "[1, 100000]"]),
-    (HEAD + ONE + "reward.k_X = 1.0\n", ["'a'", "unknown key 'reward.k_X'", "reward.k_S"]),
-    (HEAD + ONE + "physics.g = 1.0\n", ["unknown key 'physics.g'", "parameter groups"]),
-    (HEAD + "[defaults]\nlearner.tau_x = 1.0\n" + ONE, ["[defaults]", "learner.tau_x"]),
-    (HEAD + ONE + 'reward.k_S = "fast"\n', ["reward.k_S must be a number", "'fast'"]),
-    (HEAD + ONE + "reward.k_S = true\n", ["reward.k_S must be a number", "boolean"]),
-    (HEAD + ONE + "trial.success_trials = 2.5\n", ["trial.success_trials must be an integer"]),
-    (HEAD + ONE + "env.cpg_set = 2\n", ["env.cpg_set must be a string"]),
-    (HEAD + ONE + "reward.k_S = -1.0\n", ["x.toml", "'a'", "reward.k_S", ">= 0"]),
-    (HEAD + ONE + "learner.tau = 0.0\n", ["x.toml", "learner.tau", "> 0"]),
-    (HEAD + ONE + "env.robot.slope = 1.0\n", ["x.toml", "env.robot.slope", "[-0.3, 0.3]"]),
-    (HEAD + ONE + "env.feedback.a5_max = -1.0\n", ["env.feedback.a5_max"]),
-    (HEAD + ONE + 'env.cpg_set = "nope"\n', ["env.cpg_set", "nope"]),
-    (HEAD + ONE + "trial.switch_min = 5.0\n", ["trial.switch_min", "switch_max"]),
-    (HEAD + ONE + "trial.snapshot_every = 0\n", ["trial.snapshot_every", "[1,"]),
-    (HEAD + ONE + "trial.use_policy = 0.5\n", ["trial.use_policy", "0 or 1"]),
-    (HEAD + ONE + "ngnet.n = 1\n", ["ngnet.n", ">= 2"]),
-    (HEAD + ONE + "learner.dt = 0.01\n", ["learner.dt", "0.016"]),
-    (HEAD + ONE + "[experiment.grid]\n\"reward.k_S\" = 1.0\n", ["grid reward.k_S", "list"]),
-    (HEAD + ONE + "reward.k_S = 1.0\n[experiment.grid]\n\"reward.k_S\" = [1.0]\n", ["both"]),
-    (HEAD + ONE + "[experiment.grid]\n\"reward.k_S\" = [1.0, -2.0]\n", ["reward.k_S=-2.0", ">= 0"]),
-    (HEAD + ONE + '[[experiment]]\nname = "b"\nngnet.n = 5\n', ["ngnet.n must be the same"]),
-])
+@pytest.mark.parametrize(
+    "body, needles",
+    [
+        ("[sweep\n", ["not valid TOML"]),
+        (ONE, ["missing [sweep]"]),
+        (HEAD + ONE + "[extra]\nx = 1\n", ["unknown section", "extra"]),
+        (HEAD + "colour = 1\n" + ONE, ["[sweep]", "colour", "allowed"]),
+        ('[sweep]\nname = "a b"\n' + ONE, ["name"]),
+        (HEAD + "seeds = 0\n" + ONE, ["seeds", "[1, 100000]"]),
+        (HEAD + "seed = 1.5\n" + ONE, ["seed", "integer"]),
+        (HEAD + "eval_trials = -1\n" + ONE, ["eval_trials", "[0, 1000]"]),
+        (HEAD, ["no [[experiment]]"]),
+        (HEAD + ONE + ONE, ["'a'", "duplicate"]),
+        (HEAD + "[[experiment]]\nname = 3\n", ["experiment 1", "name"]),
+        (HEAD + ONE + "count = 0\n", ["'a'", "count", "[1, 100000]"]),
+        (HEAD + ONE + "reward.k_X = 1.0\n", ["'a'", "unknown key 'reward.k_X'", "reward.k_S"]),
+        (HEAD + ONE + "physics.g = 1.0\n", ["unknown key 'physics.g'", "parameter groups"]),
+        (HEAD + "[defaults]\nlearner.tau_x = 1.0\n" + ONE, ["[defaults]", "learner.tau_x"]),
+        (HEAD + ONE + 'reward.k_S = "fast"\n', ["reward.k_S must be a number", "'fast'"]),
+        (HEAD + ONE + "reward.k_S = true\n", ["reward.k_S must be a number", "boolean"]),
+        (HEAD + ONE + "trial.success_trials = 2.5\n", ["trial.success_trials must be an integer"]),
+        (HEAD + ONE + "env.cpg_set = 2\n", ["env.cpg_set must be a string"]),
+        (HEAD + ONE + "reward.k_S = -1.0\n", ["x.toml", "'a'", "reward.k_S", ">= 0"]),
+        (HEAD + ONE + "learner.tau = 0.0\n", ["x.toml", "learner.tau", "> 0"]),
+        (HEAD + ONE + "env.robot.slope = 1.0\n", ["x.toml", "env.robot.slope", "[-0.3, 0.3]"]),
+        (HEAD + ONE + "env.feedback.a5_max = -1.0\n", ["env.feedback.a5_max"]),
+        (HEAD + ONE + 'env.cpg_set = "nope"\n', ["env.cpg_set", "nope"]),
+        (HEAD + ONE + "trial.switch_min = 5.0\n", ["trial.switch_min", "switch_max"]),
+        (HEAD + ONE + "trial.snapshot_every = 0\n", ["trial.snapshot_every", "[1,"]),
+        (HEAD + ONE + "trial.use_policy = 0.5\n", ["trial.use_policy", "0 or 1"]),
+        (HEAD + ONE + "ngnet.n = 1\n", ["ngnet.n", ">= 2"]),
+        (HEAD + ONE + "learner.dt = 0.01\n", ["learner.dt", "0.016"]),
+        (HEAD + ONE + '[experiment.grid]\n"reward.k_S" = 1.0\n', ["grid reward.k_S", "list"]),
+        (HEAD + ONE + 'reward.k_S = 1.0\n[experiment.grid]\n"reward.k_S" = [1.0]\n', ["both"]),
+        (HEAD + ONE + '[experiment.grid]\n"reward.k_S" = [1.0, -2.0]\n', ["reward.k_S=-2.0", ">= 0"]),
+        (HEAD + ONE + '[[experiment]]\nname = "b"\nngnet.n = 5\n', ["ngnet.n must be the same"]),
+    ],
+)
 def test_validation_errors_name_file_key_and_range(body, needles):
     with pytest.raises(ValueError) as exc:
         sweep.parse(body, "x.toml")

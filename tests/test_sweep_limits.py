@@ -2,6 +2,7 @@
 parameters, `cpgjax sweep`'s own numbers, a property test over the validator (a sweep it accepts
 runs a chunk with sane counters), and huge sweeps (compact resolved data, sweep_id kept, the
 footprint line and refusal)."""
+
 import gzip
 import hashlib
 import json
@@ -28,28 +29,54 @@ DEMO = ROOT / "sweeps" / "demo.toml"
 INT32_MAX = 2**31 - 1
 
 
-@pytest.mark.parametrize("over, needles", [
-    ({"trial.walk_time": 1e30}, ["trial.walk_time", "int32 lane step counter", "2147483646"]),
-    ({"trial.walk_time": 0.001}, ["trial.walk_time", "one learning step", "0.016"]),
-    ({"trial.walk_time": 0.008}, ["trial.walk_time", "one learning step"]),
-    ({"trial.switch_max": 1e9}, ["trial.switch_max", "2147483646"]),
-    ({"env.robot.ramp_time": 10.0, "trial.max_trials": 50_000_000,
-      "trial.max_trials_without_success": 50_000_000},
-     ["trial.max_trials", "env.robot.ramp_time", "2147483646"]),
-    ({"trial.max_trials": INT32_MAX, "trial.max_trials_without_success": INT32_MAX},
-     ["trial.trials_after_success", "trial.max_trials_without_success", str(INT32_MAX)]),
-    ({"trial.max_trials_without_success": 5, "trial.trials_after_success": INT32_MAX},
-     ["trial.trials_after_success", str(INT32_MAX)]),
-    ({"sweep.workers": 4, "trial.max_trials": 10, "trial.max_trials_without_success": 10,
-      "trial.trials_after_success": INT32_MAX - 12}, ["workers - 1", "trial.trials_after_success"]),
-    ({"sweep.eval_trials": 1000, "trial.max_trials": 1, "trial.max_trials_without_success": 1,
-      "trial.walk_time": 1e6}, ["eval_trials", "trial.walk_time", "2147483646"]),
-    ({"learner.alpha": 1e39}, ["learner.alpha", "float32"]),
-    ({"reward.k_H": 1e-40}, ["reward.k_H", "float32"]),
-    ({"trial.walk_time": 5e-324}, ["trial.walk_time", "float32"]),
-    ({"ngnet.n": 2000}, ["ngnet.n", "[2, 1000]"]),
-    ({"sweep.seeds": 100_000, "sweep.workers": 101}, ["lanes", "10000000"]),
-])
+@pytest.mark.parametrize(
+    "over, needles",
+    [
+        ({"trial.walk_time": 1e30}, ["trial.walk_time", "int32 lane step counter", "2147483646"]),
+        ({"trial.walk_time": 0.001}, ["trial.walk_time", "one learning step", "0.016"]),
+        ({"trial.walk_time": 0.008}, ["trial.walk_time", "one learning step"]),
+        ({"trial.switch_max": 1e9}, ["trial.switch_max", "2147483646"]),
+        (
+            {
+                "env.robot.ramp_time": 10.0,
+                "trial.max_trials": 50_000_000,
+                "trial.max_trials_without_success": 50_000_000,
+            },
+            ["trial.max_trials", "env.robot.ramp_time", "2147483646"],
+        ),
+        (
+            {"trial.max_trials": INT32_MAX, "trial.max_trials_without_success": INT32_MAX},
+            ["trial.trials_after_success", "trial.max_trials_without_success", str(INT32_MAX)],
+        ),
+        (
+            {"trial.max_trials_without_success": 5, "trial.trials_after_success": INT32_MAX},
+            ["trial.trials_after_success", str(INT32_MAX)],
+        ),
+        (
+            {
+                "sweep.workers": 4,
+                "trial.max_trials": 10,
+                "trial.max_trials_without_success": 10,
+                "trial.trials_after_success": INT32_MAX - 12,
+            },
+            ["workers - 1", "trial.trials_after_success"],
+        ),
+        (
+            {
+                "sweep.eval_trials": 1000,
+                "trial.max_trials": 1,
+                "trial.max_trials_without_success": 1,
+                "trial.walk_time": 1e6,
+            },
+            ["eval_trials", "trial.walk_time", "2147483646"],
+        ),
+        ({"learner.alpha": 1e39}, ["learner.alpha", "float32"]),
+        ({"reward.k_H": 1e-40}, ["reward.k_H", "float32"]),
+        ({"trial.walk_time": 5e-324}, ["trial.walk_time", "float32"]),
+        ({"ngnet.n": 2000}, ["ngnet.n", "[2, 1000]"]),
+        ({"sweep.seeds": 100_000, "sweep.workers": 101}, ["lanes", "10000000"]),
+    ],
+)
 def test_time_count_and_product_keys_are_refused_naming_keys_and_bound(over, needles):
     with pytest.raises(ValueError) as exc:
         sweep.load(DEMO, over)
@@ -62,8 +89,12 @@ def test_time_count_and_product_keys_are_refused_naming_keys_and_bound(over, nee
 def test_the_longest_allowed_run_is_accepted_and_fits_int32():
     """At the bounds: walk_time of one learning step, and one trial of about what the counter holds."""
     assert trial.lane_steps(sweep.load(DEMO, {"trial.walk_time": 0.016}).params[0]).walk == 1
-    one = {"trial.max_trials": 1, "trial.max_trials_without_success": 1, "trial.trials_after_success": 0,
-           "sweep.eval_trials": 0}
+    one = {
+        "trial.max_trials": 1,
+        "trial.max_trials_without_success": 1,
+        "trial.trials_after_success": 0,
+        "sweep.eval_trials": 0,
+    }
     hi = trial.lane_steps(sweep.load(DEMO, one).params[0]).switch_max
     edge = (trial.MAX_LANE_STEPS - hi) * 0.016  # s of walk that fill the counter after the start-up
     steps = trial.lane_steps(sweep.load(DEMO, {**one, "trial.walk_time": edge * (1 - 1e-6)}).params[0])
@@ -81,18 +112,41 @@ def _run_cli(argv, capsys):
 def test_cli_refuses_a_sweep_whose_trials_would_have_length_zero(value, tmp_path, capsys):
     """Problem 1's fake successes: every trial of length 0 reported as a success."""
     out = tmp_path / "run"
-    rc, cap = _run_cli(["sweep", str(DEMO), "--out", str(out), "--set", f"trial.walk_time={value}",
-                        "--chunk-steps", "25", "--max-steps", "25", "--quiet"], capsys)
+    rc, cap = _run_cli(
+        [
+            "sweep",
+            str(DEMO),
+            "--out",
+            str(out),
+            "--set",
+            f"trial.walk_time={value}",
+            "--chunk-steps",
+            "25",
+            "--max-steps",
+            "25",
+            "--quiet",
+        ],
+        capsys,
+    )
     assert rc == 2 and not out.exists()
     lines = cap.err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("cpgjax sweep: error: ") and "trial.walk_time" in lines[0]
 
 
-@pytest.mark.parametrize("opt, value", [
-    ("--max-steps", "-5"), ("--max-steps", "0"), ("--max-steps", str(2**31)),
-    ("--max-seconds", "-1"), ("--max-seconds", "0"), ("--max-seconds", "nan"), ("--max-seconds", "inf"),
-    ("--checkpoint-every", str(2**31)), ("--keep", str(2**31)),
-])
+@pytest.mark.parametrize(
+    "opt, value",
+    [
+        ("--max-steps", "-5"),
+        ("--max-steps", "0"),
+        ("--max-steps", str(2**31)),
+        ("--max-seconds", "-1"),
+        ("--max-seconds", "0"),
+        ("--max-seconds", "nan"),
+        ("--max-seconds", "inf"),
+        ("--checkpoint-every", str(2**31)),
+        ("--keep", str(2**31)),
+    ],
+)
 def test_cli_numbers_out_of_range_are_one_line_exit_2(opt, value, tmp_path, capsys):
     out = tmp_path / "run"
     argv = ["sweep", str(DEMO), "--out", str(out), "--quiet", "--chunk-steps", "25"]
@@ -107,10 +161,31 @@ def test_cli_numbers_out_of_range_are_one_line_exit_2(opt, value, tmp_path, caps
 def test_cli_refuses_chunks_that_overflow_the_snapshot_ring(tmp_path, capsys):
     """One-step trials and a snapshot every trial: 25 snapshots per 25-step chunk, 4 slots."""
     out = tmp_path / "run"
-    sets = ["trial.walk_time=0.016", "trial.switch_min=0.0", "trial.switch_max=0.0", "trial.snapshot_every=1",
-            "env.robot.settle_time=0.0", "env.robot.ramp_time=0.0"]
-    rc, cap = _run_cli(["sweep", str(DEMO), "--out", str(out), "--chunk-steps", "25", "--max-steps", "25",
-                        "--quiet", "--backend", "mjx"] + [x for s in sets for x in ("--set", s)], capsys)
+    sets = [
+        "trial.walk_time=0.016",
+        "trial.switch_min=0.0",
+        "trial.switch_max=0.0",
+        "trial.snapshot_every=1",
+        "env.robot.settle_time=0.0",
+        "env.robot.ramp_time=0.0",
+    ]
+    rc, cap = _run_cli(
+        [
+            "sweep",
+            str(DEMO),
+            "--out",
+            str(out),
+            "--chunk-steps",
+            "25",
+            "--max-steps",
+            "25",
+            "--quiet",
+            "--backend",
+            "mjx",
+        ]
+        + [x for s in sets for x in ("--set", s)],
+        capsys,
+    )
     assert rc == 2 and not out.exists()
     lines = cap.err.strip().splitlines()
     assert len(lines) == 1 and "--chunk-steps 25" in lines[0] and "--chunk-steps <= 4" in lines[0], lines
@@ -118,6 +193,7 @@ def test_cli_refuses_chunks_that_overflow_the_snapshot_ring(tmp_path, capsys):
 
 def test_every_sweep_option_has_a_help_text_and_numbers_their_range():
     import argparse
+
     p = argparse.ArgumentParser()
     sweep_cmd.add_arguments(p)
     for a in p._actions:
@@ -129,22 +205,75 @@ def test_every_sweep_option_has_a_help_text_and_numbers_their_range():
 
 
 # --- the property: whatever the validator accepts runs without overflow or NaN counters --------------
-BASE = """[sweep]
+BASE = (
+    """[sweep]
 name = "p"
 eval_trials = 0
-[defaults]""" + SHORT_TRIALS + """[[experiment]]
+[defaults]"""
+    + SHORT_TRIALS
+    + """[[experiment]]
 name = "a"
 {extra}
 """
-TIME_KEYS = ["trial.walk_time", "trial.switch_min", "trial.switch_max", "env.robot.settle_time",
-             "env.robot.ramp_time", "learner.tau", "learner.kappa_c", "learner.kappa_mu",
-             "learner.kappa_sigma", "learner.dt", "learner.alpha", "trial.noise_scale", "sensor.obs_noise"]
-COUNT_KEYS = ["trial.max_trials", "trial.max_trials_without_success", "trial.trials_after_success",
-              "trial.success_trials", "trial.snapshot_every", "sensor.obs_delay"]
-EXTREMES = [0, 0.0, -0.0, -1, -1.0, 1, 1e30, -1e30, 1e39, math.nan, math.inf, -math.inf, 1e-300, 5e-324,
-            0.001, 0.008, 0.016, 0.0161, 20.0, 3e5, INT32_MAX, INT32_MAX - 1, 2**31, 2**40, 7, 8]
-values = st.one_of(st.sampled_from(EXTREMES), st.floats(allow_nan=True, allow_infinity=True),
-                   st.integers(-2**40, 2**40), st.floats(0.0, 30.0), st.integers(0, 10_000))
+)
+TIME_KEYS = [
+    "trial.walk_time",
+    "trial.switch_min",
+    "trial.switch_max",
+    "env.robot.settle_time",
+    "env.robot.ramp_time",
+    "learner.tau",
+    "learner.kappa_c",
+    "learner.kappa_mu",
+    "learner.kappa_sigma",
+    "learner.dt",
+    "learner.alpha",
+    "trial.noise_scale",
+    "sensor.obs_noise",
+]
+COUNT_KEYS = [
+    "trial.max_trials",
+    "trial.max_trials_without_success",
+    "trial.trials_after_success",
+    "trial.success_trials",
+    "trial.snapshot_every",
+    "sensor.obs_delay",
+]
+EXTREMES = [
+    0,
+    0.0,
+    -0.0,
+    -1,
+    -1.0,
+    1,
+    1e30,
+    -1e30,
+    1e39,
+    math.nan,
+    math.inf,
+    -math.inf,
+    1e-300,
+    5e-324,
+    0.001,
+    0.008,
+    0.016,
+    0.0161,
+    20.0,
+    3e5,
+    INT32_MAX,
+    INT32_MAX - 1,
+    2**31,
+    2**40,
+    7,
+    8,
+]
+values = st.one_of(
+    st.sampled_from(EXTREMES),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.integers(-(2**40), 2**40),
+    st.floats(0.0, 30.0),
+    st.integers(0, 10_000),
+)
 overrides = st.dictionaries(st.sampled_from(TIME_KEYS + COUNT_KEYS), values, min_size=1, max_size=2)
 
 
@@ -165,17 +294,38 @@ RUNS = {"done": 0}
 N_RUNS = 5  # chunks run (one compiled shape: 1 lane, 25 steps, no input ring); the rest is checked unrun
 
 
-@settings(max_examples=15, deadline=None, database=None, derandomize=True,
-          suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+@settings(
+    max_examples=15,
+    deadline=None,
+    database=None,
+    derandomize=True,
+    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+)
 @given(over=overrides, in_text=st.booleans())
 @example(over={"trial.walk_time": 1e30}, in_text=False)
 @example(over={"trial.walk_time": 0.001}, in_text=True)
 @example(over={"trial.walk_time": 0.016, "trial.max_trials": 3}, in_text=False)
-@example(over={"trial.switch_min": 0.0, "trial.switch_max": 0.0, "env.robot.settle_time": 0.0,
-               "env.robot.ramp_time": 0.0, "trial.walk_time": 0.016}, in_text=True)  # 25 snapshots/chunk
-@example(over={"trial.switch_min": 0.0, "trial.switch_max": 0.0, "env.robot.settle_time": 0.0,
-               "env.robot.ramp_time": 0.0, "trial.walk_time": 0.016, "trial.snapshot_every": 100},
-         in_text=True)
+@example(
+    over={
+        "trial.switch_min": 0.0,
+        "trial.switch_max": 0.0,
+        "env.robot.settle_time": 0.0,
+        "env.robot.ramp_time": 0.0,
+        "trial.walk_time": 0.016,
+    },
+    in_text=True,
+)  # 25 snapshots/chunk
+@example(
+    over={
+        "trial.switch_min": 0.0,
+        "trial.switch_max": 0.0,
+        "env.robot.settle_time": 0.0,
+        "env.robot.ramp_time": 0.0,
+        "trial.walk_time": 0.016,
+        "trial.snapshot_every": 100,
+    },
+    in_text=True,
+)
 @example(over={"trial.noise_scale": 1e30, "learner.alpha": 3e38}, in_text=False)  # a diverging learner
 @example(over={"trial.max_trials": INT32_MAX - 1, "trial.max_trials_without_success": 1}, in_text=False)
 def test_whatever_the_validator_accepts_runs_with_sane_counters(over, in_text, model, fast_compile):
@@ -209,8 +359,9 @@ def test_whatever_the_validator_accepts_runs_with_sane_counters(over, in_text, m
     RUNS["done"] += 1
     with tempfile.TemporaryDirectory() as d:
         out = Path(d)
-        r = batch.run_sweep(sw, out, chunk_steps=25, max_steps=25, checkpoint_every=1, keep=1,
-                            progress=False, model=model)
+        r = batch.run_sweep(
+            sw, out, chunk_steps=25, max_steps=25, checkpoint_every=1, keep=1, progress=False, model=model
+        )
         assert r.steps <= 25
         template = jax.eval_shape(partial(batch.init_batch, n_delay=0), model, P, sweep.lane_keys(sw))
         S, _, _ = checkpoint.restore(out / "checkpoints", template)
@@ -234,14 +385,26 @@ def _old_lane_entries(sw):
     """The per-lane form sweep.json had (every lane's full parameters): the reference for ids."""
     out = []
     for ln, p in zip(sw.lanes, sw.params):
-        e = {"lane": ln.lane, "experiment": ln.experiment, "group": ln.group, "index": ln.index,
-             "replicate": ln.replicate, "seed": ln.seed, "values": ln.values, "params": sweep.flat_params(p)}
+        e = {
+            "lane": ln.lane,
+            "experiment": ln.experiment,
+            "group": ln.group,
+            "index": ln.index,
+            "replicate": ln.replicate,
+            "seed": ln.seed,
+            "values": ln.values,
+            "params": sweep.flat_params(p),
+        }
         if sw.workers > 1:
             e["worker"] = ln.worker
         if ln.init is not None:
-            e["init_policy"] = {"path": ln.init.path, "kind": ln.init.kind,
-                                "file_sha256": ln.init.file_sha256, "weights_sha256": ln.init.weights_sha256,
-                                "source": ln.init.source}
+            e["init_policy"] = {
+                "path": ln.init.path,
+                "kind": ln.init.kind,
+                "file_sha256": ln.init.file_sha256,
+                "weights_sha256": ln.init.weights_sha256,
+                "source": ln.init.source,
+            }
         out.append(e)
     return out
 
@@ -251,11 +414,17 @@ def _old_id(body: dict) -> str:
     body = {k: v for k, v in body.items() if k != "sweep_id"}
     nominal = body.get("physics_dt") == robot.NOMINAL.physics_dt
     opt = {"sensor.obs_delay": 0, "sensor.obs_noise": 0.0}
-    ident = {**{k: v for k, v in body.items() if not (k == "physics_dt" and nominal)}, "lanes": [
-        {**{k: v for k, v in e.items() if k != "init_policy"},
-         "params": {k: v for k, v in e["params"].items() if not (k in opt and v == opt[k])},
-         **({"init_policy": e["init_policy"]["weights_sha256"]} if "init_policy" in e else {})}
-        for e in body["lanes"]]}
+    ident = {
+        **{k: v for k, v in body.items() if not (k == "physics_dt" and nominal)},
+        "lanes": [
+            {
+                **{k: v for k, v in e.items() if k != "init_policy"},
+                "params": {k: v for k, v in e["params"].items() if not (k in opt and v == opt[k])},
+                **({"init_policy": e["init_policy"]["weights_sha256"]} if "init_policy" in e else {}),
+            }
+            for e in body["lanes"]
+        ],
+    }
     return hashlib.sha256(json.dumps(ident, sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -277,11 +446,17 @@ env.robot.slope = 0.01
 """
 
 
-@pytest.mark.parametrize("path, over", [
-    (DEMO, {}), (ROOT / "sweeps" / "table1_straight.toml", {"sweep.seeds": 3}),
-    (ROOT / "sweeps" / "workers_lever.toml", {}), (ROOT / "sweeps" / "proxy_online.toml", {}),
-    (ROOT / "sweeps" / "table2_turning.toml", {"sweep.physics_dt": 0.008}), ("grid", {"sweep.workers": 2}),
-])
+@pytest.mark.parametrize(
+    "path, over",
+    [
+        (DEMO, {}),
+        (ROOT / "sweeps" / "table1_straight.toml", {"sweep.seeds": 3}),
+        (ROOT / "sweeps" / "workers_lever.toml", {}),
+        (ROOT / "sweeps" / "proxy_online.toml", {}),
+        (ROOT / "sweeps" / "table2_turning.toml", {"sweep.physics_dt": 0.008}),
+        ("grid", {"sweep.workers": 2}),
+    ],
+)
 def test_compact_resolved_data_gives_every_lane_and_the_per_lane_identity(path, over):
     sw = sweep.parse(GRID, "g.toml", over) if path == "grid" else sweep.load(path, over)
     res = json.loads(json.dumps(sweep.resolved(sw)))  # through JSON text, as in a run directory
@@ -294,8 +469,7 @@ def test_compact_resolved_data_gives_every_lane_and_the_per_lane_identity(path, 
     assert res["sweep_id"] == _old_id({**head, "lanes": old}) == sweep.sweep_id({**head, "lanes": old})
     for i in (0, sw.n_lanes - 1):
         p = sweep.params_from_resolved(res, i)
-        for a, b in zip(jax.tree.leaves(p._replace(net=None)),
-                        jax.tree.leaves(sw.params[i]._replace(net=None))):
+        for a, b in zip(jax.tree.leaves(p._replace(net=None)), jax.tree.leaves(sw.params[i]._replace(net=None))):
             np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
@@ -332,8 +506,9 @@ def test_resolved_data_of_huge_sweeps_is_compact_and_linear():
     e = sweep.lane_entries(json.loads(text))[99_999]
     assert (e["lane"], e["seed"], e["replicate"], e["params"]["trial.walk_time"]) == (99_999,) * 3 + (20.0,)
     vals = ", ".join(str(0.001 * i) for i in range(2000))
-    grid = sweep.parse('[sweep]\nname = "g"\n[[experiment]]\nname = "a"\n[experiment.grid]\n'
-                       f'"reward.k_S" = [{vals}]\n', "g.toml")
+    grid = sweep.parse(
+        f'[sweep]\nname = "g"\n[[experiment]]\nname = "a"\n[experiment.grid]\n"reward.k_S" = [{vals}]\n', "g.toml"
+    )
     text = json.dumps(sweep.resolved(grid), indent=1, sort_keys=True)
     assert len(text) < 2000 * 300, len(text)  # only k_S per point (the per-lane form: 3.9 MB)
 
@@ -381,10 +556,12 @@ def test_footprint_grows_with_lanes_and_chunks_and_refuses_what_does_not_fit(tmp
     free = footprint.disk_free(tmp_path)
     # held fixed: tests running beside this one write and remove files on the same disk meanwhile
     monkeypatch.setattr(footprint, "disk_free", lambda out: free)
-    for bad, limit, what in [(fp._replace(host=10**15), None, "host memory"),
-                             (fp, fp.device - 1, "device memory"),
-                             (fp._replace(disk_chunk=free + 1), None, "disk for one chunk"),
-                             (fp._replace(disk_run=free + 1), None, "disk for the whole run")]:
+    for bad, limit, what in [
+        (fp._replace(host=10**15), None, "host memory"),
+        (fp, fp.device - 1, "device memory"),
+        (fp._replace(disk_chunk=free + 1), None, "disk for one chunk"),
+        (fp._replace(disk_run=free + 1), None, "disk for the whole run"),
+    ]:
         with pytest.raises(ValueError, match="does not fit") as exc:
             footprint.check_footprint(small, bad, tmp_path / "run", "gpu", limit)
         assert what in str(exc.value) and "estimated" in str(exc.value)
@@ -394,8 +571,20 @@ def test_footprint_grows_with_lanes_and_chunks_and_refuses_what_does_not_fit(tmp
 def test_a_million_lane_sweep_is_refused_quickly_with_its_estimate(tmp_path, capsys, backend):
     out = tmp_path / "run"
     t0 = time.time()
-    rc, cap = _run_cli(["sweep", str(ROOT / "sweeps" / "table1_straight.toml"), "--out", str(out),
-                        "--set", "sweep.seeds=37037", "--quiet", "--backend", backend], capsys)
+    rc, cap = _run_cli(
+        [
+            "sweep",
+            str(ROOT / "sweeps" / "table1_straight.toml"),
+            "--out",
+            str(out),
+            "--set",
+            "sweep.seeds=37037",
+            "--quiet",
+            "--backend",
+            backend,
+        ],
+        capsys,
+    )
     assert rc == 2 and not out.exists() and time.time() - t0 < 120
     lines = cap.err.strip().splitlines()
     assert lines[-1].startswith("cpgjax sweep: error: ") and "999999 lanes need an estimated" in lines[-1]
@@ -403,8 +592,9 @@ def test_a_million_lane_sweep_is_refused_quickly_with_its_estimate(tmp_path, cap
 
 def test_the_sweep_command_prints_its_footprint_before_compiling(tmp_path, capsys):
     out = tmp_path / "run"
-    rc, cap = _run_cli(["sweep", str(DEMO), "--out", str(out), "--chunk-steps", "25", "--max-steps", "25",
-                        "--backend", "mjx"], capsys)
+    rc, cap = _run_cli(
+        ["sweep", str(DEMO), "--out", str(out), "--chunk-steps", "25", "--max-steps", "25", "--backend", "mjx"], capsys
+    )
     assert rc == 0
     err = cap.err.strip().splitlines()
     assert err[0] == "[demo] backend mjx: asked for (--backend)", err

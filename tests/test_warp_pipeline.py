@@ -12,6 +12,7 @@ device). Measured on the 2-core CPU (warp-lang 1.19.0, jax 0.10.2), 3 lanes x 50
 within 2e-5 rad/s; the mini sweep's trials end at the same steps as the JAX ones, returns within
 0.008.
 """
+
 import json
 import os
 import subprocess
@@ -43,6 +44,7 @@ def _warp_unavailable() -> str | None:
     if why:
         return why
     import warp
+
     warp.init()
     if jax.default_backend() == "cpu" and not warp.is_cpu_available():
         return "Warp has no CPU device (warp/bin/warp-clang.so missing), needed on a CPU JAX backend"
@@ -67,8 +69,10 @@ def test_bogus_impl_raises():
 def _lane_params():
     """3 lanes differing in slope, servo gain and torque limit (per-lane model fields), with the
     short settle and ramp of tests/conftest.py's MINI_SWEEP so that the gait starts within 0.8 s."""
-    lanes = [robot.env_params(slope=s, kp=kp, torque_limit=tl, settle_time=0.1, ramp_time=0.3)
-             for s, kp, tl in ((0.0, 100.0, 6.0), (0.05, 80.0, 5.0), (-0.05, 120.0, 6.0))]
+    lanes = [
+        robot.env_params(slope=s, kp=kp, torque_limit=tl, settle_time=0.1, ramp_time=0.3)
+        for s, kp, tl in ((0.0, 100.0, 6.0), (0.05, 80.0, 5.0), (-0.05, 120.0, 6.0))
+    ]
     return jax.tree.map(lambda *x: jnp.stack([jnp.asarray(v, jnp.float32) for v in x]), *lanes)
 
 
@@ -82,9 +86,11 @@ def _trajectory(model, physics, like):
         def body(st, _):
             st = jax.vmap(robot.step, in_axes=(None, 0, 0, None, None))(model, P, st, A5, physics)
             return st, (st.data.qpos[:, :3], st.f_z, st.cpg.z, st.obs, st.fell)
+
         st = jax.vmap(robot.reset, in_axes=(None, 0, 0, None))(model, P, keys, like)
         st, tr = jax.lax.scan(body, st, None, length=N_STEPS)
         return tr, st
+
     tr, st = jax.jit(run)(model, like)
     return tuple(np.asarray(x) for x in tr), st
 
@@ -180,8 +186,12 @@ def _run(tmp_path_factory, name: str, text: str, cap: int | None):
 def sweeps(warp_ready, tmp_path_factory):
     """The mini sweep on Warp (stopped at 3 chunks, resumed) and the same file on JAX."""
     named = MINI_SWEEP.replace('name = "mini"\n', 'name = "miniw"\n')
-    warp = _run(tmp_path_factory, "warp", named.replace('name = "miniw"\n', 'name = "miniw"\nphysics_impl = "warp"\n'),
-                cap=3 * CHUNK)
+    warp = _run(
+        tmp_path_factory,
+        "warp",
+        named.replace('name = "miniw"\n', 'name = "miniw"\nphysics_impl = "warp"\n'),
+        cap=3 * CHUNK,
+    )
     return warp, _run(tmp_path_factory, "jax", named, cap=None)
 
 
@@ -235,17 +245,28 @@ except ValueError as e:
 
 def test_a_warp_sweep_refuses_several_devices(warp_ready, tmp_path):
     import warp
+
     if not warp.is_cpu_available():
         pytest.skip("the test forces 2 CPU devices: it needs Warp's CPU device (warp-clang.so)")
     f = tmp_path / "warp.toml"
     f.write_text(MINI_SWEEP.replace('name = "mini"\n', 'name = "mini"\nphysics_impl = "warp"\n'))
-    env = dict(os.environ, JAX_PLATFORMS="cpu",
-               XLA_FLAGS=(os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2").strip())
-    proc = subprocess.run([sys.executable, "-c", TWO_DEVICES, str(f), str(tmp_path / "out")], env=env,
-                          capture_output=True, text=True, timeout=600, cwd=Path(__file__).resolve().parent.parent)
+    env = dict(
+        os.environ,
+        JAX_PLATFORMS="cpu",
+        XLA_FLAGS=(os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2").strip(),
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", TWO_DEVICES, str(f), str(tmp_path / "out")],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+        cwd=Path(__file__).resolve().parent.parent,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
-    assert f"REFUSED {f}: physics_impl 'warp' runs on one device (all lanes share one contact pool), got 2" \
-        in proc.stdout, proc.stdout[-3000:]
+    assert (
+        f"REFUSED {f}: physics_impl 'warp' runs on one device (all lanes share one contact pool), got 2" in proc.stdout
+    ), proc.stdout[-3000:]
     assert not (tmp_path / "out" / "trials.csv").exists()  # refused before the first chunk
 
 

@@ -4,6 +4,7 @@ argument checks, and the agreement of the two implementations' physics and sole 
 The Warp test is skipped (with the reason) where MJX's Warp implementation cannot run on this JAX
 backend: warp not importable (the CI case), or no Warp CPU device (warp-clang.so missing).
 """
+
 import json
 import math
 
@@ -47,8 +48,9 @@ def test_jax_rows(tmp_path):
     assert out["agreement"] is None
 
 
-@pytest.mark.parametrize("argv", [["--impls", "cuda"], ["--impls", ""], ["--batches", "0"], ["--batches", "1,x"],
-                                  ["--graph-mode", "FAST"]])
+@pytest.mark.parametrize(
+    "argv", [["--impls", "cuda"], ["--impls", ""], ["--batches", "0"], ["--batches", "1,x"], ["--graph-mode", "FAST"]]
+)
 def test_bad_arguments(argv):
     with pytest.raises(SystemExit):
         ws.main(argv)

@@ -5,6 +5,7 @@ experiment (trial.team_protocol, against a plain loop and against analysis/runda
 per experiment is the per-lane protocol, and a team sweep runs end to end into a report with one
 row per experiment, on the MJX engine and on the native one (cpgjax/native/team.py; its unit tests
 are tests/test_native_team.py). Real MJX robot, tiny settings."""
+
 import json
 import random
 
@@ -62,11 +63,14 @@ def test_team_lanes_and_identity(sw):
     assert "workers" not in sweep.resolved(one) and sweep.resolved(one)["sweep_id"] != res["sweep_id"]
 
 
-@pytest.mark.parametrize("text, msg", [
-    ("workers = 0", "workers must be an integer in [1, 1024]"),
-    ('workers = "2"', "workers must be an integer"),
-    ('worker_update = "avg"', 'worker_update must be "sum" or "mean"'),
-])
+@pytest.mark.parametrize(
+    "text, msg",
+    [
+        ("workers = 0", "workers must be an integer in [1, 1024]"),
+        ('workers = "2"', "workers must be an integer"),
+        ('worker_update = "avg"', 'worker_update must be "sum" or "mean"'),
+    ],
+)
 def test_bad_worker_keys_are_refused(text, msg):
     with pytest.raises(ValueError, match=msg.replace("[", r"\[").replace("]", r"\]")):
         sweep.parse(SWEEP.replace("workers = 2", text))
@@ -123,8 +127,10 @@ def test_team_sweep_end_to_end_and_report(sw, model, tmp_path, backend):
     assert r.complete
     if backend == "native":  # a resumed native run writes the uninterrupted run's bytes
         whole = _run(backend, sw, model, tmp_path / "whole")
-        assert whole.complete and all((tmp_path / f).read_bytes() == (tmp_path / "whole" / f).read_bytes()
-                                      for f in ("trials.csv", "lanes.json", "eval.csv"))
+        assert whole.complete and all(
+            (tmp_path / f).read_bytes() == (tmp_path / "whole" / f).read_bytes()
+            for f in ("trials.csv", "lanes.json", "eval.csv")
+        )
     S = json.loads((tmp_path / "lanes.json").read_text())
     assert len(S) == 4
     run = rundata.load_run(tmp_path)
@@ -149,8 +155,12 @@ def test_team_sweep_end_to_end_and_report(sw, model, tmp_path, backend):
         assert team[0]["success_trial"] == team[1]["success_trial"] == x["success_trial"]
         assert team[0]["steps"] == team[1]["steps"]  # every worker stops at the team's step
         assert sum(w["trials"] for w in team) == len(rows)
-        limit = min(x["success_trial"] + p.trials_after_success if x["success_trial"] is not None
-                    else p.max_trials_without_success, p.max_trials)
+        limit = min(
+            x["success_trial"] + p.trials_after_success
+            if x["success_trial"] is not None
+            else p.max_trials_without_success,
+            p.max_trials,
+        )
         stop_step = rows[limit - 1]["step"]  # the step whose ends carry the team's count to limit
         assert team[0]["steps"] == stop_step and rows[-1]["step"] == stop_step
         succeeded += x["success_trial"] is not None
@@ -180,8 +190,7 @@ def _team_reference(events, teams, M, t, learn):
                 T["streak"] = 0 if kind[i] != "ok" else T["streak"] + 1
                 if T["success"] < 0 and T["streak"] >= t["success_trials"]:
                     T["success"] = T["n"]
-            limit = (T["success"] + t["trials_after_success"] if T["success"] >= 0
-                     else t["max_trials_without_success"])
+            limit = T["success"] + t["trials_after_success"] if T["success"] >= 0 else t["max_trials_without_success"]
             stop = bool(ends) and T["n"] >= min(limit, t["max_trials"])
             for i in run:
                 out[i] = (T["streak"], T["success"], stop or kind.get(i) == "diverge")
@@ -195,22 +204,38 @@ def test_team_protocol_matches_a_plain_loop():
     M, teams, L = 3, 3, 9
     tp = dict(success_trials=3, trials_after_success=4, max_trials_without_success=30, max_trials=60)
     learn = [1.0, 1.0, 0.0]
-    t = trial.TrialParams(**{k: np.full(L, v, np.int32) for k, v in tp.items()},
-                          learn=np.repeat(np.asarray(learn, np.float32), M))
+    t = trial.TrialParams(
+        **{k: np.full(L, v, np.int32) for k, v in tp.items()}, learn=np.repeat(np.asarray(learn, np.float32), M)
+    )
     # hand-made first steps (team 0): ok, ok, fall at one step (lane order matters); a success in
     # the middle of a step; a stop at a step where one worker ends; then random steps, with team
     # 1's first worker diverging at step 5
-    events = [[(0, "ok"), (1, "ok"), (2, "fall")], [(0, "ok")],
-              [(0, "ok"), (1, "ok"), (2, "fall")], [(1, "ok"), (2, "ok")], [(1, "ok")]]
+    events = [
+        [(0, "ok"), (1, "ok"), (2, "fall")],
+        [(0, "ok")],
+        [(0, "ok"), (1, "ok"), (2, "fall")],
+        [(1, "ok"), (2, "ok")],
+        [(1, "ok")],
+    ]
     rng = random.Random(7)
     for k in range(5, 60):
-        events.append([(i, "diverge") if (i, k) == (3, 5) else (i, rng.choice(["ok", "ok", "fall"]))
-                       for i in range(L) if (i, k) == (3, 5) or rng.random() < 0.45])
+        events.append(
+            [
+                (i, "diverge") if (i, k) == (3, 5) else (i, rng.choice(["ok", "ok", "fall"]))
+                for i in range(L)
+                if (i, k) == (3, 5) or rng.random() < 0.45
+            ]
+        )
     step = jax.jit(trial.team_protocol, static_argnums=5)
     none = trial.LaneState(*[None] * len(trial.LaneState._fields))
     i32 = lambda v: np.asarray(v, np.int32)  # noqa: E731
-    S = none._replace(trial=i32([0] * L), streak=i32([0] * L), success_trial=i32([-1] * L),
-                      stopped=np.zeros(L, bool), diverged=np.zeros(L, bool))
+    S = none._replace(
+        trial=i32([0] * L),
+        streak=i32([0] * L),
+        success_trial=i32([-1] * L),
+        stopped=np.zeros(L, bool),
+        diverged=np.zeros(L, bool),
+    )
     stops = set()
     for k, (ev, want) in enumerate(zip(events, _team_reference(events, teams, M, tp, learn))):
         kind = dict(ev)
@@ -220,15 +245,21 @@ def test_team_protocol_matches_a_plain_loop():
         div = np.array([kind.get(i) == "diverge" for i in range(L)]) & run
         # what advance gives a running lane (its own counters, here noise that must be replaced)
         noise = i32(rng.choices(range(-1, 9), k=L))
-        new = S._replace(trial=S.trial + ended, diverged=S.diverged | div,
-                         streak=np.where(run, noise, S.streak),
-                         success_trial=np.where(run, noise[::-1], S.success_trial),
-                         stopped=S.stopped | (run & (noise > 5)) | div)
+        new = S._replace(
+            trial=S.trial + ended,
+            diverged=S.diverged | div,
+            streak=np.where(run, noise, S.streak),
+            success_trial=np.where(run, noise[::-1], S.success_trial),
+            stopped=S.stopped | (run & (noise > 5)) | div,
+        )
         out = jax.tree.map(np.asarray, step(t, S, new, ended, fell, M))
         for i in range(L):
             if want[i] is None:  # no team: the lane's own values pass through
-                assert (out.streak[i], out.success_trial[i], out.stopped[i]) == \
-                    (new.streak[i], new.success_trial[i], new.stopped[i]), (k, i)
+                assert (out.streak[i], out.success_trial[i], out.stopped[i]) == (
+                    new.streak[i],
+                    new.success_trial[i],
+                    new.stopped[i],
+                ), (k, i)
             else:
                 assert (out.streak[i], out.success_trial[i], out.stopped[i]) == want[i], (k, i)
         stops |= {(i // M, k) for i in range(L) if out.stopped[i] and not S.stopped[i]}
@@ -246,9 +277,14 @@ def test_one_worker_is_the_per_lane_protocol(sw, model):
     P = sweep.stacked(sw.params)
     L = P.trial.learn.shape[0]
     i = lambda v: np.full(L, v, np.int32)  # noqa: E731
-    P = P._replace(trial=P.trial._replace(success_trials=i(2), trials_after_success=i(1),
-                                          max_trials_without_success=i(2),
-                                          noise_scale=np.asarray([1, 10, 1, 10], np.float32)))
+    P = P._replace(
+        trial=P.trial._replace(
+            success_trials=i(2),
+            trials_after_success=i(1),
+            max_trials_without_success=i(2),
+            noise_scale=np.asarray([1, 10, 1, 10], np.float32),
+        )
+    )
     S = batch.init_batch(model, P, sweep.lane_keys(sw))
     one = jax.jit(trial.step_batch)
     team = jax.jit(trial.team_protocol, static_argnums=5)
@@ -269,8 +305,7 @@ def test_one_worker_is_the_per_lane_protocol(sw, model):
                 if R["success"] < 0 and R["streak"] >= 2:
                     R["success"] = R["n"]
                 R["stopped"] = R["n"] >= (R["success"] + 1 if R["success"] >= 0 else 2)
-            assert tuple(got[f][n] for f in fields) == \
-                (R["n"], R["streak"], R["success"], R["stopped"]), (k, n)
+            assert tuple(got[f][n] for f in fields) == (R["n"], R["streak"], R["success"], R["stopped"]), (k, n)
         S = new
         if bool(np.all(S.stopped)):
             break

@@ -1,6 +1,7 @@
 """`cpgjax evaluate --what {velocity,stability,slope,transfer,turning-paths} ...`: evaluate policies
 (cpgjax/evaluate.py: files of `cpgjax export`, a run directory's lanes or hand-set reference
 policies) and write OUT/<what>.json and its figure (analysis/evaluations.py)."""
+
 from __future__ import annotations
 
 import argparse
@@ -14,15 +15,26 @@ import numpy as np
 
 from analysis import evaluations as figs
 from cpgjax import proxy, robot, rundir, sweep as sweep_mod
-from cpgjax.evaluate import (Policy, evaluate_slopes, evaluate_stability, evaluate_transfer, evaluate_turning,
-                             evaluate_velocity, physics_of, policies_from_run, policy_from_file, reference_policy,
-                             with_radius)
+from cpgjax.evaluate import (
+    Policy,
+    evaluate_slopes,
+    evaluate_stability,
+    evaluate_transfer,
+    evaluate_turning,
+    evaluate_velocity,
+    physics_of,
+    policies_from_run,
+    policy_from_file,
+    reference_policy,
+    with_radius,
+)
 
 WHATS = ("velocity", "stability", "slope", "transfer", "turning-paths")
 
 
 def _option(cast, ok, what: str):
     """An argparse type: cast(text), refused with "must be WHAT, got TEXT" unless ok(value)."""
+
     def parse(text: str):
         try:
             value = cast(text)
@@ -31,6 +43,7 @@ def _option(cast, ok, what: str):
         if not ok(value):
             raise argparse.ArgumentTypeError(f"must be {what}, got {text!r}")
         return value
+
     return parse
 
 
@@ -39,40 +52,73 @@ _LANE = _option(int, lambda v: v >= 0, "a lane index >= 0")
 _SEED = _option(int, lambda v: 0 <= v < 2**63, "an integer in [0, 2**63)")
 _SECONDS = _option(float, lambda v: math.isfinite(v) and v > 0, "a finite number of seconds > 0")
 _FINITE = _option(float, math.isfinite, "a finite number")
-_TURN_RADIUS = _option(float, lambda v: not math.isnan(v) and v != 0,
-                       "a nonzero radius in m (> 0 turns right, inf walks straight)")
+_TURN_RADIUS = _option(
+    float, lambda v: not math.isnan(v) and v != 0, "a nonzero radius in m (> 0 turns right, inf walks straight)"
+)
 
 
 def add_arguments(parser) -> None:
-    parser.description = ("Evaluate policies (paper secs. 4.2-4.5): velocity (Fig. 12), stability (return map,"
-                          " Fig. 13), slope range, transfer to the hardware proxy (Tables 1-2 hardware columns),"
-                          " turning paths (Fig. 14). Writes OUT/<what>.json and OUT/<what>.png.")
-    parser.add_argument("--what", choices=WHATS, required=True,
-                        help="the evaluation: velocity (Fig. 12), stability (return map, Fig. 13), slope"
-                             " (walkable slope range), transfer (to the hardware proxy), turning-paths"
-                             " (Fig. 14)")
+    parser.description = (
+        "Evaluate policies (paper secs. 4.2-4.5): velocity (Fig. 12), stability (return map,"
+        " Fig. 13), slope range, transfer to the hardware proxy (Tables 1-2 hardware columns),"
+        " turning paths (Fig. 14). Writes OUT/<what>.json and OUT/<what>.png."
+    )
+    parser.add_argument(
+        "--what",
+        choices=WHATS,
+        required=True,
+        help="the evaluation: velocity (Fig. 12), stability (return map, Fig. 13), slope"
+        " (walkable slope range), transfer (to the hardware proxy), turning-paths"
+        " (Fig. 14)",
+    )
     parser.add_argument("--policy", nargs="*", default=[], type=Path, help="cpgjax-policy .npz files (cpgjax export)")
     parser.add_argument("--run", type=Path, help="run directory of `cpgjax sweep` (with --lanes)")
-    parser.add_argument("--lanes", type=_LANE, nargs="*", default=None,
-                        help="lanes of --run (default: all); their latest policy, or every snapshot for transfer")
-    parser.add_argument("--reference", type=_FINITE, nargs="*", default=None, metavar="K",
-                        help="reference policies mu = K * roll rate (hand-set; default when no policy is given:"
-                             " velocity 0.25..3, others 2.0)")
+    parser.add_argument(
+        "--lanes",
+        type=_LANE,
+        nargs="*",
+        default=None,
+        help="lanes of --run (default: all); their latest policy, or every snapshot for transfer",
+    )
+    parser.add_argument(
+        "--reference",
+        type=_FINITE,
+        nargs="*",
+        default=None,
+        metavar="K",
+        help="reference policies mu = K * roll rate (hand-set; default when no policy is given:"
+        " velocity 0.25..3, others 2.0)",
+    )
     parser.add_argument("--out", type=Path, required=True, help="output directory")
-    parser.add_argument("--seed", type=_SEED, default=0,
-                        help="seed of the evaluation's random numbers (initial CPG state noise, sensor noise,"
-                             " stability's perturbation times and sizes; default 0)")
+    parser.add_argument(
+        "--seed",
+        type=_SEED,
+        default=0,
+        help="seed of the evaluation's random numbers (initial CPG state noise, sensor noise,"
+        " stability's perturbation times and sizes; default 0)",
+    )
     parser.add_argument("--n-perturb", type=_COUNT, default=50, help="stability: perturbations (lanes)")
-    parser.add_argument("--slopes", type=_FINITE, nargs=3, default=(-8, 8, 1), metavar=("LO", "HI", "STEP"),
-                        help="slope: grid in degrees, LO <= HI, STEP > 0 (default -8 8 1)")
+    parser.add_argument(
+        "--slopes",
+        type=_FINITE,
+        nargs=3,
+        default=(-8, 8, 1),
+        metavar=("LO", "HI", "STEP"),
+        help="slope: grid in degrees, LO <= HI, STEP > 0 (default -8 8 1)",
+    )
     parser.add_argument("--seeds", type=_COUNT, default=3, help="slope: lanes per slope")
     parser.add_argument("--max-walk-time", type=_SECONDS, default=60.0, help="slope/transfer: s to walk 3 m")
-    parser.add_argument("--radii", type=_TURN_RADIUS, nargs="*", default=[0.3, 0.5, 1.0],
-                        help="turning-paths: R_desired, m")
+    parser.add_argument(
+        "--radii", type=_TURN_RADIUS, nargs="*", default=[0.3, 0.5, 1.0], help="turning-paths: R_desired, m"
+    )
     parser.add_argument("--duration", type=_SECONDS, default=20.0, help="turning-paths: s after the switch")
-    parser.add_argument("--proxy", nargs="*", default=[], metavar="FIELD=VALUE",
-                        help="transfer: override hardware-proxy parameters (cpgjax/proxy.py ProxyParams), e.g."
-                             " torque_limit=3.5")
+    parser.add_argument(
+        "--proxy",
+        nargs="*",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="transfer: override hardware-proxy parameters (cpgjax/proxy.py ProxyParams), e.g. torque_limit=3.5",
+    )
 
 
 def _check_args(args) -> None:
@@ -119,8 +165,9 @@ def _proxy_from_args(items: list[str]) -> proxy.ProxyParams:
     for item in items:
         key, sep, val = item.partition("=")
         if not sep or key not in proxy.ProxyParams._fields:
-            raise ValueError(f"--proxy takes FIELD=VALUE with FIELD one of {list(proxy.ProxyParams._fields)}, "
-                             f"got {item!r}")
+            raise ValueError(
+                f"--proxy takes FIELD=VALUE with FIELD one of {list(proxy.ProxyParams._fields)}, got {item!r}"
+            )
         try:
             kw[key] = int(val) if key == "gyro_delay" else float(val)
         except ValueError:
@@ -138,8 +185,7 @@ def run(args) -> int:
     exps = _policies(args, transfer=what == "transfer")
     mj, model = robot.load_model(physics=physics_of([p for ps in exps.values() for p in ps]))
     if what == "transfer":
-        res = evaluate_transfer(mj, exps, prox, seed=args.seed,
-                                max_walk_time=args.max_walk_time)
+        res = evaluate_transfer(mj, exps, prox, seed=args.seed, max_walk_time=args.max_walk_time)
     else:
         pols = [p for ps in exps.values() for p in ps]
         if what == "velocity":
@@ -150,8 +196,9 @@ def run(args) -> int:
         elif what == "slope":
             lo, hi, st = args.slopes
             grid = tuple(float(x) for x in np.arange(lo, hi + st / 2, st))
-            res = evaluate_slopes(model, pols[0], slopes_deg=grid, seeds=args.seeds, seed=args.seed,
-                                  max_walk_time=args.max_walk_time)
+            res = evaluate_slopes(
+                model, pols[0], slopes_deg=grid, seeds=args.seeds, seed=args.seed, max_walk_time=args.max_walk_time
+            )
         else:
             tp = []
             for p in pols:

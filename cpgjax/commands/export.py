@@ -5,6 +5,7 @@ from a snapshot or from an Orbax checkpoint of either engine.
     cpgjax export runs/table1 --lane 5 --latest --out kS1_lane5.npz --check 20
     python -c "from cpgjax.numpy_controller import run_policy; print(run_policy('kS1_lane5.npz'))"
 """
+
 from __future__ import annotations
 
 import json
@@ -20,23 +21,38 @@ from cpgjax.native import engine, kernel as kn
 from cpgjax.policy import read_snapshot, sha256_text
 from cpgjax.trial import PolicyWeights
 
+
 def add_arguments(parser) -> None:
-    parser.description = ("Export one lane's saved policy from a run directory (written by `cpgjax sweep`)"
-                          " as a versioned cpgjax-policy .npz file (format: cpgjax/policy.py).")
+    parser.description = (
+        "Export one lane's saved policy from a run directory (written by `cpgjax sweep`)"
+        " as a versioned cpgjax-policy .npz file (format: cpgjax/policy.py)."
+    )
     parser.add_argument("run_dir", type=Path, help="run directory of `cpgjax sweep`")
     parser.add_argument("--lane", type=int, required=True, help="lane (experiment) index, 0-based")
     which = parser.add_mutually_exclusive_group(required=True)
     which.add_argument("--trial", type=int, help="the snapshot saved after this many trials (every 50)")
-    which.add_argument("--latest", action="store_true",
-                       help="the lane's saved policy with the most trials (snapshots, final.npz, last.npz;"
-                            " last.npz on a tie)")
+    which.add_argument(
+        "--latest",
+        action="store_true",
+        help="the lane's saved policy with the most trials (snapshots, final.npz, last.npz; last.npz on a tie)",
+    )
     which.add_argument("--final", action="store_true", help="the policy saved when the lane stopped")
-    which.add_argument("--checkpoint", nargs="?", const="latest", metavar="STEP",
-                       help="the lane's weights in an Orbax checkpoint of the whole batch (default: latest)")
+    which.add_argument(
+        "--checkpoint",
+        nargs="?",
+        const="latest",
+        metavar="STEP",
+        help="the lane's weights in an Orbax checkpoint of the whole batch (default: latest)",
+    )
     parser.add_argument("--out", type=Path, required=True, help="policy file to write (.npz)")
-    parser.add_argument("--check", type=float, metavar="SECONDS", default=None,
-                        help="then walk the exported policy for SECONDS in native MuJoCo (NumPy controller,"
-                             " noise off) and print distance, speed and whether it fell")
+    parser.add_argument(
+        "--check",
+        type=float,
+        metavar="SECONDS",
+        default=None,
+        help="then walk the exported policy for SECONDS in native MuJoCo (NumPy controller,"
+        " noise off) and print distance, speed and whether it fell",
+    )
 
 
 def _snapshot(run_dir: Path, lane: int, args) -> tuple[PolicyWeights, int, str, dict]:
@@ -47,8 +63,9 @@ def _snapshot(run_dir: Path, lane: int, args) -> tuple[PolicyWeights, int, str, 
         path = lane_dir / f"trial_{args.trial:06d}.npz"
         if not path.is_file():
             have = [int(f.stem.split("_")[1]) for f in files]
-            raise ValueError(f"{run_dir}: lane {lane} has no snapshot after {args.trial} trials; saved: "
-                             f"{have if have else 'none'}")
+            raise ValueError(
+                f"{run_dir}: lane {lane} has no snapshot after {args.trial} trials; saved: {have if have else 'none'}"
+            )
         snap = read_snapshot(path, lane)
     elif args.final:
         path = lane_dir / "final.npz"
@@ -85,12 +102,18 @@ def _from_checkpoint(run_dir: Path, res: dict, lanes: list, lane: int, step_arg:
     mj, model = robot.load_model(physics=physics)
     keys = jax.numpy.stack([jax.random.PRNGKey(ln["seed"]) for ln in sweep_mod.lane_entries(res)])
     P = sweep_mod.stacked(lanes)
-    template = jax.eval_shape(partial(batch.init_batch, n_delay=batch.delay_slots(P)), model, P, keys,
-                              like=robot.lane_data(mj, physics, len(lanes)))
+    template = jax.eval_shape(
+        partial(batch.init_batch, n_delay=batch.delay_slots(P)),
+        model,
+        P,
+        keys,
+        like=robot.lane_data(mj, physics, len(lanes)),
+    )
     S, _, step = checkpoint.restore(ckdir, template, step)
     lrn = S.learner
-    w = PolicyWeights(w_mu=np.asarray(lrn.w_mu)[lane], w_c=np.asarray(lrn.w_c)[lane],
-                      w_sigma=np.asarray(lrn.w_sigma)[lane])
+    w = PolicyWeights(
+        w_mu=np.asarray(lrn.w_mu)[lane], w_c=np.asarray(lrn.w_c)[lane], w_sigma=np.asarray(lrn.w_sigma)[lane]
+    )
     return w, int(np.asarray(S.trial)[lane]), f"checkpoints/{step}"
 
 
@@ -130,17 +153,26 @@ def run(args) -> int:
             if mine.shape != v.shape or not np.allclose(mine, v, rtol=0, atol=1e-6):
                 raise ValueError(f"{run_dir}: the snapshot's NGnet {k} differs from the one in sweep.json")
     ln = entries[args.lane]
-    meta = {"run_dir": str(run_dir.resolve()), "sweep": res.get("name"), "sweep_id": res.get("sweep_id"),
-            **{k: ln.get(k) for k in ("lane", "experiment", "group", "index", "replicate", "seed", "values")},
-            "trial": n_trial, "from": origin}
+    meta = {
+        "run_dir": str(run_dir.resolve()),
+        "sweep": res.get("name"),
+        "sweep_id": res.get("sweep_id"),
+        **{k: ln.get(k) for k in ("lane", "experiment", "group", "index", "replicate", "seed", "values")},
+        "trial": n_trial,
+        "from": origin,
+    }
     prox = None if res.get("proxy") is None else proxy.proxy_params(**res["proxy"])
     path = export_policy(args.out, weights, lp, meta, physics=sweep_mod.physics_from_resolved(res), proxy=prox)
     sigma = 1.0 / (1.0 + np.exp(-float(weights.w_sigma)))
-    print(f"wrote {path}: lane {args.lane} ({ln.get('experiment')}, seed {ln.get('seed')}), after {n_trial} trials"
-          f" ({origin}), sigma {sigma:.4f}, a5_max {float(lp.env.feedback.a5_max)}")
+    print(
+        f"wrote {path}: lane {args.lane} ({ln.get('experiment')}, seed {ln.get('seed')}), after {n_trial} trials"
+        f" ({origin}), sigma {sigma:.4f}, a5_max {float(lp.env.feedback.a5_max)}"
+    )
     if args.check is not None:
         r = numpy_controller.run_policy(path, walk_time=args.check)
-        print(f"native MuJoCo, NumPy controller, noise off: walked {r.walk_time:.2f} s after the switch at"
-              f" {r.switch_time:.2f} s, distance {r.distance:+.3f} m, mean speed {r.mean_speed:+.4f} m/s,"
-              f" {'FELL' if r.fell else 'did not fall'}, lateral drift {r.lateral:+.3f} m")
+        print(
+            f"native MuJoCo, NumPy controller, noise off: walked {r.walk_time:.2f} s after the switch at"
+            f" {r.switch_time:.2f} s, distance {r.distance:+.3f} m, mean speed {r.mean_speed:+.4f} m/s,"
+            f" {'FELL' if r.fell else 'did not fall'}, lateral drift {r.lateral:+.3f} m"
+        )
     return 0

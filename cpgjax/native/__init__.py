@@ -10,10 +10,22 @@ in float64 on a native mujoco.MjModel/MjData, compiled with numba where it is in
 
 cpgjax/numpy_controller.py (deployment of exported policies) is built on these. Never imports JAX.
 """
+
 from cpgjax.native.kernel import COMPILED
-from cpgjax.native.lane import (EVAL_STREAM, LEARN_STREAM, TRIAL_COLUMNS, Env, Lane, RunResult, Snapshot,
-                                lane_rng)
+from cpgjax.native.lane import EVAL_STREAM, LEARN_STREAM, TRIAL_COLUMNS, Env, Lane, RunResult, Snapshot, lane_rng
 from cpgjax.native.params import IMPLEMENTED_FIELDS, Kinematics, Policy
 
-__all__ = ["COMPILED", "EVAL_STREAM", "LEARN_STREAM", "TRIAL_COLUMNS", "Env", "Lane", "RunResult", "Snapshot",
-           "lane_rng", "IMPLEMENTED_FIELDS", "Kinematics", "Policy"]
+__all__ = [
+    "COMPILED",
+    "EVAL_STREAM",
+    "LEARN_STREAM",
+    "TRIAL_COLUMNS",
+    "Env",
+    "Lane",
+    "RunResult",
+    "Snapshot",
+    "lane_rng",
+    "IMPLEMENTED_FIELDS",
+    "Kinematics",
+    "Policy",
+]

@@ -48,6 +48,7 @@ gyro_noise; native.Lane's sensor), in learning and in the evaluation phases.
 What the native engine does not run (`refusal`, ValueError before anything is written):
 physics_impl "warp", an MJX implementation (cpgjax.batch runs it).
 """
+
 from __future__ import annotations
 
 import collections
@@ -106,14 +107,16 @@ def host_bytes(sw: sweep_mod.Sweep) -> int:
 
     mj, _ = batch.sweep_mj_model(sw)
     K = int(sw.params[0].net.centres.shape[0])
-    arrays = 8 * (mujoco.mj_stateSize(mj, mujoco.mjtState.mjSTATE_INTEGRATION) + kn.N_STATE + kn.N_LW * K
-                  + kn.N_CTR + RNG_WORDS)
+    arrays = 8 * (
+        mujoco.mj_stateSize(mj, mujoco.mjtState.mjSTATE_INTEGRATION) + kn.N_STATE + kn.N_LW * K + kn.N_CTR + RNG_WORDS
+    )
     return sw.n_lanes * (1 + AHEAD) * (arrays + STATE_OVERHEAD) + (1 << 30)
 
 
 # ----------------------------------------------------------------------------------------------
 # lane states <-> checkpoint arrays
 # ----------------------------------------------------------------------------------------------
+
 
 def _rng_words(s: dict) -> list[int]:
     if s.get("bit_generator") != "PCG64":
@@ -124,23 +127,38 @@ def _rng_words(s: dict) -> list[int]:
 
 def _rng_state(w) -> dict:
     w = [int(x) for x in w]
-    return {"bit_generator": "PCG64", "state": {"state": w[0] | (w[1] << 64), "inc": w[2] | (w[3] << 64)},
-            "has_uint32": w[4], "uinteger": w[5]}
+    return {
+        "bit_generator": "PCG64",
+        "state": {"state": w[0] | (w[1] << 64), "inc": w[2] | (w[3] << 64)},
+        "has_uint32": w[4],
+        "uinteger": w[5],
+    }
 
 
 def pack_states(states: list[dict]) -> dict:
     """Lane states (Lane.get_state dicts) as the checkpoint's arrays, lane axis first: physics (L, P),
     st (L, N_STATE), lw (L, N_LW, K) float64; ctr (L, N_CTR) int64; rng (L, RNG_WORDS) uint64."""
-    return {"physics": np.stack([s["physics"] for s in states]), "st": np.stack([s["st"] for s in states]),
-            "lw": np.stack([s["lw"] for s in states]), "ctr": np.stack([s["ctr"] for s in states]),
-            "rng": np.array([_rng_words(s["rng"]) for s in states], np.uint64)}
+    return {
+        "physics": np.stack([s["physics"] for s in states]),
+        "st": np.stack([s["st"] for s in states]),
+        "lw": np.stack([s["lw"] for s in states]),
+        "ctr": np.stack([s["ctr"] for s in states]),
+        "rng": np.array([_rng_words(s["rng"]) for s in states], np.uint64),
+    }
 
 
 def unpack_states(arrays: dict) -> list[dict]:
     """`pack_states`'s inverse."""
-    return [{"physics": arrays["physics"][i].copy(), "st": arrays["st"][i].copy(), "lw": arrays["lw"][i].copy(),
-             "ctr": arrays["ctr"][i].copy(), "rng": _rng_state(arrays["rng"][i])}
-            for i in range(len(arrays["ctr"]))]
+    return [
+        {
+            "physics": arrays["physics"][i].copy(),
+            "st": arrays["st"][i].copy(),
+            "lw": arrays["lw"][i].copy(),
+            "ctr": arrays["ctr"][i].copy(),
+            "rng": _rng_state(arrays["rng"][i]),
+        }
+        for i in range(len(arrays["ctr"]))
+    ]
 
 
 def shapes(arrays: dict) -> dict:
@@ -155,7 +173,8 @@ def restore_states(ckdir, step: int | None = None) -> tuple[list[dict], dict, in
     if meta.get("backend", "mjx") != "native" or "shapes" not in meta:
         raise checkpoint.CheckpointError(
             f"{ckdir}: checkpoint {step} is of the {meta.get('backend', 'mjx')} backend: resume it with "
-            f"--backend {meta.get('backend', 'mjx')}, or use another --out directory")
+            f"--backend {meta.get('backend', 'mjx')}, or use another --out directory"
+        )
     template = {k: np.zeros(shape, dtype) for k, (shape, dtype) in meta["shapes"].items()}
     arrays, meta, step = checkpoint.restore(ckdir, template, step)
     return unpack_states(arrays), meta, step
@@ -178,13 +197,22 @@ class Counters(NamedTuple):
 def counters(ctr: np.ndarray) -> Counters:
     """Counters of the (L, N_CTR) protocol counters of every lane."""
     c = np.asarray(ctr)
-    return Counters(c[:, kn.CTR_STEP], c[:, kn.CTR_TRIAL], c[:, kn.CTR_SUCCESS], c[:, kn.CTR_STOPPED] > 0,
-                    c[:, kn.CTR_FALLS], c[:, kn.CTR_NANS], c[:, kn.CTR_DIVERGED] > 0, c[:, kn.CTR_SNAPS])
+    return Counters(
+        c[:, kn.CTR_STEP],
+        c[:, kn.CTR_TRIAL],
+        c[:, kn.CTR_SUCCESS],
+        c[:, kn.CTR_STOPPED] > 0,
+        c[:, kn.CTR_FALLS],
+        c[:, kn.CTR_NANS],
+        c[:, kn.CTR_DIVERGED] > 0,
+        c[:, kn.CTR_SNAPS],
+    )
 
 
 # ----------------------------------------------------------------------------------------------
 # the lanes' policy files and the pool
 # ----------------------------------------------------------------------------------------------
+
 
 def write_lane_files(sw: sweep_mod.Sweep, directory: Path) -> list[str]:
     """One policy file per distinct (parameters, initial policy) of the sweep's lanes, in
@@ -197,8 +225,9 @@ def write_lane_files(sw: sweep_mod.Sweep, directory: Path) -> list[str]:
             if ln.init is not None:
                 state = state._replace(w_mu=ln.init.w_mu, w_c=ln.init.w_c, w_sigma=ln.init.w_sigma)
             meta = {"sweep": sw.path, "lane": ln.lane, "experiment": ln.experiment}
-            pol = policy_from_lane_params(directory / f"lane{ln.lane:07d}.npz", p, meta, physics=sw.physics,
-                                          learner_state=state, proxy=sw.proxy)
+            pol = policy_from_lane_params(
+                directory / f"lane{ln.lane:07d}.npz", p, meta, physics=sw.physics, learner_state=state, proxy=sw.proxy
+            )
             files[key] = str(pol.path)
         paths.append(files[key])
     return paths
@@ -220,16 +249,22 @@ def _pool(processes: int, files: list[str], seeds: list[int], sensors: list, wor
     if processes == 1:
         worker.init(files, seeds, sensors, worker_update=worker_update)
         return _InProcess()
-    return cf.ProcessPoolExecutor(processes, mp_context=multiprocessing.get_context("spawn"),
-                                  initializer=worker.init, initargs=(files, seeds, sensors, True, worker_update))
+    return cf.ProcessPoolExecutor(
+        processes,
+        mp_context=multiprocessing.get_context("spawn"),
+        initializer=worker.init,
+        initargs=(files, seeds, sensors, True, worker_update),
+    )
 
 
 def _result(fut: cf.Future, what: str):
     try:
         return fut.result()
     except cf.process.BrokenProcessPool as exc:
-        raise RuntimeError(f"a native worker process died while running {what} ({exc}); rerun the "
-                           "same command to resume from the last checkpoint") from None
+        raise RuntimeError(
+            f"a native worker process died while running {what} ({exc}); rerun the "
+            "same command to resume from the last checkpoint"
+        ) from None
 
 
 def _compile(policy_file: str, seed: int) -> float:
@@ -243,10 +278,20 @@ def _compile(policy_file: str, seed: int) -> float:
 # the run
 # ----------------------------------------------------------------------------------------------
 
-def run_native(sw: sweep_mod.Sweep, out, chunk_steps: int = 2000, max_steps: int | None = None,
-               max_seconds: float | None = None, checkpoint_every: int = 20, keep: int = 3,
-               progress: bool = True, finish: bool = False, processes: int | None = None,
-               choice: str = "") -> batch.RunResult:
+
+def run_native(
+    sw: sweep_mod.Sweep,
+    out,
+    chunk_steps: int = 2000,
+    max_steps: int | None = None,
+    max_seconds: float | None = None,
+    checkpoint_every: int = 20,
+    keep: int = 3,
+    progress: bool = True,
+    finish: bool = False,
+    processes: int | None = None,
+    choice: str = "",
+) -> batch.RunResult:
     """Run (or resume) sweep `sw` natively in run directory `out` until every lane stops or a cap.
 
     Arguments as cpgjax.batch.run_sweep's (chunk_steps: learning steps per lane and task;
@@ -257,8 +302,12 @@ def run_native(sw: sweep_mod.Sweep, out, chunk_steps: int = 2000, max_steps: int
     commit = batch.source_commit()
     if why := refusal(sw):
         raise ValueError(f"{sw.path}: the native backend cannot run this sweep: {why}")
-    for name, v, lo in (("chunk_steps", chunk_steps, 1), ("checkpoint_every", checkpoint_every, 1),
-                        ("keep", keep, 1), ("processes", 1 if processes is None else processes, 1)):
+    for name, v, lo in (
+        ("chunk_steps", chunk_steps, 1),
+        ("checkpoint_every", checkpoint_every, 1),
+        ("keep", keep, 1),
+        ("processes", 1 if processes is None else processes, 1),
+    ):
         if not isinstance(v, int) or isinstance(v, bool) or v < lo:
             raise ValueError(f"{name} must be an integer >= {lo}, got {v!r}")
     teams = sw.n_lanes // sw.workers
@@ -266,27 +315,69 @@ def run_native(sw: sweep_mod.Sweep, out, chunk_steps: int = 2000, max_steps: int
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     with rundir.RunLock(out), tempfile.TemporaryDirectory(prefix="cpgjax-native-") as tmp:
-        return _run_locked(sw, out, Path(tmp), t_start, commit, chunk_steps, max_steps, max_seconds,
-                           checkpoint_every, keep, progress, finish, processes, choice)
+        return _run_locked(
+            sw,
+            out,
+            Path(tmp),
+            t_start,
+            commit,
+            chunk_steps,
+            max_steps,
+            max_seconds,
+            checkpoint_every,
+            keep,
+            progress,
+            finish,
+            processes,
+            choice,
+        )
 
 
 def _device_info(commit: str, processes: int, choice: str) -> dict:
     try:
         import numba
+
         numba_version = numba.__version__
     except ImportError:
         numba_version = None
     cpu = batch.cpu_model()
-    return {"commit": commit, "sweep_backend": "native", "backend_choice": choice, "backend": "cpu",
-            "bit_repeatable": True, "not_repeatable_because": None, "device": cpu, "n_devices": 1,
-            "processes": processes, "kernel_compiled": kn.COMPILED, "host": socket.gethostname(),
-            "platform": platform.platform(), "python": sys.version.split()[0], "jax": jax.__version__,
-            "versions": {**batch.package_versions(), "numba": numba_version}, "cpu": cpu, "gpu": None}
+    return {
+        "commit": commit,
+        "sweep_backend": "native",
+        "backend_choice": choice,
+        "backend": "cpu",
+        "bit_repeatable": True,
+        "not_repeatable_because": None,
+        "device": cpu,
+        "n_devices": 1,
+        "processes": processes,
+        "kernel_compiled": kn.COMPILED,
+        "host": socket.gethostname(),
+        "platform": platform.platform(),
+        "python": sys.version.split()[0],
+        "jax": jax.__version__,
+        "versions": {**batch.package_versions(), "numba": numba_version},
+        "cpu": cpu,
+        "gpu": None,
+    }
 
 
-def _run_locked(sw, out: Path, tmp: Path, t_start: float, commit: str, chunk_steps: int, max_steps,
-                max_seconds, checkpoint_every: int, keep: int, progress: bool, finish: bool, processes: int,
-                choice: str) -> batch.RunResult:
+def _run_locked(
+    sw,
+    out: Path,
+    tmp: Path,
+    t_start: float,
+    commit: str,
+    chunk_steps: int,
+    max_steps,
+    max_seconds,
+    checkpoint_every: int,
+    keep: int,
+    progress: bool,
+    finish: bool,
+    processes: int,
+    choice: str,
+) -> batch.RunResult:
     res = batch.open_run_dir(sw, out)
     L, dt = sw.n_lanes, float(sw.params[0].learner.dt)
     log, ckdir, prog = out / "trials.csv", out / "checkpoints", out / "progress.csv"
@@ -322,22 +413,43 @@ def _run_locked(sw, out: Path, tmp: Path, t_start: float, commit: str, chunk_ste
     runs = batch.invocations(out)
     invocation = max((r["invocation"] for r in runs), default=-1) + 1
     H = counters(ctr)
-    started = {"invocation": invocation, "running": True, "started_utc": batch.utc(t_start),
-               "steps_from": int(H.step.max()), "resumed_from": resumed_from, "argv": sys.argv, **model_info,
-               **_device_info(commit, processes, choice)}
+    started = {
+        "invocation": invocation,
+        "running": True,
+        "started_utc": batch.utc(t_start),
+        "steps_from": int(H.step.max()),
+        "resumed_from": resumed_from,
+        "argv": sys.argv,
+        **model_info,
+        **_device_info(commit, processes, choice),
+    }
     rundir.write_json(out / "run.json", runs + [started])
     if progress:
-        print(f"[{sw.name}] {L} lanes on {processes} native worker process(es), kernel ready in "
-              f"{compile_s:.1f} s", file=sys.stderr, flush=True)
+        print(
+            f"[{sw.name}] {L} lanes on {processes} native worker process(es), kernel ready in {compile_s:.1f} s",
+            file=sys.stderr,
+            flush=True,
+        )
     snap = batch.SnapshotWriter(sw.params[0].net)
     stop_rules = jax.tree.map(np.asarray, sweep_mod.stacked([p.trial for p in sw.params]))
 
     def save_checkpoint():
         step = int(H.step.max())
         arrays = pack_states(states)
-        checkpoint.save(ckdir, step, arrays,
-                        {"sweep_id": res["sweep_id"], "backend": "native", "chunks": chunks,
-                         "log_bytes": log.stat().st_size, "step": step, "shapes": shapes(arrays)}, keep=keep)
+        checkpoint.save(
+            ckdir,
+            step,
+            arrays,
+            {
+                "sweep_id": res["sweep_id"],
+                "backend": "native",
+                "chunks": chunks,
+                "log_bytes": log.stat().st_size,
+                "step": step,
+                "shapes": shapes(arrays),
+            },
+            keep=keep,
+        )
 
     def weights(i):
         lw, st = states[i]["lw"], states[i]["st"]
@@ -354,8 +466,9 @@ def _run_locked(sw, out: Path, tmp: Path, t_start: float, commit: str, chunk_ste
     stop_after = None  # set at the max_seconds cap: the last round to run
 
     def goes_on(g: int, stop, step) -> bool:  # a group runs another round: a lane runs, below max_steps
-        return (not all(stop[i] for i in groups[g])
-                and (max_steps is None or max(int(step[i]) for i in groups[g]) < max_steps))
+        return not all(stop[i] for i in groups[g]) and (
+            max_steps is None or max(int(step[i]) for i in groups[g]) < max_steps
+        )
 
     # groups ready for their next round: `queue` (round, group) within the run-ahead limit, `later`
     # round -> groups beyond it; a group that stopped or reached max_steps leaves both
@@ -383,14 +496,16 @@ def _run_locked(sw, out: Path, tmp: Path, t_start: float, commit: str, chunk_ste
             finished, _ = cf.wait(list(inflight), return_when=cf.FIRST_COMPLETED)
             for fut in finished:
                 g, r = inflight.pop(fut)
-                crs = _result(fut, f"lane {groups[g][0]}" if M == 1 else f"the team of lanes {groups[g][0]}.."
-                              f"{groups[g][-1]}")
+                crs = _result(
+                    fut, f"lane {groups[g][0]}" if M == 1 else f"the team of lanes {groups[g][0]}..{groups[g][-1]}"
+                )
                 pending.setdefault(r, {})[g] = crs
                 for cr in crs:
                     latest[cr.lane] = cr.state
                     lane_steps += cr.steps
-                if goes_on(g, {cr.lane: cr.stopped for cr in crs}, {cr.lane: cr.state["ctr"][kn.CTR_STEP]
-                                                                  for cr in crs}):
+                if goes_on(
+                    g, {cr.lane: cr.stopped for cr in crs}, {cr.lane: cr.state["ctr"][kn.CTR_STEP] for cr in crs}
+                ):
                     if r + 1 < ran + AHEAD:
                         queue.append((r + 1, g))
                     else:
@@ -403,8 +518,14 @@ def _run_locked(sw, out: Path, tmp: Path, t_start: float, commit: str, chunk_ste
                         i = cr.lane
                         rows += cr.records
                         for s in cr.snapshots:
-                            snap.save(batch.lane_dir(out, i) / f"trial_{s.trial:06d}.npz", i, s.trial, s.w_mu,
-                                      s.w_c, s.w_sigma)
+                            snap.save(
+                                batch.lane_dir(out, i) / f"trial_{s.trial:06d}.npz",
+                                i,
+                                s.trial,
+                                s.w_mu,
+                                s.w_c,
+                                s.w_sigma,
+                            )
                         states[i] = cr.state
                         ctr[i] = cr.state["ctr"]
                         if cr.stopped and not stopped[i]:
@@ -428,9 +549,20 @@ def _run_locked(sw, out: Path, tmp: Path, t_start: float, commit: str, chunk_ste
                 if progress:
                     wall = time.time() - t_loop
                     left = batch.remaining_steps(H, stop_rules, max_steps, M)
-                    batch.progress_line(sw.name, dt, int(H.trial.sum()) - trials0, ran * chunk_steps, wall, H, L,
-                                        left, max_seconds, time.time() - t_start, lane_steps=lane_steps,
-                                        where=f" on {processes} processes")
+                    batch.progress_line(
+                        sw.name,
+                        dt,
+                        int(H.trial.sum()) - trials0,
+                        ran * chunk_steps,
+                        wall,
+                        H,
+                        L,
+                        left,
+                        max_seconds,
+                        time.time() - t_start,
+                        lane_steps=lane_steps,
+                        where=f" on {processes} processes",
+                    )
         for fut in list(inflight):  # rounds beyond the last written one: dropped, rerun on resume
             fut.cancel()
         if ran % checkpoint_every != 0 and states[0] is not None:
@@ -442,8 +574,11 @@ def _run_locked(sw, out: Path, tmp: Path, t_start: float, commit: str, chunk_ste
         complete = bool(np.all(H.stopped))
         if (complete or finish) and not (out / "eval.csv").exists() and sw.eval_trials > 0:
             if progress:
-                print(f"[{sw.name}] evaluating the final policies ({sw.eval_trials} trials per lane and "
-                      "phase)", file=sys.stderr, flush=True)
+                print(
+                    f"[{sw.name}] evaluating the final policies ({sw.eval_trials} trials per lane and phase)",
+                    file=sys.stderr,
+                    flush=True,
+                )
             futs = [pool.submit(worker.evaluate, i, sw.eval_trials, weights(i)) for i in range(L)]
             rows = [row for i, f in enumerate(futs) for row in _result(f, f"the evaluation of lane {i}")]
             order = {p: k for k, (p, _) in enumerate(worker.EVAL_PHASES)}
@@ -451,10 +586,18 @@ def _run_locked(sw, out: Path, tmp: Path, t_start: float, commit: str, chunk_ste
             rundir.atomic_write(out / "eval.csv", batch.csv_text(("phase",) + TRIAL_COLUMNS, rows).encode())
     wall = time.time() - t_start
     steps = int(H.step.max())
-    info = {**{k: v for k, v in started.items() if k != "running"},
-            "wall_s": round(wall, 3), "compile_s": round(compile_s, 3), "chunk_steps": chunk_steps,
-            "steps_to": steps, "chunks_run": ran, "lanes": L, "lane_steps": lane_steps,
-            "trials": int(H.trial.sum()), "complete": complete,
-            "evaluated_at_cap": bool(finish and not complete and (out / "eval.csv").exists())}
+    info = {
+        **{k: v for k, v in started.items() if k != "running"},
+        "wall_s": round(wall, 3),
+        "compile_s": round(compile_s, 3),
+        "chunk_steps": chunk_steps,
+        "steps_to": steps,
+        "chunks_run": ran,
+        "lanes": L,
+        "lane_steps": lane_steps,
+        "trials": int(H.trial.sum()),
+        "complete": complete,
+        "evaluated_at_cap": bool(finish and not complete and (out / "eval.csv").exists()),
+    }
     rundir.write_json(out / "run.json", runs + [info])
     return batch.RunResult(out, steps, chunks, int(H.trial.sum()), complete, resumed_from, wall, compile_s)

@@ -17,6 +17,7 @@ the library the Python bindings load, called on the bindings' MjModel/MjData add
 (`_address`): linked into the compiled code by numba (so that a whole run of learning steps,
 `run_steps`, is one call with no Python in between), through ctypes otherwise.
 """
+
 from __future__ import annotations
 
 import ctypes
@@ -36,6 +37,7 @@ try:
 
     COMPILED = not numba.config.DISABLE_JIT
 except ImportError:  # run as plain Python
+
     def jit(f):
         return f
 
@@ -45,8 +47,9 @@ except ImportError:  # run as plain Python
 def _mujoco_library() -> str:
     """The MuJoCo shared library the Python bindings load (next to them in the mujoco package)."""
     here = os.path.dirname(mujoco.__file__)
-    libs = sorted(p for pat in ("libmujoco*.so*", "libmujoco*.dylib", "mujoco*.dll")
-                  for p in glob.glob(os.path.join(here, pat)))
+    libs = sorted(
+        p for pat in ("libmujoco*.so*", "libmujoco*.dylib", "mujoco*.dll") for p in glob.glob(os.path.join(here, pat))
+    )
     if not libs:
         raise ImportError(f"cpgjax.native: no MuJoCo library (libmujoco) next to the bindings in {here}")
     return libs[0]
@@ -76,18 +79,71 @@ _mj_step, _mj_rne_post = _mujoco_functions("mj_step", "mj_rnePostConstraint")
 # cst slots: time steps, eq 1-3 (CPG; its 6 x 6 W is a separate argument), eq 14-15 (feedback),
 # robot, eqs 4-12 (mapper), leg geometry, start-up controller, eq 29 (reward), eqs 16-28
 # (learner), protocol switches, NGnet box.
-(C_LEARN_DT, C_PHYS_DT, C_CPG_DT, C_N_CPG, C_TAU, C_TAU_P, C_C, C_GAMMA,
- C_H_ER, C_H_VSR, C_MG, C_A5_MAX,
- C_SIN_SLOPE, C_COS_SLOPE, C_SETTLE, C_RAMP, C_GYRO_ALPHA, C_FALL_H, C_FALL_TILT,
- C_X0, C_Z0, C_A_X, C_A_Z, C_Y0_L, C_Y0_R, C_KAPPA, C_LAT_CORR,
- C_HIP_Y, C_HIP_DROP, C_L_THIGH, C_L_SHANK, C_ANKLE_H, C_D_MIN, C_D_MAX,
- C_K5,
- C_K_H, C_H_PRIME, C_K_S, C_FALL_R, C_VX_SRC,
- C_L_TAU, C_L_ALPHA, C_KAPPA_C, C_BETA_MU, C_BETA_SIGMA, C_KAPPA_MU, C_KAPPA_SIGMA, C_RATE, C_TERMINAL,
- C_USE_POLICY, C_LEARN, C_NOISE_SCALE,
- C_X_LO0, C_X_LO1, C_X_HI0, C_X_HI1,
- C_PELVIS, C_SOLE_L, C_SOLE_R, C_FOOT_L, C_FOOT_R,
- C_OBS_DELAY, C_OBS_NOISE) = range(63)
+(
+    C_LEARN_DT,
+    C_PHYS_DT,
+    C_CPG_DT,
+    C_N_CPG,
+    C_TAU,
+    C_TAU_P,
+    C_C,
+    C_GAMMA,
+    C_H_ER,
+    C_H_VSR,
+    C_MG,
+    C_A5_MAX,
+    C_SIN_SLOPE,
+    C_COS_SLOPE,
+    C_SETTLE,
+    C_RAMP,
+    C_GYRO_ALPHA,
+    C_FALL_H,
+    C_FALL_TILT,
+    C_X0,
+    C_Z0,
+    C_A_X,
+    C_A_Z,
+    C_Y0_L,
+    C_Y0_R,
+    C_KAPPA,
+    C_LAT_CORR,
+    C_HIP_Y,
+    C_HIP_DROP,
+    C_L_THIGH,
+    C_L_SHANK,
+    C_ANKLE_H,
+    C_D_MIN,
+    C_D_MAX,
+    C_K5,
+    C_K_H,
+    C_H_PRIME,
+    C_K_S,
+    C_FALL_R,
+    C_VX_SRC,
+    C_L_TAU,
+    C_L_ALPHA,
+    C_KAPPA_C,
+    C_BETA_MU,
+    C_BETA_SIGMA,
+    C_KAPPA_MU,
+    C_KAPPA_SIGMA,
+    C_RATE,
+    C_TERMINAL,
+    C_USE_POLICY,
+    C_LEARN,
+    C_NOISE_SCALE,
+    C_X_LO0,
+    C_X_LO1,
+    C_X_HI0,
+    C_X_HI1,
+    C_PELVIS,
+    C_SOLE_L,
+    C_SOLE_R,
+    C_FOOT_L,
+    C_FOOT_R,
+    C_OBS_DELAY,
+    C_OBS_NOISE,
+) = range(63)
 N_CONST = 63
 MAX_DELAY = 7  # most learning steps of input delay (cpgjax.proxy.MAX_DELAY; tests hold them equal)
 
@@ -98,8 +154,29 @@ MAX_DELAY = 7  # most learning steps of input delay (cpgjax.proxy.MAX_DELAY; tes
 # the policy input's noise obs_noise n_k of this step (2) and its delay ring (trial.py "Policy input":
 # obs_{k-1}, ..., obs_{k-MAX_DELAY}, newest first, (roll, pitch) pairs).
 S_Z, S_ZP, S_FILT = 0, 6, 12
-(S_F_L, S_F_R, S_ROLL, S_T, S_FELL, S_NAN, S_V_X, S_V_X_ST, S_X0, S_SOLE0_L, S_SOLE0_R,
- S_RET, S_SPEED, S_W_SIGMA, S_E_SIGMA, S_HAS_PREV, S_DELTA, S_A5, S_V, S_NOISE, S_XN) = range(15, 36)
+(
+    S_F_L,
+    S_F_R,
+    S_ROLL,
+    S_T,
+    S_FELL,
+    S_NAN,
+    S_V_X,
+    S_V_X_ST,
+    S_X0,
+    S_SOLE0_L,
+    S_SOLE0_R,
+    S_RET,
+    S_SPEED,
+    S_W_SIGMA,
+    S_E_SIGMA,
+    S_HAS_PREV,
+    S_DELTA,
+    S_A5,
+    S_V,
+    S_NOISE,
+    S_XN,
+) = range(15, 36)
 S_RING = 37
 N_STATE = S_RING + 2 * MAX_DELAY
 
@@ -110,8 +187,19 @@ N_LW = 6
 
 # ctr slots: learning steps taken, trials completed, steps into the trial, the trial's switch step,
 # success streak, success trial (-1 none), falls, non-finite trials, diverged, stopped, snapshots taken
-(CTR_STEP, CTR_TRIAL, CTR_TRIAL_STEP, CTR_SWITCH, CTR_STREAK, CTR_SUCCESS, CTR_FALLS, CTR_NANS, CTR_DIVERGED,
- CTR_STOPPED, CTR_SNAPS) = range(11)
+(
+    CTR_STEP,
+    CTR_TRIAL,
+    CTR_TRIAL_STEP,
+    CTR_SWITCH,
+    CTR_STREAK,
+    CTR_SUCCESS,
+    CTR_FALLS,
+    CTR_NANS,
+    CTR_DIVERGED,
+    CTR_STOPPED,
+    CTR_SNAPS,
+) = range(11)
 N_CTR = 11
 
 # codes `learn` returns
@@ -121,6 +209,7 @@ STEP_GOES_ON, STEP_ENDS, STEP_ENDS_DIVERGED = 0, 1, 2
 # ----------------------------------------------------------------------------------------------
 # CPG, feedback (eqs 1-3, 13-15)
 # ----------------------------------------------------------------------------------------------
+
 
 @jit
 def cpg_euler(W, tau, tau_p, c, gamma, z, zp, a, dt, n):
@@ -171,6 +260,7 @@ def startup_a5(k5, a5_max, roll_rate):
 # ----------------------------------------------------------------------------------------------
 # mapper (eqs 4-12) and leg IK (cpgjax.kinematics)
 # ----------------------------------------------------------------------------------------------
+
 
 @jit
 def foot_pose(cst, side, dq_z, dq_x):
@@ -237,6 +327,7 @@ def leg_targets(cst, dq_z, dq_x, out):
 # one physics step's controller and sensors (cpgjax.robot.step's substep)
 # ----------------------------------------------------------------------------------------------
 
+
 @jit
 def control(cst, W, st, ctrl):
     """Before a physics step: eq 14 a1 from the roll and sole forces of the last one, eq 13's
@@ -245,7 +336,7 @@ def control(cst, W, st, ctrl):
     a1 = a1_reflex(cst[C_H_ER], cst[C_H_VSR], st[S_F_R], st[S_F_L], cst[C_MG], st[S_ROLL])  # eq 14
     a = np.empty(6)
     feedback_vector(a1, st[S_A5], a)  # eq 13
-    z, zp = st[S_Z:S_Z + 6], st[S_ZP:S_ZP + 6]
+    z, zp = st[S_Z : S_Z + 6], st[S_ZP : S_ZP + 6]
     cpg_euler(W, cst[C_TAU], cst[C_TAU_P], cst[C_C], cst[C_GAMMA], z, zp, a, cst[C_CPG_DT], int(cst[C_N_CPG]))
     ramp = cpg_ramp(cst, st[S_T] + cst[C_PHYS_DT])
     q0, q1 = max(z[0], 0.0), max(z[1], 0.0)
@@ -306,8 +397,11 @@ def soles_x(cst, site_xpos, xpos, xmat):
     out = np.empty(2)
     for s in range(2):
         site = int(cst[C_SOLE_L + s])
-        out[s] = ((site_xpos[site, 0] - xpos[p, 0]) * xmat[p, 0] + (site_xpos[site, 1] - xpos[p, 1])
-                  * xmat[p, 3] + (site_xpos[site, 2] - xpos[p, 2]) * xmat[p, 6])
+        out[s] = (
+            (site_xpos[site, 0] - xpos[p, 0]) * xmat[p, 0]
+            + (site_xpos[site, 1] - xpos[p, 1]) * xmat[p, 3]
+            + (site_xpos[site, 2] - xpos[p, 2]) * xmat[p, 6]
+        )
     return out
 
 
@@ -324,7 +418,7 @@ def end_env_step(cst, st, qpos, qvel, xmat, site_xpos, xpos):
     st[S_SOLE0_L], st[S_SOLE0_R] = sx[0], sx[1]
     roll, pitch = roll_pitch(cst, xmat[int(cst[C_PELVIS])])
     finite = True
-    for v in st[S_Z:S_Z + 6]:
+    for v in st[S_Z : S_Z + 6]:
         finite = finite and math.isfinite(v)
     for v in qpos:
         finite = finite and math.isfinite(v)
@@ -332,8 +426,7 @@ def end_env_step(cst, st, qpos, qvel, xmat, site_xpos, xpos):
         finite = finite and math.isfinite(v)
     if not finite:
         st[S_NAN] = 1.0
-    if (st[S_NAN] > 0 or qpos[2] < cst[C_FALL_H] or abs(roll) > cst[C_FALL_TILT]
-            or abs(pitch) > cst[C_FALL_TILT]):
+    if st[S_NAN] > 0 or qpos[2] < cst[C_FALL_H] or abs(roll) > cst[C_FALL_TILT] or abs(pitch) > cst[C_FALL_TILT]:
         st[S_FELL] = 1.0
     st[S_X0] = qpos[0]
 
@@ -341,6 +434,7 @@ def end_env_step(cst, st, qpos, qvel, xmat, site_xpos, xpos):
 # ----------------------------------------------------------------------------------------------
 # NGnet (eqs 30-33) and the Kimura learner (eqs 16-28; cpgjax/learner.py's discretisation)
 # ----------------------------------------------------------------------------------------------
+
 
 @jit
 def basis(net, lo0, lo1, hi0, hi1, x0, x1, out):
@@ -522,8 +616,13 @@ def learn(cst, st, lw, net, scratch, qpos, walking, timeout_at, trial_step):
     timeout_at reached by trial_step + 1) or STEP_ENDS_DIVERGED (the update was discarded)."""
     obs0, obs1 = st[S_FILT], st[S_FILT + 1]
     h1, v_x, v_st = qpos[2], st[S_V_X], st[S_V_X_ST]
-    nan = (st[S_NAN] > 0 or not math.isfinite(obs0) or not math.isfinite(obs1) or not math.isfinite(h1)
-           or not math.isfinite(v_x))
+    nan = (
+        st[S_NAN] > 0
+        or not math.isfinite(obs0)
+        or not math.isfinite(obs1)
+        or not math.isfinite(h1)
+        or not math.isfinite(v_x)
+    )
     fell = st[S_FELL] > 0 or nan
     v_x = v_x if math.isfinite(v_x) else 0.0
     v_st = v_st if math.isfinite(v_st) else 0.0
@@ -564,6 +663,7 @@ def learn(cst, st, lw, net, scratch, qpos, walking, timeout_at, trial_step):
 # learning steps in one compiled call
 # ----------------------------------------------------------------------------------------------
 
+
 @jit
 def env_physics(ma, da, n_substeps, cst, W, st, ctrl, qpos, qvel, xmat, site_xpos, xpos, cfrc_ext):
     """One learning step's physics (cpgjax.robot.step) with the a5 in st[S_A5]: n_substeps times
@@ -576,8 +676,27 @@ def env_physics(ma, da, n_substeps, cst, W, st, ctrl, qpos, qvel, xmat, site_xpo
 
 
 @jit
-def learning_step(ma, da, n_substeps, cst, W, st, lw, net, scratch, ctr, walk_steps, z,
-                  ctrl, qpos, qvel, xmat, site_xpos, xpos, cfrc_ext):
+def learning_step(
+    ma,
+    da,
+    n_substeps,
+    cst,
+    W,
+    st,
+    lw,
+    net,
+    scratch,
+    ctr,
+    walk_steps,
+    z,
+    ctrl,
+    qpos,
+    qvel,
+    xmat,
+    site_xpos,
+    xpos,
+    cfrc_ext,
+):
     """One learning step of trial.advance (before the environment reset) with its standard normals
     z: the exploration noise noise_scale z[0], `act` on x_k (`policy_input`), `env_physics`, the
     ring's push, the next step's input noise obs_noise (z[1], z[2]) (none read at obs_noise 0),
@@ -606,8 +725,28 @@ def step_draws(cst) -> int:
 
 
 @jit
-def run_steps(ma, da, n_substeps, cst, W, st, lw, net, scratch, ctr, walk_steps, rng, n,
-              ctrl, qpos, qvel, xmat, site_xpos, xpos, cfrc_ext):
+def run_steps(
+    ma,
+    da,
+    n_substeps,
+    cst,
+    W,
+    st,
+    lw,
+    net,
+    scratch,
+    ctr,
+    walk_steps,
+    rng,
+    n,
+    ctrl,
+    qpos,
+    qvel,
+    xmat,
+    site_xpos,
+    xpos,
+    cfrc_ext,
+):
     """Up to n `learning_step`s, each with its standard normals drawn from rng (one, then two
     more where obs_noise > 0); stops early at a trial end. Returns (steps taken, the last step's
     code)."""
@@ -619,8 +758,27 @@ def run_steps(ma, da, n_substeps, cst, W, st, lw, net, scratch, ctr, walk_steps,
         if noisy:
             z[1] = rng.standard_normal()
             z[2] = rng.standard_normal()
-        code = learning_step(ma, da, n_substeps, cst, W, st, lw, net, scratch, ctr, walk_steps, z,
-                             ctrl, qpos, qvel, xmat, site_xpos, xpos, cfrc_ext)
+        code = learning_step(
+            ma,
+            da,
+            n_substeps,
+            cst,
+            W,
+            st,
+            lw,
+            net,
+            scratch,
+            ctr,
+            walk_steps,
+            z,
+            ctrl,
+            qpos,
+            qvel,
+            xmat,
+            site_xpos,
+            xpos,
+            cfrc_ext,
+        )
         done += 1
         if code != STEP_GOES_ON:
             break

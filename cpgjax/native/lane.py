@@ -37,6 +37,7 @@ of workers sharing a learner: cpgjax.native.team); where the physics turns non-f
 MuJoCo may reset the MjData itself (with a warning) before the non-finite test sees it: the trial
 then ends as a fall (MJX substitutes placeholder data and flags it non-finite).
 """
+
 from __future__ import annotations
 
 from typing import NamedTuple
@@ -45,9 +46,20 @@ import mujoco
 import numpy as np
 
 import cpgjax.native.kernel as kn
-from cpgjax.native.kernel import (CTR_DIVERGED, CTR_FALLS, CTR_NANS, CTR_SNAPS, CTR_STEP,  # noqa: F401
-                                  CTR_STOPPED, CTR_STREAK, CTR_SUCCESS, CTR_SWITCH, CTR_TRIAL, CTR_TRIAL_STEP,
-                                  N_CTR)
+from cpgjax.native.kernel import (
+    CTR_DIVERGED,
+    CTR_FALLS,
+    CTR_NANS,
+    CTR_SNAPS,
+    CTR_STEP,
+    CTR_STOPPED,
+    CTR_STREAK,
+    CTR_SUCCESS,
+    CTR_SWITCH,
+    CTR_TRIAL,
+    CTR_TRIAL_STEP,
+    N_CTR,
+)
 from cpgjax.native.params import Policy, build_model, constants, weight_matrix
 
 LEARN_STREAM, EVAL_STREAM = 0, 2
@@ -106,13 +118,13 @@ class Env:
         mujoco.mj_forward(m, d)
         kn.rne_post(*self._addr)
         z, zp = cpg_init()
-        st[kn.S_Z:kn.S_Z + 6] = z if z_noise is None else z + z_noise
-        st[kn.S_ZP:kn.S_ZP + 6] = zp
-        st[kn.S_FILT:kn.S_FILT + 3] = 0.0
+        st[kn.S_Z : kn.S_Z + 6] = z if z_noise is None else z + z_noise
+        st[kn.S_ZP : kn.S_ZP + 6] = zp
+        st[kn.S_FILT : kn.S_FILT + 3] = 0.0
         kn.sense(self.cst, st, qvel, xmat, cfrc_ext, False)
         st[[kn.S_T, kn.S_FELL, kn.S_NAN, kn.S_V_X, kn.S_V_X_ST]] = 0.0
         st[kn.S_X0] = qpos[0]
-        st[kn.S_SOLE0_L:kn.S_SOLE0_R + 1] = kn.soles_x(self.cst, site_xpos, xpos, xmat)
+        st[kn.S_SOLE0_L : kn.S_SOLE0_R + 1] = kn.soles_x(self.cst, site_xpos, xpos, xmat)
 
     def physics(self) -> None:
         """One learning step's physics with the a5 in st[S_A5] (eq 15 applied)."""
@@ -152,8 +164,9 @@ class Lane:
     a non-finite update (diverged: the update is discarded, the trial ends as a non-finite fall).
     """
 
-    def __init__(self, policy: Policy, seed: int, lane: int = 0, stream: int = LEARN_STREAM,
-                 sensor: tuple[int, float] = (0, 0.0)):
+    def __init__(
+        self, policy: Policy, seed: int, lane: int = 0, stream: int = LEARN_STREAM, sensor: tuple[int, float] = (0, 0.0)
+    ):
         P = policy.params
         self.policy, self.lane = policy, int(lane)
         self.st = np.zeros(kn.N_STATE)
@@ -170,20 +183,38 @@ class Lane:
         tp, rp = P.trial, P.env.robot
         self.dt = float(P.learner.dt)
         self.walk_steps = int(round(float(tp.walk_time) / self.dt))
-        self._switch = (float(tp.switch_min), float(tp.switch_max),
-                        float(rp.settle_time) + float(rp.ramp_time))
-        self._rules = tuple(int(getattr(tp, k)) for k in ("success_trials", "trials_after_success",
-                                                            "max_trials_without_success", "max_trials",
-                                                            "snapshot_every"))
+        self._switch = (float(tp.switch_min), float(tp.switch_max), float(rp.settle_time) + float(rp.ramp_time))
+        self._rules = tuple(
+            int(getattr(tp, k))
+            for k in (
+                "success_trials",
+                "trials_after_success",
+                "max_trials_without_success",
+                "max_trials",
+                "snapshot_every",
+            )
+        )
         self.noise_scale, self.reset_noise = float(tp.noise_scale), float(rp.reset_noise)
         delay, noise = sensor
         if not (isinstance(delay, (int, np.integer)) and 0 <= delay <= kn.MAX_DELAY) or not 0.0 <= noise < np.inf:
-            raise ValueError(f"sensor (obs_delay, obs_noise) must be an integer in [0, {kn.MAX_DELAY}] and a "
-                             f"finite number >= 0, got {sensor!r}")
+            raise ValueError(
+                f"sensor (obs_delay, obs_noise) must be an integer in [0, {kn.MAX_DELAY}] and a "
+                f"finite number >= 0, got {sensor!r}"
+            )
         self.cst[kn.C_OBS_DELAY], self.cst[kn.C_OBS_NOISE] = int(delay), float(noise)
         env = self.env  # the kernel's arguments before the draws and after them: the state's objects
-        self._args = (*env._addr, env.n_substeps, self.cst, env.W, self.st, self.lw, self.net, self._scratch,
-                      self.ctr, self.walk_steps)
+        self._args = (
+            *env._addr,
+            env.n_substeps,
+            self.cst,
+            env.W,
+            self.st,
+            self.lw,
+            self.net,
+            self._scratch,
+            self.ctr,
+            self.walk_steps,
+        )
         self._views = env._views
         self._draws = kn.step_draws(self.cst)
         self._start_trial()
@@ -195,8 +226,13 @@ class Lane:
         m, d = self.env.model, self.env.data
         phys = np.empty(mujoco.mj_stateSize(m, STATE_SPEC))
         mujoco.mj_getState(m, d, phys, STATE_SPEC)
-        return {"physics": phys, "st": self.st.copy(), "lw": self.lw.copy(), "ctr": self.ctr.copy(),
-                "rng": self.rng.bit_generator.state}
+        return {
+            "physics": phys,
+            "st": self.st.copy(),
+            "lw": self.lw.copy(),
+            "ctr": self.ctr.copy(),
+            "rng": self.rng.bit_generator.state,
+        }
 
     def set_state(self, state: dict) -> None:
         """Restore `get_state`'s dict (of this lane's policy): the lane continues bit for bit."""
@@ -219,7 +255,7 @@ class Lane:
 
     # protocol ---------------------------------------------------------------------------------
     def _start_trial(self) -> None:
-        self.st[kn.S_RING:] = 0.0  # obs_j = 0 before the trial's first step
+        self.st[kn.S_RING :] = 0.0  # obs_j = 0 before the trial's first step
         lo, hi, pre = self._switch
         self.ctr[CTR_SWITCH] = int(round((self.rng.uniform(lo, hi) + pre) / self.dt))
         noise = self.reset_noise * self.rng.standard_normal(6) if self.reset_noise > 0 else None
@@ -256,15 +292,26 @@ class Lane:
         trial = int(ctr[CTR_TRIAL]) + 1
         speed = float(st[kn.S_SPEED]) / n_walk if n_walk > 0 else 0.0
         sigma = float(kn.sigmoid(st[kn.S_W_SIGMA]))
-        records.append((self.lane, trial, int(ctr[CTR_STEP]), float(st[kn.S_RET]), n_walk * self.dt,
-                        int(ctr[CTR_SWITCH]) * self.dt, fell, nan, speed, sigma))
+        records.append(
+            (
+                self.lane,
+                trial,
+                int(ctr[CTR_STEP]),
+                float(st[kn.S_RET]),
+                n_walk * self.dt,
+                int(ctr[CTR_SWITCH]) * self.dt,
+                fell,
+                nan,
+                speed,
+                sigma,
+            )
+        )
         ctr[CTR_TRIAL] = trial
         ctr[CTR_STREAK] = 0 if fell else ctr[CTR_STREAK] + 1
         if ctr[CTR_SUCCESS] < 0 and ctr[CTR_STREAK] >= success_trials:
             ctr[CTR_SUCCESS] = trial
         success = int(ctr[CTR_SUCCESS])
-        stop = (trial >= max_trials or (success >= 0 and trial >= success + after)
-                or (success < 0 and trial >= without))
+        stop = trial >= max_trials or (success >= 0 and trial >= success + after) or (success < 0 and trial >= without)
         ctr[CTR_FALLS] += fell
         ctr[CTR_NANS] += nan
         ctr[CTR_DIVERGED] |= diverged

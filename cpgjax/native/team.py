@@ -15,6 +15,7 @@ tests/test_native_team.py holds `team_counters` to trial.team_counters and `Team
 engine's rule (trial.team_protocol's plain-loop reference, the shared increment re-derived from
 each worker's own step).
 """
+
 from __future__ import annotations
 
 from collections.abc import Sequence
@@ -22,15 +23,25 @@ from collections.abc import Sequence
 import numpy as np
 
 import cpgjax.native.kernel as kn
-from cpgjax.native.lane import (CTR_DIVERGED, CTR_STOPPED, CTR_STREAK, CTR_SUCCESS, CTR_TRIAL, TRIAL_COLUMNS, Lane,
-                                RunResult, Snapshot)
+from cpgjax.native.lane import (
+    CTR_DIVERGED,
+    CTR_STOPPED,
+    CTR_STREAK,
+    CTR_SUCCESS,
+    CTR_TRIAL,
+    TRIAL_COLUMNS,
+    Lane,
+    RunResult,
+    Snapshot,
+)
 
 WORKER_UPDATES = ("sum", "mean")  # cpgjax.trial.WORKER_UPDATES (tests hold them equal)
 FELL = TRIAL_COLUMNS.index("fell")  # a trial record's fall flag
 
 
-def team_counters(ended: np.ndarray, fell: np.ndarray, streak: int, success_trial: int, n_trials: int,
-                  success_trials: int) -> tuple[int, int, int]:
+def team_counters(
+    ended: np.ndarray, fell: np.ndarray, streak: int, success_trial: int, n_trials: int, success_trials: int
+) -> tuple[int, int, int]:
     """One team's success bookkeeping over one step's trial ends (trial.team_counters, one team).
 
     ended, fell: (M,) bool in lane order, which workers ended a trial at this step and whether it
@@ -119,11 +130,13 @@ class Team:
         ended, fell = np.zeros(M, bool), np.zeros(M, bool)
         for k, f in ends:
             ended[k], fell[k] = True, f
-        self.streak, self.success, self.n = team_counters(ended, fell, self.streak, self.success, self.n,
-                                                          self.success_trials)
+        self.streak, self.success, self.n = team_counters(
+            ended, fell, self.streak, self.success, self.n, self.success_trials
+        )
         n, success = self.n, self.success
-        stop = (n >= self.max_trials or (success >= 0 and n >= success + self.after)
-                or (success < 0 and n >= self.without))
+        stop = (
+            n >= self.max_trials or (success >= 0 and n >= success + self.after) or (success < 0 and n >= self.without)
+        )
         for k in run:
             c = self.lanes[k].ctr
             c[CTR_STREAK], c[CTR_SUCCESS] = self.streak, success

@@ -12,6 +12,7 @@ Module state, set once per process by `init`: each lane's policy file, seed and 
 team combines its workers' increments. Never imports JAX:
 a spawned worker starts with NumPy, MuJoCo and numba's cached kernel only.
 """
+
 from __future__ import annotations
 
 import json
@@ -50,8 +51,13 @@ class ChunkResult(NamedTuple):
     state: dict
 
 
-def init(files: Sequence[str], seeds: Sequence[int], sensors: Sequence[tuple[int, float]],
-         watch_parent: bool = False, worker_update: str = "sum") -> None:
+def init(
+    files: Sequence[str],
+    seeds: Sequence[int],
+    sensors: Sequence[tuple[int, float]],
+    watch_parent: bool = False,
+    worker_update: str = "sum",
+) -> None:
     """Set this process's lanes: lane i reads policy file files[i] and has seed seeds[i] and the
     policy input's (obs_delay, obs_noise) sensors[i] (native.Lane's sensor); a team's increments
     combine by worker_update ("sum" or "mean", native.Team). watch_parent (worker processes): end
@@ -103,8 +109,10 @@ def learn(lanes: Sequence[int], n_steps: int, states: Sequence[dict | None]) -> 
             ln.set_state(state)
         built.append(ln)
     runs = [built[0].run(n_steps)] if len(built) == 1 else Team(built, _worker_update).run(n_steps)
-    return [ChunkResult(i, r.records, r.snapshots, r.steps, r.stopped, ln.get_state())
-            for i, ln, r in zip(lanes, built, runs)]
+    return [
+        ChunkResult(i, r.records, r.snapshots, r.steps, r.stopped, ln.get_state())
+        for i, ln, r in zip(lanes, built, runs)
+    ]
 
 
 def evaluation_policy(pf: PolicyFile, use_policy: float, eval_trials: int) -> Policy:
@@ -113,9 +121,14 @@ def evaluation_policy(pf: PolicyFile, use_policy: float, eval_trials: int) -> Po
     trials whatever their outcome, no snapshots."""
     meta = json.loads(json.dumps(pf.metadata))
     meta["params"]["trial"]["fields"].update(
-        use_policy=use_policy, learn=0.0, noise_scale=0.0, max_trials=eval_trials,
-        max_trials_without_success=eval_trials, success_trials=eval_trials + 1,
-        snapshot_every=2**30)
+        use_policy=use_policy,
+        learn=0.0,
+        noise_scale=0.0,
+        max_trials=eval_trials,
+        max_trials_without_success=eval_trials,
+        success_trials=eval_trials + 1,
+        snapshot_every=2**30,
+    )
     return Policy(PolicyFile(pf.path, pf.arrays, meta, pf.model_xml))
 
 
@@ -127,8 +140,13 @@ def evaluate(lane: int, eval_trials: int, weights: tuple, chunk_steps: int = 409
     cpgjax.batch, whose draws are keyed by the lane's step)."""
     rows = []
     for phase, use_policy in EVAL_PHASES:
-        ln = Lane(evaluation_policy(_policy_file(lane), use_policy, eval_trials), _seeds[lane], lane,
-                  stream=EVAL_STREAM, sensor=_sensors[lane])
+        ln = Lane(
+            evaluation_policy(_policy_file(lane), use_policy, eval_trials),
+            _seeds[lane],
+            lane,
+            stream=EVAL_STREAM,
+            sensor=_sensors[lane],
+        )
         ln.set_weights(*weights)
         while not ln.stopped:
             rows += [(phase,) + r for r in ln.run(chunk_steps).records]

@@ -20,6 +20,7 @@ file's created_utc is not: the sweep's identity hashes the weights, not the file
 A policy learned in simulation replaces it with
 `cpgjax export RUN_DIR --lane N --latest --out FILE` and `cpgjax sweep ... --set sweep.init_policy="FILE"`.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -34,13 +35,23 @@ HERE = Path(__file__).resolve().parent
 def write_reference(path, k: float = 2.0) -> Path:
     """Write the reference policy with gain k (s/rad) to `path` (cpgjax/policy.py format)."""
     from cpgjax import evaluate, export, learner, reward, robot, startup, trial
+
     pol = evaluate.reference_policy(k)
-    lp = trial.LaneParams(env=robot.env_params(), learner=learner.kimura_params(rate_scale=0.1),
-                          reward=reward.reward_params(), startup=startup.startup_params(),
-                          trial=trial.trial_params(), net=pol.net)
+    lp = trial.LaneParams(
+        env=robot.env_params(),
+        learner=learner.kimura_params(rate_scale=0.1),
+        reward=reward.reward_params(),
+        startup=startup.startup_params(),
+        trial=trial.trial_params(),
+        net=pol.net,
+    )
     w = trial.PolicyWeights(w_mu=pol.w_mu, w_c=np.zeros_like(pol.w_mu), w_sigma=np.float32(0.0))
-    return export.export_policy(path, w, lp, {"reference_k": float(k), "fit_rms": pol.meta["fit_rms"],
-                                              "made_by": "sweeps/policies/make_reference.py"})
+    return export.export_policy(
+        path,
+        w,
+        lp,
+        {"reference_k": float(k), "fit_rms": pol.meta["fit_rms"], "made_by": "sweeps/policies/make_reference.py"},
+    )
 
 
 def main(argv=None) -> int:
