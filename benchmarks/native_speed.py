@@ -157,7 +157,7 @@ def _worker(
 ) -> None:
     try:
         res = time_lanes(
-            native.Policy.from_file(policy_path),
+            native.Policy.load(policy_path),
             n_lanes,
             steps,
             warmup,

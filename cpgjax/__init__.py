@@ -8,7 +8,7 @@ deployment side, never imports JAX)::
     result = cpgjax.run_sweep(sw, "runs/demo")        # cpgjax.backend.run_sweep: run or resume, mjx or native
     run = cpgjax.load_run("runs/demo")                # analysis.rundata.load_run: lanes, trials, evaluations
     lanes = cpgjax.lane_results(run)                  # analysis.rundata.lane_results: success, trials per lane
-    policy = cpgjax.load_policy("policy.npz")         # cpgjax.native.Policy: a `cpgjax export` file, NumPy side
+    policy = cpgjax.load_policy("policy.npz")         # cpgjax.policy.Policy: a `cpgjax export` file, NumPy side
     walk = cpgjax.run_policy(policy, walk_time=10.0)  # cpgjax.numpy_controller.run_policy: walk it in MuJoCo
 """
 
@@ -27,7 +27,7 @@ _API = {
     "run_sweep": ("cpgjax.backend", "run_sweep"),
     "load_run": ("analysis.rundata", "load_run"),
     "lane_results": ("analysis.rundata", "lane_results"),
-    "Policy": ("cpgjax.native.params", "Policy"),
+    "Policy": ("cpgjax.policy", "Policy"),
     "run_policy": ("cpgjax.numpy_controller", "run_policy"),
 }
 __all__ = ["__version__", "load_policy", *_API]
@@ -37,7 +37,7 @@ def load_policy(path):
     """A `cpgjax-policy` file (cpgjax/policy.py) read and validated as a `Policy` (NumPy arrays,
     its parameters, `act(obs)`); PolicyFileError (a ValueError) naming the file if malformed. The
     JAX side's NamedTuples of the same file: cpgjax.export.load_policy."""
-    return __getattr__("Policy").from_file(path)
+    return __getattr__("Policy").load(path)
 
 
 def __getattr__(name: str):

@@ -20,8 +20,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from cpgjax import __version__, kinematics, learner, ngnet, numpy_controller, robot, trial
-from cpgjax.native.params import Policy
+from cpgjax import __version__, kinematics, learner, ngnet, robot, trial
 from cpgjax.policy import (
     FORMAT_NAME,
     FORMAT_VERSION,
@@ -29,6 +28,7 @@ from cpgjax.policy import (
     PARAM_GROUPS,
     PolicyFileError,
     model_record,
+    Policy,
     read_policy_file,
     tree_from_json,
     tree_to_json,
@@ -152,7 +152,7 @@ class LoadedPolicy(NamedTuple):
     w_sigma, w_c and fresh traces (ready to act, or to continue learning). lane_params:
     cpgjax.trial.LaneParams (env = robot.EnvParams of MatsuokaParams, MapperParams,
     FeedbackParams, RobotParams; learner, reward, startup, trial; net). a5_max: eq 15's bound.
-    metadata: the JSON metadata. controller: cpgjax.numpy_controller.Policy of the same file.
+    metadata: the JSON metadata. controller: the file as a cpgjax.policy.Policy (the NumPy side).
     """
 
     path: Path
@@ -175,9 +175,7 @@ def load_policy(path) -> LoadedPolicy:
     net = ngnet.NGnet(a["centres"], a["scales"], a["x_low"], a["x_high"])
     state = learner.init(net)._replace(w_mu=a["w_mu"], w_sigma=a["w_sigma"], w_c=a["w_c"])
     lane_params = trial.LaneParams(net=net, **groups)
-    return LoadedPolicy(
-        pf.path, net, state, lane_params, float(pf.metadata["a5_max"]), pf.metadata, numpy_controller.Policy(pf)
-    )
+    return LoadedPolicy(pf.path, net, state, lane_params, float(pf.metadata["a5_max"]), pf.metadata, pf)
 
 
 def policy_from_lane_params(
@@ -190,6 +188,6 @@ def policy_from_lane_params(
     state = learner_state
     if state is None:
         state = learner.init(lane_params.net, lane_params.trial.w_sigma0)
-    return Policy.from_file(
+    return Policy.load(
         export_policy(Path(path), state, lane_params, json.loads(json.dumps(meta or {})), physics=physics, proxy=proxy)
     )

@@ -36,10 +36,10 @@ from typing import NamedTuple
 
 import numpy as np
 
-from cpgjax.policy import Params
+from cpgjax.policy import Params, Policy
 import cpgjax.native.kernel as kn
 from cpgjax.native.lane import Env, cpg_init
-from cpgjax.native.params import IMPLEMENTED_FIELDS, Kinematics, Policy, weight_matrix
+from cpgjax.native.params import IMPLEMENTED_FIELDS, Kinematics, weight_matrix
 
 __all__ = [
     "IMPLEMENTED_FIELDS",
@@ -297,7 +297,7 @@ def run_policy(
     record:       keep a per-step trace (RolloutResult.trace).
     """
     if not isinstance(policy, Policy):
-        policy = Policy.from_file(policy)
+        policy = Policy.load(policy)
     env = env or NativeEnv(policy)
     P = policy.params
     dt = env.learn_dt

@@ -98,10 +98,11 @@ import math
 import zipfile
 import zlib
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any
 
 import numpy as np
 
+import cpgjax.native.kernel as kn
 from cpgjax import rundir
 from cpgjax.proxy import ProxyParams
 
@@ -363,13 +364,60 @@ def check_arrays(arrays: dict, fname: str, exc=PolicyFileError) -> int:
 # ----------------------------------------------------------------------------------------------
 
 
-class PolicyFile(NamedTuple):
-    """The validated contents of a policy file (NumPy arrays, plain JSON metadata)."""
+class Policy:
+    """One policy: the validated contents of a `cpgjax-policy` file and the deployed policy's
+    arithmetic (eqs 31-33 and 15, the native kernel's one implementation). `Policy.load(path)` reads
+    and validates a file (`read_policy_file`), `policy.save(path)` writes it back (atomically).
 
-    path: Path
-    arrays: dict  # key of ARRAY_SHAPES -> float32 array
-    metadata: dict
-    model_xml: str
+    path, arrays (key of ARRAY_SHAPES -> float32 array), metadata (JSON data), model_xml: the file.
+    centres, scales (K, 2); x_low, x_high (2,); w_mu, w_c (K,): float64 copies of the arrays;
+    w_sigma (float); a5_max (float); params (`Params` tree: env, startup, reward, trial, learner);
+    consts (the file's controller constants: time steps, model indices, kinematics); net (K, 4):
+    the NGnet layout as the kernel reads it.
+    """
+
+    def __init__(self, path, arrays: dict, metadata: dict, model_xml: str):
+        self.path, self.arrays, self.metadata, self.model_xml = Path(path), arrays, metadata, model_xml
+        f64 = {k: np.asarray(v, np.float64) for k, v in arrays.items()}
+        self.centres, self.scales, self.x_low, self.x_high = (f64[k] for k in ("centres", "scales", "x_low", "x_high"))
+        self.w_mu, self.w_c, self.w_sigma = f64["w_mu"], f64["w_c"], float(arrays["w_sigma"])
+        self.params = numpy_params(self)  # validates every parameter value (NaN, malformed arrays)
+        self.consts = metadata["controller"]
+        self.a5_max = float(metadata["a5_max"])
+        self.net = np.ascontiguousarray(np.concatenate([self.centres, self.scales], axis=1))
+
+    @classmethod
+    def load(cls, path) -> Policy:
+        """Read and validate a policy file (PolicyFileError, a ValueError, if it is malformed)."""
+        return read_policy_file(path)
+
+    def save(self, path) -> Path:
+        """Write this policy as a `cpgjax-policy` file at `path` (atomically) and return the path."""
+        return write_policy_file(path, self.arrays, self.metadata, self.model_xml)
+
+    def basis(self, obs) -> np.ndarray:
+        """b(x) (K,) of eq 31 for obs = (roll rate, pitch rate), rad/s (clipped to the box)."""
+        b = np.empty(self.centres.shape[0])
+        kn.basis(
+            self.net, self.x_low[0], self.x_low[1], self.x_high[0], self.x_high[1], float(obs[0]), float(obs[1]), b
+        )
+        return b
+
+    def mean(self, obs) -> float:
+        """mu(x) of eq 32 for obs = (roll rate, pitch rate), rad/s (before saturation)."""
+        return float(kn.dot(np.ascontiguousarray(self.w_mu), self.basis(obs)))
+
+    def sigma(self) -> float:
+        """sigma of eq 33."""
+        return float(kn.sigmoid(self.w_sigma))
+
+    def act(self, obs, rng: np.random.Generator | None = None, noise_scale: float = 1.0) -> float:
+        """a5 = a5_max g(v) (eq 15): v = mu(x) (deterministic, rng None) or mu + noise_scale sigma n
+        with n ~ N(0, 1) from `rng` (eq 17, exploration as in learning)."""
+        v = self.mean(obs)
+        if rng is not None:
+            v += noise_scale * self.sigma() * float(rng.standard_normal())
+        return float(kn.saturate(v, self.a5_max))
 
 
 # what a damaged or foreign .npz raises inside np.load / NpzFile (zipfile, zlib, numpy's .npy reader)
@@ -458,7 +506,7 @@ def latest_snapshot(run_dir: Path, lane: int):
     return (snaps[-1], "latest snapshot") if snaps else (None, None)
 
 
-def read_policy_file(path) -> PolicyFile:
+def read_policy_file(path) -> Policy:
     """Read and validate a `cpgjax-policy` file (NumPy only). Raises PolicyFileError on any problem."""
     path = Path(path)
     fname = str(path)
@@ -543,16 +591,15 @@ def read_policy_file(path) -> PolicyFile:
         raise PolicyFileError(
             f"{fname}: metadata says {metadata['policy']['n_basis']!r} basis functions, the arrays hold {K}"
         )
-    pf = PolicyFile(path, {k: v.astype(np.float32) for k, v in arrays.items()}, metadata, model_xml)
-    params = numpy_params(pf)  # validates every parameter value (NaN, malformed arrays)
-    fb_a5 = params.env.feedback.a5_max
+    pf = Policy(path, {k: v.astype(np.float32) for k, v in arrays.items()}, metadata, model_xml)
+    fb_a5 = pf.params.env.feedback.a5_max
     if abs(fb_a5 - a5_max) > 1e-6 * max(1.0, abs(a5_max)):
         raise PolicyFileError(f"{fname}: a5_max = {a5_max} but params.env.feedback.a5_max = {fb_a5}")
     return pf
 
 
-def numpy_params(policy_file: PolicyFile) -> Params:
-    """The lane's parameter sets of a read policy file as `Params` of NumPy values:
+def numpy_params(policy_file: Policy) -> Params:
+    """The lane's parameter sets of a policy file's metadata as `Params` of NumPy values:
     ``p.env.cpg.tau_cpg``, ``p.startup``, ``p.reward``, ``p.trial``, ``p.learner``."""
     fname = str(policy_file.path)
     groups = policy_file.metadata["params"]

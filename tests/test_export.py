@@ -143,7 +143,7 @@ def test_write_is_atomic_and_validated(tmp_path, lane_params, policy_path):
 
 def test_numpy_side_never_imports_jax(policy_path):
     code = (
-        f"import sys; from cpgjax import numpy_controller as nc; p = nc.Policy.from_file({str(policy_path)!r});"
+        f"import sys; from cpgjax import numpy_controller as nc; p = nc.Policy.load({str(policy_path)!r});"
         "r = nc.run_policy(p, walk_time=0.2, switch_step=5); assert not r.fell;"
         "assert not any(m == 'jax' or m.startswith('jax.') for m in sys.modules), 'jax imported'"
     )
@@ -309,7 +309,7 @@ def test_native_rollout_falls_where_mjx_falls(loaded, mjx_run, policy_path):
     # MJX / native 1.68 / 1.54 at gain -4, 1.74 / 2.61 at -2, 1.15 / 1.50 at -6.
     ls = loaded.learner_state
     _, _, ended_j = mjx_run(ls._replace(w_mu=-2.0 * ls.w_mu))
-    pol = nc.Policy.from_file(policy_path)
+    pol = nc.Policy.load(policy_path)
     pol.w_mu = -2.0 * pol.w_mu
     r = nc.run_policy(pol, switch_step=SWITCH_STEP, walk_time=20.0)
     fall_step_j = int(np.argmax(ended_j))
@@ -426,10 +426,10 @@ def test_a_proxy_learned_policy_replays_on_the_proxy_model(tmp_path, lane_params
 
     p = proxy.proxy_params()
     path = export_policy(tmp_path / "proxy.npz", make_learner_state(lane_params.net), lane_params, proxy=p)
-    pol = nc.Policy.from_file(path)
+    pol = nc.Policy.load(path)
     assert pol.metadata["model"]["proxy"] == p._asdict()
     want = proxy.proxy_mj_model(mujoco.MjModel.from_xml_path(str(robot.DEFAULT_XML)), p)
-    got, nominal = nc.NativeEnv(pol).model, nc.NativeEnv(nc.Policy.from_file(policy_path)).model
+    got, nominal = nc.NativeEnv(pol).model, nc.NativeEnv(nc.Policy.load(policy_path)).model
     for field in ("body_mass", "body_ipos", "dof_frictionloss", "dof_damping", "geom_friction", "geom_solref"):
         np.testing.assert_array_equal(getattr(got, field), getattr(want, field), err_msg=field)
         assert not np.array_equal(getattr(nominal, field), getattr(want, field)), field
@@ -491,7 +491,7 @@ def test_numpy_controller_refuses_parameters_it_does_not_implement(tmp_path, pol
         match=r"newer.npz: params.env.robot has fields .*'foot_friction'.*; this NumPy "
         r"controller implements exactly",
     ):
-        nc.Policy.from_file(bad)  # ... that this controller cannot run faithfully
+        nc.NativeEnv(nc.Policy.load(bad))  # ... that this controller cannot run faithfully
 
 
 # ------------------------------------------------------------------------------------------------

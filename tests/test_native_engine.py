@@ -108,7 +108,7 @@ def test_lane_states_round_trip_through_the_checkpoint_arrays(tmp_path):
     sw = sweep.parse(MINI_SWEEP)
     files = engine.write_lane_files(sw, tmp_path)
     assert len(set(files)) == 2  # one file per distinct parameters (kS0; kS1 x 2)
-    lanes = [Lane(Policy.from_file(f), seed=s) for f, s in zip(files, (0, 1, 2))]
+    lanes = [Lane(Policy.load(f), seed=s) for f, s in zip(files, (0, 1, 2))]
     for i, ln in enumerate(lanes):
         ln.run(60 + 50 * i)
     states = [ln.get_state() for ln in lanes]

@@ -421,7 +421,7 @@ def test_the_plain_python_kernel_gives_the_compiled_numbers(short_policy, tmp_pa
     out = tmp_path / "plain.npy"
     code = (
         "import sys, numpy as np; from cpgjax import native;"
-        f"ln = native.Lane(native.Policy.from_file({str(short_policy.path)!r}), seed=4); ln.run(200);"
+        f"ln = native.Lane(native.Policy.load({str(short_policy.path)!r}), seed=4); ln.run(200);"
         "np.save(sys.argv[1], np.concatenate([ln.st, ln.lw.ravel(), ln.get_state()['physics']]))"
     )
     subprocess.run(

@@ -20,7 +20,7 @@ def policy_path(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def policy(policy_path):
-    return native.Policy.from_file(policy_path)
+    return native.Policy.load(policy_path)
 
 
 def test_bare_physics_rounds_leave_the_lanes_as_they_were(policy):
@@ -73,7 +73,7 @@ def test_worker_failure_is_reported_not_hung(tmp_path):
 
 
 def test_a_team_is_timed_as_one_learner(policy_path):
-    pol = native.Policy.from_file(policy_path)
+    pol = native.Policy.load(policy_path)
     res = ns.time_lanes(pol, n_lanes=2, steps=15, warmup=3, repeats=2, team=2)
     assert res["lane_steps"] == [3 + 2 * 15] * 2 and res["finite"] and res["kernel_us"] > 0
     with pytest.raises(ValueError, match="teams of 2"):

@@ -223,7 +223,7 @@ def test_evaluation_and_export_use_the_runs_physics(run8, models, tmp_path):
     assert (c["physics_dt"], c["n_substeps"], c["cpg_dt"], c["cpg_substeps"]) == (0.008, 2, 0.001, 8)
     assert pf.metadata["model"]["opt"]["timestep"] == 0.008
     assert evaluate.policy_from_file(f).physics == PHYS8
-    env = numpy_controller.NativeEnv(numpy_controller.Policy(pf))  # native replay at the policy's 8 ms
+    env = numpy_controller.NativeEnv(pf)  # native replay at the policy's 8 ms
     assert env.model.opt.timestep == 0.008
     env.reset()
     s = env.step(0.0)

@@ -449,7 +449,7 @@ def test_export_of_a_proxy_lane_records_the_proxy(online_full, tmp_path):
 
     out, _ = online_full
     assert cli.main(["export", str(out), "--lane", "0", "--latest", "--out", str(tmp_path / "p.npz")]) == 0
-    pol = numpy_controller.Policy.from_file(tmp_path / "p.npz")
+    pol = numpy_controller.Policy.load(tmp_path / "p.npz")
     assert pol.metadata["model"]["proxy"] == proxy.proxy_params()._asdict()
     m = numpy_controller.NativeEnv(pol).model
     assert float(m.geom_friction[:, 0].min()) == pytest.approx(proxy.proxy_params().friction)

@@ -71,7 +71,7 @@ from cpgjax.export import policy_from_lane_params
 import cpgjax.native.kernel as kn
 from cpgjax.native import worker
 from cpgjax.native.lane import Lane, TRIAL_COLUMNS
-from cpgjax.native.params import Policy
+from cpgjax.policy import Policy
 
 AHEAD = 2  # rounds a lane may run beyond the oldest incomplete round (bounds work lost at a cap)
 RNG_WORDS = 6  # a PCG64 state packed as uint64: state (lo, hi), inc (lo, hi), has_uint32, uinteger
@@ -270,7 +270,7 @@ def _result(fut: cf.Future, what: str):
 def _compile(policy_file: str, seed: int) -> float:
     """Compile (or load from numba's cache) the kernel in this process: one lane, one step. s."""
     t0 = time.perf_counter()
-    Lane(Policy.from_file(policy_file), seed).run(1)
+    Lane(Policy.load(policy_file), seed).run(1)
     return time.perf_counter() - t0
 
 

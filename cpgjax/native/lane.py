@@ -60,7 +60,8 @@ from cpgjax.native.kernel import (
     CTR_TRIAL_STEP,
     N_CTR,
 )
-from cpgjax.native.params import Policy, build_model, constants, weight_matrix
+from cpgjax.native.params import build_model, constants, weight_matrix
+from cpgjax.policy import Policy
 
 LEARN_STREAM, EVAL_STREAM = 0, 2
 STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION

@@ -14,7 +14,7 @@ import mujoco
 import numpy as np
 
 from cpgjax import proxy
-from cpgjax.policy import Params, PolicyFile, numpy_params, read_policy_file
+from cpgjax.policy import Params, Policy
 import cpgjax.native.kernel as kn
 
 # The parameter fields the native backend implements, per parameter set. A file whose sets have
@@ -40,7 +40,8 @@ IMPLEMENTED_FIELDS = {
 }
 
 
-def _check_implemented(params: Params, fname) -> None:
+def check_implemented(params: Params, fname) -> None:
+    """ValueError naming the file where a parameter set's fields are not `IMPLEMENTED_FIELDS`."""
     for dotted, fields in IMPLEMENTED_FIELDS.items():
         node = params
         for k in dotted.split("."):
@@ -79,62 +80,6 @@ def weight_matrix(cpg: Params) -> np.ndarray:
     W[2, 3] = W[3, 2] = W[4, 5] = W[5, 4] = cpg.w_quad  # w34 w43 w56 w65
     W[2, 4] = W[5, 2] = W[3, 5] = W[4, 3] = cpg.w_ring  # w35 w63 w46 w54
     return W
-
-
-class Policy:
-    """An exported policy (float64 copies of the file's float32 arrays) and its parameters.
-
-    Attributes: centres, scales (K, 2); x_low, x_high (2,); w_mu, w_c (K,); w_sigma (float);
-    a5_max (float); params (`Params` tree: env, startup, reward, trial, learner); consts (the
-    controller constants of the file: time steps, model indices, kinematics); metadata; model_xml;
-    net (K, 4): the NGnet layout as the kernel reads it.
-    """
-
-    def __init__(self, pf: PolicyFile):
-        a = pf.arrays
-        f64 = lambda k: np.asarray(a[k], np.float64)  # noqa: E731
-        self.centres, self.scales = f64("centres"), f64("scales")
-        self.x_low, self.x_high = f64("x_low"), f64("x_high")
-        self.w_mu, self.w_c = f64("w_mu"), f64("w_c")
-        self.w_sigma = float(a["w_sigma"])
-        self.path = pf.path
-        self.file = pf
-        self.metadata = pf.metadata
-        self.model_xml = pf.model_xml
-        self.params = numpy_params(pf)
-        _check_implemented(self.params, pf.path)
-        self.consts = pf.metadata["controller"]
-        self.a5_max = float(pf.metadata["a5_max"])
-        self.net = np.ascontiguousarray(np.concatenate([self.centres, self.scales], axis=1))
-
-    @classmethod
-    def from_file(cls, path) -> "Policy":
-        """Read and validate a policy file (PolicyFileError, a ValueError, if it is malformed)."""
-        return cls(read_policy_file(path))
-
-    def basis(self, obs) -> np.ndarray:
-        """b(x) (K,) of eq 31 for obs = (roll rate, pitch rate), rad/s (clipped to the box)."""
-        b = np.empty(self.centres.shape[0])
-        kn.basis(
-            self.net, self.x_low[0], self.x_low[1], self.x_high[0], self.x_high[1], float(obs[0]), float(obs[1]), b
-        )
-        return b
-
-    def mean(self, obs) -> float:
-        """mu(x) of eq 32 for obs = (roll rate, pitch rate), rad/s (before saturation)."""
-        return float(kn.dot(np.ascontiguousarray(self.w_mu), self.basis(obs)))
-
-    def sigma(self) -> float:
-        """sigma of eq 33."""
-        return float(kn.sigmoid(self.w_sigma))
-
-    def act(self, obs, rng: np.random.Generator | None = None, noise_scale: float = 1.0) -> float:
-        """a5 = a5_max g(v) (eq 15): v = mu(x) (deterministic, rng None) or mu + noise_scale sigma n
-        with n ~ N(0, 1) from `rng` (eq 17, exploration as in learning)."""
-        v = self.mean(obs)
-        if rng is not None:
-            v += noise_scale * self.sigma() * float(rng.standard_normal())
-        return float(kn.saturate(v, self.a5_max))
 
 
 def build_model(policy: Policy) -> tuple[mujoco.MjModel, float]:
@@ -190,6 +135,7 @@ def kinematics_of(policy: Policy) -> Kinematics:
 def constants(policy: Policy, model: mujoco.MjModel, mg: float) -> np.ndarray:
     """The kernel's float64 constant vector (kernel.C_* slots) of a policy on its built model."""
     P, c = policy.params, policy.consts
+    check_implemented(P, policy.path)
     cpg, mp, fb, rp = P.env.cpg, P.env.mapper, P.env.feedback, P.env.robot
     kin = kinematics_of(policy)
     d_min, d_max = kin.reach()

@@ -23,9 +23,8 @@ from collections import OrderedDict
 from collections.abc import Sequence
 from typing import NamedTuple
 
-from cpgjax.policy import PolicyFile, read_policy_file
+from cpgjax.policy import Policy, read_policy_file
 from cpgjax.native.lane import EVAL_STREAM, Lane, Snapshot
-from cpgjax.native.params import Policy
 from cpgjax.native.team import Team
 
 MAX_CACHED = 64  # lanes a worker keeps built (one MjModel + MjData each, about 100 kB)
@@ -35,7 +34,7 @@ _files: list[str] = []
 _seeds: list[int] = []
 _sensors: list[tuple[int, float]] = []
 _worker_update = "sum"
-_policies: dict[str, PolicyFile] = {}
+_policies: dict[str, Policy] = {}
 _lanes: OrderedDict[int, Lane] = OrderedDict()
 
 
@@ -78,7 +77,7 @@ def _watch(parent: int, every_s: float = 0.5) -> None:
     os._exit(1)  # the parent died (we were re-parented): no one will read a result
 
 
-def _policy_file(lane: int) -> PolicyFile:
+def _policy_file(lane: int) -> Policy:
     path = _files[lane]
     if path not in _policies:
         _policies[path] = read_policy_file(path)
@@ -89,7 +88,7 @@ def _lane(lane: int) -> Lane:
     """This process's Lane object of `lane` (built on first use); its state is the caller's to set."""
     ln = _lanes.pop(lane, None)
     if ln is None:
-        ln = Lane(Policy(_policy_file(lane)), _seeds[lane], lane, sensor=_sensors[lane])
+        ln = Lane(_policy_file(lane), _seeds[lane], lane, sensor=_sensors[lane])
     _lanes[lane] = ln
     while len(_lanes) > MAX_CACHED:
         _lanes.popitem(last=False)
@@ -115,7 +114,7 @@ def learn(lanes: Sequence[int], n_steps: int, states: Sequence[dict | None]) -> 
     ]
 
 
-def evaluation_policy(pf: PolicyFile, use_policy: float, eval_trials: int) -> Policy:
+def evaluation_policy(pf: Policy, use_policy: float, eval_trials: int) -> Policy:
     """The policy of `pf` with cpgjax.batch's evaluation protocol: learning and exploration noise
     off, the learned policy on (use_policy 1) or the start-up controller alone (0), eval_trials
     trials whatever their outcome, no snapshots."""
@@ -129,7 +128,7 @@ def evaluation_policy(pf: PolicyFile, use_policy: float, eval_trials: int) -> Po
         success_trials=eval_trials + 1,
         snapshot_every=2**30,
     )
-    return Policy(PolicyFile(pf.path, pf.arrays, meta, pf.model_xml))
+    return Policy(pf.path, pf.arrays, meta, pf.model_xml)
 
 
 def evaluate(lane: int, eval_trials: int, weights: tuple, chunk_steps: int = 4096) -> list[tuple]:
