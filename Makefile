@@ -31,7 +31,7 @@ test: $(STAMP)
 # MJX program and no native kernel is compiled (the kernel's first compile alone takes about 18 s).
 # `make test` runs these too.
 FAST_TESTS := $(addprefix tests/test_,$(addsuffix .py,oscillator mapper kinematics feedback reward \
-	ngnet learner sweep file_errors cli progress report_provenance run_fixture paths lint layers))
+	ngnet learner sweep file_errors cli progress report_provenance run_fixture paths lint layers api))
 test-fast: $(STAMP)
 	$(BIN)/python -m pytest -q -n auto $(FAST_TESTS) --deselect tests/test_paths.py::test_wheel_carries_the_model_and_sweeps
 
