@@ -825,6 +825,27 @@ def open_run_dir(sw: sweep_mod.Sweep, out: Path) -> dict:
     return res
 
 
+def _restore_or_start(sw, res: dict, out: Path, model, P, keys, n_delay: int, like, progress: bool):
+    """(LaneState, chunks run, step resumed from or None) of run directory `out`: its latest
+    checkpoint (trials.csv cut back to what that checkpoint had logged; ValueError if it is of
+    another sweep), else every lane's fresh state and a trials.csv with only its header."""
+    ckdir, log = out / "checkpoints", out / "trials.csv"
+    resumed_from = checkpoint.latest_step(ckdir)
+    if resumed_from is None:
+        S = init_batch(model, P, keys, sweep_mod.init_weights(sw), n_delay=n_delay, like=like)
+        rundir.atomic_write(log, (",".join(TRIAL_COLUMNS) + "\n").encode())
+        return S, 0, None
+    template = jax.eval_shape(partial(init_batch, n_delay=n_delay), model, P, keys, like=like)
+    S, meta, _ = checkpoint.restore(ckdir, template)
+    if meta.get("sweep_id") != res["sweep_id"]:
+        raise ValueError(f"{ckdir}: checkpoint of sweep id {meta.get('sweep_id')}, expected {res['sweep_id']}")
+    with open(log, "r+b") as f:
+        f.truncate(int(meta["log_bytes"]))
+    if progress:
+        print(f"[{sw.name}] resuming from checkpoint at step {resumed_from}", file=sys.stderr)
+    return S, int(meta["chunks"]), resumed_from
+
+
 def _run_locked(
     sw,
     out: Path,
@@ -865,21 +886,7 @@ def _run_locked(
         )
     like = robot.lane_data(mj, sw.physics, lay.n_padded) if mj is not None else None
     model_d, P_d = place_model(lay, model), place_lanes(lay, P)
-    template = jax.eval_shape(partial(init_batch, n_delay=n_delay), model, P, keys, like=like)
-    resumed_from = checkpoint.latest_step(ckdir)
-    if resumed_from is not None:
-        S, meta, _ = checkpoint.restore(ckdir, template)
-        if meta.get("sweep_id") != res["sweep_id"]:
-            raise ValueError(f"{ckdir}: checkpoint of sweep id {meta.get('sweep_id')}, expected {res['sweep_id']}")
-        with open(log, "r+b") as f:
-            f.truncate(int(meta["log_bytes"]))
-        chunks = int(meta["chunks"])
-        if progress:
-            print(f"[{sw.name}] resuming from checkpoint at step {resumed_from}", file=sys.stderr)
-    else:
-        S = init_batch(model, P, keys, sweep_mod.init_weights(sw), n_delay=n_delay, like=like)
-        rundir.atomic_write(log, (",".join(TRIAL_COLUMNS) + "\n").encode())
-        chunks = 0
+    S, chunks, resumed_from = _restore_or_start(sw, res, out, model, P, keys, n_delay, like, progress)
     S = place_lanes(lay, S, stopped_phantoms=True)
     if progress:
         print(
