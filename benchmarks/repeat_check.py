@@ -2,7 +2,7 @@
 `--chunks` times from the same fresh lanes, twice in one process, and the two runs compared bit
 for bit: every lane-state leaf and every trial record.
 
-Two MJX-Warp runs of the same Table 1 lanes on an H100 (2026-12-12 and 2026-12-13) differed from
+Two MJX-Warp runs of the same Table 1 lanes on an H100, on two days, differed from
 their first trial on (reports/performance.md "Repeatability on a GPU"). The engine's resume
 guarantee (an interrupted sweep gives the uninterrupted run's numbers) holds only where a chunk from
 a given state always gives the same state; this checks that on the device at hand, within one

@@ -60,7 +60,7 @@ key            shape    meaning
   (timestep, iterations, ls_iterations, solver, integrator, ...), "proxy": the hardware-proxy
   parameters (cpgjax/proxy.py ProxyParams fields) of a policy learned on the proxy, whose model is
   then the embedded XML with ``proxy.proxy_mj_model`` applied (masses, joint friction, contacts),
-  else null (absent in files written before 2026-12-12: read as null)}``. The lane's slope, kp,
+  else null (absent in version-1 files written before the key existed: read as null)}``. The lane's slope, kp,
   kv and torque limit are applied on top of it from ``params.env.robot``, as cpgjax/robot.py does;
 - ``source``: where the policy came from (JSON data; `cpgjax export` writes ``run_dir``,
   ``sweep``, ``sweep_id``, ``lane``, ``experiment``, ``group``, ``index``, ``replicate``,
@@ -553,7 +553,7 @@ def read_policy_file(path) -> Policy:
         missing = [k for k in keys if k not in metadata[key]]
         if missing:
             raise PolicyFileError(f"{fname}: metadata {key!r} lacks keys {missing}")
-    prox = metadata["model"].setdefault("proxy", None)  # files before 2026-12-12 lack it: nominal model
+    prox = metadata["model"].setdefault("proxy", None)  # older version-1 files lack it: the nominal model
     if prox is not None:
         if (
             not isinstance(prox, dict)
