@@ -25,13 +25,14 @@ The controller of a lane (what a deployed policy does; sec. 4.2's trial without 
   and the step from d_n to d_{n+1} is unperturbed. perturb_min = inf gives a plain time window
   [perturb_start, perturb_end).
 
-Policies (`Policy`): an NGnet with w_mu (K,) and w_sigma, plus the env and start-up parameters it
-runs with. They come from an exported `cpgjax-policy` file (`policy_from_file`, cpgjax/policy.py's
-loader), from a run directory's snapshots (`policies_from_run`), or are the documented *reference
-policy* (`reference_policy`): w_mu fitted by least squares so that mu(x) = k * roll rate on the
-NGnet box, the shape the learned policies took (paper Fig. 10; on the prototype of
-docs/design-notes.md, 'The learner': mu about 2.0-2.4 x roll rate, flat in pitch rate).
-a5 = a5_max g(k roll rate) equals the start-up controller with k5 = k a5_max (cpgjax/startup.py),
+What a lane evaluates (`Subject`): a policy's NGnet with w_mu (K,) and w_sigma, in the JAX form the
+batched rollouts take, plus the env and start-up parameters it runs with. Subjects come from an
+exported `cpgjax-policy` file (`policy_from_file`, cpgjax/policy.py's loader), from a run
+directory's snapshots (`policies_from_run`), or are the documented *reference policy*
+(`reference_policy`): w_mu fitted by least squares so that mu(x) = k * roll rate on the NGnet box,
+the shape the learned policies took (paper Fig. 10; on the prototype of docs/design-notes.md,
+'The learner': mu about 2.0-2.4 x roll rate, flat in pitch rate). a5 = a5_max g(k roll rate)
+equals the start-up controller with k5 = k a5_max (cpgjax/startup.py),
 so reference k = 0.5 is the start-up controller's k5 = 1.
 
 Definitions used by the analyses (host side, from the per-step `Trace`):
@@ -102,11 +103,14 @@ _MIN_SWING_STEPS = max(1, int(round(MIN_SWING / robot.LEARN_DT)))
 # ------------------------------------------------------------------------------------------------
 # policies
 # ------------------------------------------------------------------------------------------------
-class Policy(NamedTuple):
-    """A policy to evaluate. net: ngnet.NGnet; w_mu (K,); w_sigma (); env: robot.EnvParams (one
-    lane); startup: startup.StartupParams; label: str; meta: dict (k_S, R_desired, trial, source:
-    whatever is known; JSON data); physics: the robot.Physics it learned with and is evaluated
-    with (its run's `[sweep] physics_dt`, its file's controller physics_dt; nominal otherwise)."""
+class Subject(NamedTuple):
+    """A policy to evaluate, as the batched MJX rollouts take it (the JAX side of a
+    cpgjax.policy.Policy file, of a run's snapshot or of a hand-set reference policy).
+
+    net: ngnet.NGnet; w_mu (K,); w_sigma (); env: robot.EnvParams (one lane); startup:
+    startup.StartupParams; label: str; meta: dict (k_S, R_desired, trial, source: whatever is
+    known; JSON data); physics: the robot.Physics it learned with and is evaluated with (its run's
+    `[sweep] physics_dt`, its file's controller physics_dt; nominal otherwise)."""
 
     net: ngnet.NGnet
     w_mu: np.ndarray
@@ -131,14 +135,14 @@ def fit_roll_gain_weights(net: ngnet.NGnet, k: float, n_fit: int = 61) -> tuple[
     return w.astype(np.float32), rms
 
 
-def reference_policy(k: float = 2.0, env=None, net=None, label: str | None = None) -> Policy:
+def reference_policy(k: float = 2.0, env=None, net=None, label: str | None = None) -> Subject:
     """The hand-set reference policy mu(x) = k * roll rate (see the module docstring), on the
     paper's 15 x 15 NGnet over [-2, 2]^2 rad/s unless `net` is given, with the model's default env
     (`robot.env_params()`) unless `env` is given. w_sigma = 0 (sigma 0.5, unused: mean acts)."""
     net = net if net is not None else ngnet.ngnet_grid()
     env = env if env is not None else robot.env_params()
     w, rms = fit_roll_gain_weights(net, k)
-    return Policy(
+    return Subject(
         net,
         w,
         0.0,
@@ -154,7 +158,7 @@ def _radius(env) -> float | None:
     return r if math.isfinite(r) else None
 
 
-def with_radius(policy: Policy, R_desired: float, lateral_correction: float = 0.0) -> Policy:
+def with_radius(policy: Subject, R_desired: float, lateral_correction: float = 0.0) -> Subject:
     """The policy with the turning controller set to R_desired (m, > 0 right turn) and eq 12's
     second term dropped as in sec. 4.5 (lateral_correction = 0), validated by mapper_params."""
     mp = mapper.mapper_params(
@@ -167,8 +171,8 @@ def with_radius(policy: Policy, R_desired: float, lateral_correction: float = 0.
     )
 
 
-def policy_from_file(path) -> Policy:
-    """A `cpgjax-policy` file (cpgjax/policy.py) as a Policy (its env, start-up and source)."""
+def policy_from_file(path) -> Subject:
+    """A `cpgjax-policy` file (cpgjax/policy.py) as a Subject (its env, start-up and source)."""
     lp = export.load_policy(path)
     src = lp.metadata.get("source", {})
     p = lp.lane_params
@@ -180,7 +184,7 @@ def policy_from_file(path) -> Policy:
         "lane": src.get("lane"),
         "experiment": src.get("experiment"),
     }
-    return Policy(
+    return Subject(
         lp.net,
         np.asarray(lp.learner_state.w_mu, np.float32),
         float(np.asarray(lp.learner_state.w_sigma)),
@@ -192,7 +196,7 @@ def policy_from_file(path) -> Policy:
     )
 
 
-def policies_from_run(run_dir, lane: int, which: str = "latest") -> list[Policy]:
+def policies_from_run(run_dir, lane: int, which: str = "latest") -> list[Subject]:
     """Policies of one lane of a run directory (cpgjax/batch.py's files): which = "latest" (the
     final, else last, else newest snapshot: one policy) or "snapshots" (every trial_*.npz, in
     trial order: the series the transfer evaluation walks through)."""
@@ -228,7 +232,7 @@ def policies_from_run(run_dir, lane: int, which: str = "latest") -> list[Policy]
             "R_desired": _radius(lp.env),
         }
         out.append(
-            Policy(
+            Subject(
                 lp.net,
                 w_mu,
                 w_sigma,
@@ -358,7 +362,7 @@ def _reset(model, lanes: Lane, keys):
 
 
 def make_lanes(
-    policies: list[Policy],
+    policies: list[Subject],
     *,
     switch_time: float | None = None,
     obs_delay=0,
@@ -559,7 +563,7 @@ def fit_circle(xy) -> dict:
     return {"centre": c.tolist(), "radius": R, "rms": res}
 
 
-def physics_of(policies: list[Policy]) -> robot.Physics:
+def physics_of(policies: list[Subject]) -> robot.Physics:
     """The one robot.Physics of a batch of policies (ValueError if they learned with several: one
     batch is one compiled program on one model)."""
     found = sorted({p.physics for p in policies})
@@ -582,7 +586,7 @@ def _switch_times(lanes: Lane) -> np.ndarray:
     return np.asarray(lanes.ctrl.switch_time, np.float64)
 
 
-def evaluate_velocity(model, policies: list[Policy], *, seed: int = 0, x_key: str = "reference_k") -> dict:
+def evaluate_velocity(model, policies: list[Subject], *, seed: int = 0, x_key: str = "reference_k") -> dict:
     """Sec. 4.3 / Fig. 12: mean steady speed (SPEED_WINDOW s from TRANSIENT after the switch) of
     each policy, with a least-squares line of speed against meta[x_key] (k_S for learned policies,
     the gain k for reference ones). Lanes that fell are reported and left out of the fit."""
@@ -623,7 +627,7 @@ def evaluate_velocity(model, policies: list[Policy], *, seed: int = 0, x_key: st
 
 def evaluate_stability(
     model,
-    policy: Policy,
+    policy: Subject,
     *,
     n_perturb: int = 50,
     seed: int = 0,
@@ -704,7 +708,7 @@ def evaluate_stability(
 
 def evaluate_slopes(
     model,
-    policy: Policy,
+    policy: Subject,
     *,
     slopes_deg=tuple(range(-8, 9)),
     seeds: int = 3,
@@ -766,7 +770,7 @@ def evaluate_slopes(
 
 def evaluate_transfer(
     model_nominal_mj,
-    experiments: dict[str, list[Policy]],
+    experiments: dict[str, list[Subject]],
     p: proxy.ProxyParams | None = None,
     *,
     seed: int = 0,
@@ -824,7 +828,7 @@ def evaluate_transfer(
     }
 
 
-def evaluate_turning(model, policies: list[Policy], *, seed: int = 0, duration_after_switch: float = 20.0) -> dict:
+def evaluate_turning(model, policies: list[Subject], *, seed: int = 0, duration_after_switch: float = 20.0) -> dict:
     """Fig. 14: centre-of-mass paths of policies whose env sets R_desired (see `with_radius`), the
     fitted circle of each path from TRANSIENT after the switch, and the turn direction (right =
     centre on the right of the heading)."""

@@ -247,7 +247,7 @@ def switch_time(policy) -> float:
 
 
 def policy_rollout(policy, duration: float, slope: float):
-    """Traces of one lane driven by `policy` (an evaluate.Policy) as evaluate.py's controller does,
+    """Traces of one lane driven by `policy` (an evaluate.Subject) as evaluate.py's controller does,
     in the same dict form as `rollout`, plus the switch time (s after reset)."""
     _before_mujoco()
     from cpgjax import evaluate, robot
@@ -402,7 +402,7 @@ def write_figure(tr, path: Path, switch_time: float | None = None, label: str = 
 
 
 def _policy(args):
-    """The evaluate.Policy that --policy or --run/--lane name, or None (start-up controller).
+    """The evaluate.Subject that --policy or --run/--lane name, or None (start-up controller).
     ValueError on a conflicting or incomplete choice, a missing file or lane."""
     from cpgjax import evaluate
 

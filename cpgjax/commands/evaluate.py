@@ -16,7 +16,7 @@ import numpy as np
 from analysis import evaluations as figs
 from cpgjax import proxy, robot, rundir, sweep as sweep_mod
 from cpgjax.evaluate import (
-    Policy,
+    Subject,
     evaluate_slopes,
     evaluate_stability,
     evaluate_transfer,
@@ -137,8 +137,8 @@ def _check_args(args) -> None:
 
 
 def _policies(args, transfer: bool = False):
-    """{experiment name: [Policy, ...]} from --policy, --run/--lanes or --reference."""
-    exps: dict[str, list[Policy]] = {}
+    """{experiment name: [Subject, ...]} from --policy, --run/--lanes or --reference."""
+    exps: dict[str, list[Subject]] = {}
     for f in args.policy:
         p = policy_from_file(f)
         exps.setdefault(p.meta.get("experiment") or p.label, []).append(p)
