@@ -20,8 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from analysis import table1
-from cpgjax import backend, batch, oscillator as osc, sweep
-from cpgjax.native import engine
+from cpgjax import backend, oscillator as osc, sweep
 from cpgjax.paths import data_path
 
 DT = 1e-3  # s, integration step of the demo (Euler at 1 ms within 0.1 %: docs/design-notes.md, 'Matsuoka oscillator')
@@ -167,13 +166,7 @@ def run(args: argparse.Namespace) -> int:
     if args.no_sweep:
         return 0
     sw = sweep.load(DEMO_SWEEP)
-    out = args.out / "sweep"
-    choice = backend.choose(sw, None, out)
-    print(f"demo sweep on the {choice.backend} backend ({choice.reason})")
-    if choice.backend == "native":
-        r = engine.run_native(sw, out, choice=choice.reason)
-    else:
-        r = batch.run_sweep(sw, out, choice=choice.reason)
+    r = backend.run_sweep(sw, args.out / "sweep")  # the engine `cpgjax sweep` would pick; it says which
     print(f"demo sweep: {r.trials} trials in {r.wall_s:.0f} s (compile {r.compile_s:.0f} s)")
     print(f"report: {table1.write_report(args.out / 'sweep')}")
     return 0
