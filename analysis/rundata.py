@@ -22,12 +22,11 @@ from __future__ import annotations
 import csv
 import json
 import math
-import os
 from pathlib import Path
 
 import numpy as np
 
-from cpgjax import sweep as sweep_mod
+from cpgjax import rundir, sweep as sweep_mod
 
 RUNNING = 20  # window of the running averages (Fig. 9 and the speed milestone)
 
@@ -140,13 +139,8 @@ def read_json(path: Path, default=None):
 
 
 def write_text(path: Path, text: str) -> Path:
-    """Write a report file whole or not at all (temporary file, fsync, rename over `path`)."""
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    """Write a report file whole or not at all (UTF-8, `cpgjax.rundir.atomic_write`); returns `path`."""
+    rundir.atomic_write(path, text.encode())
     return path
 
 
