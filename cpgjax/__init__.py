@@ -28,16 +28,10 @@ _API = {
     "load_run": ("analysis.rundata", "load_run"),
     "lane_results": ("analysis.rundata", "lane_results"),
     "Policy": ("cpgjax.policy", "Policy"),
+    "load_policy": ("cpgjax.policy", "read_policy_file"),  # = Policy.load
     "run_policy": ("cpgjax.numpy_controller", "run_policy"),
 }
-__all__ = ["__version__", "load_policy", *_API]
-
-
-def load_policy(path):
-    """A `cpgjax-policy` file (cpgjax/policy.py) read and validated as a `Policy` (NumPy arrays,
-    its parameters, `act(obs)`); PolicyFileError (a ValueError) naming the file if malformed. The
-    JAX side's NamedTuples of the same file: cpgjax.export.load_policy."""
-    return __getattr__("Policy").load(path)
+__all__ = ["__version__", *_API]
 
 
 def __getattr__(name: str):

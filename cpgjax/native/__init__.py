@@ -13,30 +13,28 @@ cpgjax/numpy_controller.py (deployment of exported policies) is built on these. 
 
 from importlib import import_module as _import_module
 
-# public name -> submodule. Imported on first use: `cpgjax.native.kernel`, the core arithmetic that
-# cpgjax/policy.py computes with, must import without the lanes (which read policies) behind it.
+# public name -> the module that holds it. Imported on first use: `cpgjax.native.kernel`, the core
+# arithmetic that cpgjax/policy.py computes with, must import without the lanes (which read policies).
 _API = {
-    "COMPILED": "kernel",
-    "IMPLEMENTED_FIELDS": "params",
-    "Kinematics": "params",
-    "EVAL_STREAM": "lane",
-    "LEARN_STREAM": "lane",
-    "TRIAL_COLUMNS": "lane",
-    "Env": "lane",
-    "Lane": "lane",
-    "RunResult": "lane",
-    "Snapshot": "lane",
-    "lane_rng": "lane",
+    "COMPILED": "cpgjax.native.kernel",
+    "IMPLEMENTED_FIELDS": "cpgjax.native.params",
+    "Kinematics": "cpgjax.native.params",
+    "EVAL_STREAM": "cpgjax.native.lane",
+    "LEARN_STREAM": "cpgjax.native.lane",
+    "TRIAL_COLUMNS": "cpgjax.native.lane",
+    "Env": "cpgjax.native.lane",
+    "Lane": "cpgjax.native.lane",
+    "RunResult": "cpgjax.native.lane",
+    "Snapshot": "cpgjax.native.lane",
+    "lane_rng": "cpgjax.native.lane",
+    "Policy": "cpgjax.policy",  # the one policy type, which the lanes run
 }
-__all__ = [*_API, "Policy"]
+__all__ = list(_API)
 
 
 def __getattr__(name: str):
-    if name == "Policy":  # the one policy type (cpgjax/policy.py), which the lanes run
-        value = _import_module("cpgjax.policy").Policy
-    elif name in _API:
-        value = getattr(_import_module(f"cpgjax.native.{_API[name]}"), name)
-    else:
+    if name not in _API:
         raise AttributeError(f"module 'cpgjax.native' has no attribute {name!r}")
+    value = getattr(_import_module(_API[name]), name)
     globals()[name] = value
     return value
