@@ -175,16 +175,30 @@ of arrays (n_steps, L)). Jitted; n_steps, workers, worker_update and physics (tr
 robot.Physics the model was built with, None = nominal) are static."""
 
 
-def _init_batch(model, P, keys, init=None, n_delay: int = 0, like=None):
+def _init_batch(model, P, keys, init, n_delay: int = 0, like=None):
     robot.check_lanes(like, int(np.shape(keys)[0]))
     return jax.vmap(partial(trial.init_lane, n_delay=n_delay, like=like), in_axes=(None, 0, 0, 0))(model, P, keys, init)
 
 
-init_batch = jax.jit(_init_batch, static_argnames=("n_delay",))
-init_batch.__doc__ = """Fresh LaneState of every lane (trial.init_lane under vmap). init: stacked
-trial.PolicyWeights (None: learner.init's); n_delay (static): length of the input ring, at least
-`delay_slots(P)`; like: what a Warp model's lanes start from, `robot.lane_data(m, physics, L)`
-for at least the L lanes (None for JAX; ValueError if too small). Jitted."""
+_init_batch_jit = jax.jit(_init_batch, static_argnames=("n_delay",))
+
+
+def init_batch(model, P, keys, init=None, n_delay: int = 0, like=None):
+    """Fresh LaneState of every lane (trial.init_lane under vmap), jitted. init: stacked
+    trial.PolicyWeights; None: `start_weights(P)`, the same program (one compile whatever the
+    caller passes); n_delay (static): length of the input ring, at least `delay_slots(P)`; like:
+    what a Warp model's lanes start from, `robot.lane_data(m, physics, L)` for at least the L
+    lanes (None for JAX; ValueError if too small)."""
+    init = start_weights(P) if init is None else init
+    return _init_batch_jit(model, P, keys, init, n_delay=n_delay, like=like)
+
+
+def start_weights(P) -> trial.PolicyWeights:
+    """learner.init's weights for every lane of stacked LaneParams P: w_mu = w_c = 0 (L, K) and
+    w_sigma = trial.w_sigma0 (L,), float32."""
+    L, K = np.shape(P.net.centres)[:2]
+    zeros = jnp.zeros((L, K), jnp.float32)
+    return trial.PolicyWeights(zeros, zeros, jnp.asarray(P.trial.w_sigma0, jnp.float32))
 
 
 def delay_slots(P) -> int:

@@ -8,6 +8,15 @@ its workers find it in $CPGJAX_TEST_RUN_CACHE. CPGJAX_TEST_CACHE=DIR keeps the c
 instead, across runs (repeated local runs skip most compiles); CPGJAX_TEST_CACHE=0 turns it off.
 `_release_compiled` below drops the compiled executables after each module: each holds memory
 mappings, and a process that compiles the whole suite otherwise reaches vm.max_map_count.
+
+The suite compiles with jax_disable_most_optimizations: XLA's CPU optimisation passes are most of
+a program's compile time, and compiling is most of the suite's time. Measured on the 2-core
+machine (tests/conftest.py MINI_SWEEP, 3 lanes): the batch initialiser 19 -> 11 s, a 40-step chunk
+46 -> 29 s, while a chunk runs about 3.5 x slower (0.06 -> 0.23 s), which the tests' short runs
+barely feel. The programs compute the same thing (floats may differ in the last bits from an
+optimised build; every comparison in the suite is between programs built the same way or within
+a stated tolerance). Runs of the product (`cpgjax sweep`, the benchmarks) compile with XLA's
+defaults.
 """
 
 import gc
@@ -27,6 +36,7 @@ if not _CACHE:  # the controlling (or only) process: a fresh directory for this 
     _OWN_CACHE = True
 else:
     _OWN_CACHE = False
+jax.config.update("jax_disable_most_optimizations", True)
 if _CACHE != "0":
     jax.config.update("jax_compilation_cache_dir", _CACHE)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
@@ -100,13 +110,3 @@ def _release_compiled():
     batch.release_compiled()
     jax.clear_caches()
     gc.collect()
-
-
-@pytest.fixture
-def fast_compile():
-    """jax_disable_most_optimizations for one test: for runs that check rows or a split, not the
-    speed (XLA's CPU optimisation passes are most of a pipeline's compile time)."""
-    old = jax.config.read("jax_disable_most_optimizations")
-    jax.config.update("jax_disable_most_optimizations", True)
-    yield
-    jax.config.update("jax_disable_most_optimizations", old)

@@ -188,8 +188,7 @@ def test_an_ended_trial_restarts_from_robot_reset(sw, model):
     S, _ = batch.compiled_chunk(model, P, S, CHUNK, physics=sw.physics)[0](model, P, S)  # run_sweep's
     walk = np.round(np.asarray(P.trial.walk_time) / np.asarray(P.learner.dt)).astype(np.int32)
     S = S._replace(trial_step=S.trial_step.at[0].set(S.switch_step[0] + walk[0] - 1))  # lane 0 times out now
-    standing = jax.jit(trial.standing_batch)(model, P, S)
-    new, rec = jax.jit(trial.step_batch, static_argnums=(3, 4, 5))(model, P, S, 1, "sum", None, standing)
+    new, rec = jax.jit(trial.step_batch)(model, P, S)  # its standing start computed in the step
     adv, _, _ = jax.jit(jax.vmap(trial.advance, in_axes=(None, 0, 0)))(model, P, S)
     assert np.asarray(rec.ended).tolist() == [True, False, False]
     p0 = jax.tree.map(lambda x: x[0], P)

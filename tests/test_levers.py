@@ -4,9 +4,8 @@ the constraint rows its options attributions switch off; the clear argparse erro
 cannot run on Warp. (That the fixed solver loop steps as MJX's does is tests/test_mjx_step.py's.)
 
 The Warp run is skipped (with the reason) where MJX's Warp implementation cannot run on this JAX
-backend (tests/test_warp_pipeline.py `_warp_unavailable`: the CI case has no warp). The runs
-compile with jax_disable_most_optimizations: they check the rows, not the speed, and XLA's CPU
-optimisation passes are most of the JAX run's compile time.
+backend (tests/test_warp_pipeline.py `_warp_unavailable`: the CI case has no warp). The rows are
+checked, not the speed (the suite compiles with jax_disable_most_optimizations, tests/conftest.py).
 """
 
 import argparse
@@ -49,11 +48,11 @@ def _attrib(tmp_path, capsys, impl: str) -> dict:
     return out
 
 
-def test_attrib_on_jax(tmp_path, capsys, fast_compile):
+def test_attrib_on_jax(tmp_path, capsys):
     assert "warp" not in _attrib(tmp_path, capsys, "jax")["header"]
 
 
-def test_attrib_on_warp(tmp_path, capsys, fast_compile):
+def test_attrib_on_warp(tmp_path, capsys):
     why = _warp_unavailable()
     if why:
         pytest.skip(why)

@@ -286,6 +286,21 @@ E2E_STEPS = 125  # 2 s: settle, ramp, 0.4 s start-up walking, then 0.3 s of the 
 TRACK_STEPS = 94  # 1.5 s over which the two trajectories are held together (float32 vs float64)
 
 
+def _mjx_lane(mx, lp, key):
+    """E2E_STEPS of one MJX lane from init_lane: (final state, (qpos[:7], CPG z, ended) per step).
+    The input ring holds 2 steps whatever lp's delay (traced): one program for both delays."""
+    s = trial.init_lane(mx, lp, key, n_delay=2)
+
+    def body(s, _):
+        s2, rec, _ = trial.advance(mx, lp, s)
+        return s2, (s2.env.data.qpos[:7], s2.env.cpg.z, rec.ended)
+
+    return jax.lax.scan(body, s, None, length=E2E_STEPS)
+
+
+_mjx_lane_jit = jax.jit(_mjx_lane)
+
+
 @pytest.mark.parametrize("delay", [0, 2])
 def test_lane_follows_the_mjx_lane(tmp_path, delay):
     lp = lane_params(dict(switch_min=0.4, switch_max=0.4, noise_scale=0.0))._replace(
@@ -293,17 +308,7 @@ def test_lane_follows_the_mjx_lane(tmp_path, delay):
     )
     pol = export.policy_from_lane_params(tmp_path / "e2e.npz", lp)
     _, mx = robot.load_model()
-
-    def go(key):
-        s = trial.init_lane(mx, lp, key, n_delay=delay)
-
-        def body(s, _):
-            s2, rec, _ = trial.advance(mx, lp, s)
-            return s2, (s2.env.data.qpos[:7], s2.env.cpg.z, rec.ended)
-
-        return jax.lax.scan(body, s, None, length=E2E_STEPS)
-
-    s_j, (qpos_j, z_j, ended_j) = jax.jit(go)(jax.random.PRNGKey(0))
+    s_j, (qpos_j, z_j, ended_j) = _mjx_lane_jit(mx, lp, jax.random.PRNGKey(0))
     lane = native.Lane(pol, seed=0, sensor=(delay, 0.0))
     qpos_n, z_n = [], []
     for _ in range(E2E_STEPS):

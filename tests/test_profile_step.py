@@ -2,8 +2,8 @@
 tiny traced run of the engine's chunk on the CPU whose time lands in the physics and controller
 parts and adds up to the device-busy total.
 
-The run compiles with jax_disable_most_optimizations (it checks the split, not the speed), as
-tests/test_levers.py does.
+It checks the split, not the speed (the suite compiles with jax_disable_most_optimizations,
+tests/conftest.py).
 """
 
 import json
@@ -64,7 +64,7 @@ def test_split_sums_per_step():
     assert r["top_unattributed_us_per_step"] == {"copy.3": 0.5}
 
 
-def test_traced_chunk_on_cpu(tmp_path, capsys, fast_compile):
+def test_traced_chunk_on_cpu(tmp_path, capsys):
     path = tmp_path / "profile.json"
     assert ps.main(["--batches", "2", "--steps", "2", "--repeats", "1", "--json", str(path)]) == 0
     (r,) = json.loads(path.read_text())["rows"]

@@ -46,7 +46,7 @@ def test_nan_equals_nan(lanes):
     assert rc.compare(bad, bad)["identical"]
 
 
-def test_the_chunk_repeats_on_cpu(tmp_path, capsys, fast_compile):
+def test_the_chunk_repeats_on_cpu(tmp_path, capsys):
     path = tmp_path / "repeat.json"
     # 2 chunks of 800 steps: longer than a whole trial (at most 1,582 steps), so every lane resets
     assert rc.main(["--batches", "2", "--steps", "800", "--chunks", "2", "--json", str(path)]) == 0

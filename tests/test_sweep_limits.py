@@ -328,7 +328,7 @@ N_RUNS = 5  # chunks run (one compiled shape: 1 lane, 25 steps, no input ring); 
 )
 @example(over={"trial.noise_scale": 1e30, "learner.alpha": 3e38}, in_text=False)  # a diverging learner
 @example(over={"trial.max_trials": INT32_MAX - 1, "trial.max_trials_without_success": 1}, in_text=False)
-def test_whatever_the_validator_accepts_runs_with_sane_counters(over, in_text, model, fast_compile):
+def test_whatever_the_validator_accepts_runs_with_sane_counters(over, in_text, model):
     extra = "\n".join(f"{k} = {_toml(v)}" for k, v in over.items()) if in_text else ""
     try:
         sw = sweep.parse(BASE.format(extra=extra), "p.toml", None if in_text else dict(over))
@@ -592,8 +592,9 @@ def test_a_million_lane_sweep_is_refused_quickly_with_its_estimate(tmp_path, cap
 
 def test_the_sweep_command_prints_its_footprint_before_compiling(tmp_path, capsys):
     out = tmp_path / "run"
+    # 3 lanes in 40-step chunks: tests/test_batch.py's programs (the suite's compilation cache)
     rc, cap = _run_cli(
-        ["sweep", str(DEMO), "--out", str(out), "--chunk-steps", "25", "--max-steps", "25", "--backend", "mjx"], capsys
+        ["sweep", str(DEMO), "--out", str(out), "--chunk-steps", "40", "--max-steps", "40", "--backend", "mjx"], capsys
     )
     assert rc == 0
     err = cap.err.strip().splitlines()

@@ -10,6 +10,7 @@ import json
 import random
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -76,22 +77,37 @@ def test_bad_worker_keys_are_refused(text, msg):
         sweep.parse(SWEEP.replace("workers = 2", text))
 
 
-_alone = jax.jit(trial.step_batch)  # one compile for both parametrisations
+_alone = jax.jit(trial.step_batch)  # one compile for this test and the per-lane protocol's
 _team = jax.jit(trial.step_batch, static_argnums=(3, 4))
 
 
-@pytest.mark.parametrize("how", ["sum", "mean"])
-def test_shared_update_is_the_workers_increments_combined(sw, model, how):
+@pytest.fixture(scope="module")
+def stepped(sw, model):
+    """(S, alone, team): S the teams run past their switch, so that learning happens (run_sweep's
+    chunk program), with worker 3 stopped; one step of S alone (workers = 1) and in teams of 2
+    summing their increments."""
     P = sweep.stacked(sw.params)
-    S = batch.init_batch(model, P, sweep.lane_keys(sw))
-    # run the teams past their switch so that learning happens (run_sweep's chunk program), then
-    # one step each way
+    S = batch.init_batch(model, P, sweep.lane_keys(sw), sweep.init_weights(sw))
     run, _ = batch.compiled_chunk(model, P, S, 40, workers=2, worker_update="sum", physics=sw.physics)
     S, _ = run(model, P, S)
     np.testing.assert_array_equal(S.learner.w_mu[0], S.learner.w_mu[1])  # a team: one learner
     S = S._replace(stopped=S.stopped.at[3].set(True))  # a stopped worker: contributes nothing
-    alone, _ = _alone(model, P, S)
-    team, _ = _team(model, P, S, 2, how)
+    return S, _alone(model, P, S)[0], _team(model, P, S, 2, "sum")[0]
+
+
+@pytest.mark.parametrize("how", ["sum", "mean"])
+def test_shared_update_is_the_workers_increments_combined(sw, model, stepped, how):
+    """Summing: step_batch's own team step; mean: trial.share_weights on the workers' own step
+    (step_batch hands it worker_update: the two build different programs, checked on their
+    jaxprs, which costs no compile)."""
+    S, alone, team = stepped
+    if how == "mean":
+        team = jax.jit(trial.share_weights, static_argnums=(2, 3))(S, alone, 2, how)
+        P = sweep.stacked(sw.params)
+        jaxpr = {
+            u: str(jax.make_jaxpr(trial.step_batch, static_argnums=(3, 4))(model, P, S, 2, u)) for u in ("sum", "mean")
+        }
+        assert jaxpr["sum"] != jaxpr["mean"]
     f = (lambda d: d.sum(0)) if how == "sum" else (lambda d: d.mean(0))
     for k in ("w_c", "w_mu", "w_sigma"):
         old, a, t = (np.asarray(getattr(x.learner, k), np.float64) for x in (S, alone, team))
@@ -275,18 +291,18 @@ def test_one_worker_is_the_per_lane_protocol(sw, model):
     worker gives exactly advance's bookkeeping. Lanes 1 and 3 explore with 10 x the noise: they
     fall (the streak resets) and stop without success; lanes 0 and 2 succeed."""
     P = sweep.stacked(sw.params)
-    L = P.trial.learn.shape[0]
-    i = lambda v: np.full(L, v, np.int32)  # noqa: E731
-    P = P._replace(
-        trial=P.trial._replace(
-            success_trials=i(2),
-            trials_after_success=i(1),
-            max_trials_without_success=i(2),
-            noise_scale=np.asarray([1, 10, 1, 10], np.float32),
+    t = P.trial
+    P = P._replace(  # same dtypes: the same program as `_alone`'s above
+        trial=t._replace(
+            success_trials=jnp.full_like(t.success_trials, 2),
+            trials_after_success=jnp.full_like(t.trials_after_success, 1),
+            max_trials_without_success=jnp.full_like(t.max_trials_without_success, 2),
+            noise_scale=jnp.asarray([1, 10, 1, 10], t.noise_scale.dtype),
         )
     )
-    S = batch.init_batch(model, P, sweep.lane_keys(sw))
-    one = jax.jit(trial.step_batch)
+    L = P.trial.learn.shape[0]
+    S = batch.init_batch(model, P, sweep.lane_keys(sw), sweep.init_weights(sw))
+    one = _alone
     team = jax.jit(trial.team_protocol, static_argnums=5)
     ref = [{"streak": 0, "success": -1, "n": 0, "stopped": False, "falls": 0} for _ in range(L)]
     fields = ("trial", "streak", "success_trial", "stopped")
