@@ -1,8 +1,8 @@
 """The batch engine split over several devices (4 forced CPU host devices in a subprocess) against
 the same sweep on one device: tests/test_batch.py's mini sweep, 3 lanes padded to 4.
 
-What holds (measured on the 2-core CPU, jax 0.10.2, whole mini sweep = 13 chunks of 40 steps,
-10 trials, 8 s per lane):
+What holds (measured on the 2-core CPU, jax 0.10.2, XLA's default optimisation, whole mini sweep =
+13 chunks of 40 steps, 10 trials, 8 s per lane):
 
 - bit for bit: a run on 4 devices resumed on 4 devices equals the uninterrupted 4-device run;
   rows logged before a checkpoint are those of the device count that wrote them; the phantom
