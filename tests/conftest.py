@@ -13,16 +13,15 @@ The suite compiles with jax_disable_most_optimizations: XLA's CPU optimisation p
 a program's compile time, and compiling is most of the suite's time. Measured on the 2-core
 machine (tests/conftest.py MINI_SWEEP, 3 lanes): the batch initialiser 19 -> 11 s, a 40-step chunk
 46 -> 29 s, while a chunk runs about 3.5 x slower (0.06 -> 0.23 s), which the tests' short runs
-barely feel. FAST_COMPILE_XLA_FLAGS (XLA's older fusion code generator; set where jaxlib is the
-0.10 series of requirements.lock, since XLA aborts on a flag it does not know) takes another
-30 % off the initialiser and 12 % off the chunk (8.8 and 25 s, two runs each). The programs
-compute the same thing (floats may differ in the last bits from an optimised build; every
-comparison in the suite is between programs built the same way or within a stated tolerance).
-Runs of the product (`cpgjax sweep`, the benchmarks) compile with XLA's defaults.
+barely feel. The programs compute the same thing (floats may differ in the last bits from an
+optimised build; every comparison in the suite is between programs built the same way or within
+a stated tolerance). Runs of the product (`cpgjax sweep`, the benchmarks) compile with XLA's
+defaults. (XLA's older CPU fusion emitter, --xla_cpu_use_fusion_emitters=false, would take
+another 30 % off the initialiser and 12 % off the chunk, but programs that must agree bit for bit,
+mjx.step and cpgjax.mjx_step, a batch with and without an input ring, then differ: not used.)
 """
 
 import gc
-import importlib.metadata
 import importlib.util
 import os
 import shutil
@@ -30,17 +29,12 @@ import sys
 import tempfile
 from pathlib import Path
 
-FAST_COMPILE_XLA_FLAGS = "--xla_cpu_use_fusion_emitters=false"  # XLA's older fusion code generator
-
 # before jax is imported, and inherited by the suite's subprocesses (the CLI runs), so that they
 # build the same programs as the tests in this process: see the module docstring
 os.environ["JAX_DISABLE_MOST_OPTIMIZATIONS"] = "1"
-_flags = os.environ.get("XLA_FLAGS", "")
-if importlib.metadata.version("jaxlib").startswith("0.10.") and FAST_COMPILE_XLA_FLAGS not in _flags:
-    os.environ["XLA_FLAGS"] = (_flags + " " + FAST_COMPILE_XLA_FLAGS).strip()  # XLA aborts on unknown flags
 
-import jax  # noqa: E402
-import pytest  # noqa: E402
+import jax
+import pytest
 
 _CACHE = os.environ.get("CPGJAX_TEST_CACHE", "") or os.environ.get("CPGJAX_TEST_RUN_CACHE", "")
 if not _CACHE:  # the controlling (or only) process: a fresh directory for this run
