@@ -19,12 +19,11 @@ demo: $(STAMP)
 	$(BIN)/cpgjax demo --out runs/demo
 
 # The suite runs in one pytest worker process per core (pytest-xdist), a test file per worker at a
-# time (module fixtures compile once; files that share programs as one group, tests/conftest.py),
-# sharing one compilation cache (tests/conftest.py). Each
+# time (module fixtures compile once), sharing one compilation cache (tests/conftest.py). Each
 # process drops its compiled programs after every test file: their memory mappings would otherwise
 # reach the kernel's vm.max_map_count (65,530) after ~370 compiled tests and abort XLA's compiler.
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -n auto --dist loadgroup
+	$(BIN)/python -m pytest -q -n auto --dist loadfile
 
 # The fast tier, to run while changing code: the pure JAX core (oscillator, mapper, IK, feedback,
 # reward, NGnet, learner), sweep-file validation, file errors, the CLI's errors, reports and export

@@ -104,19 +104,6 @@ def load_benchmark(name: str):
     return mod
 
 
-# Test files that build the same programs (tests/test_batch.py's 3 lanes in 40-step chunks: its
-# initialiser, chunk and evaluation) run on one xdist worker, one after the other (`make test`'s
-# --dist loadgroup; every other file is a group of its own, as --dist loadfile would make it), so
-# that the later ones load from the compilation cache what the first compiled, rather than both
-# workers compiling it at the same time.
-SHARED_PROGRAMS = dict.fromkeys(("test_batch.py", "test_sweep_limits.py", "test_rundir.py", "test_sharding.py"), "mini")
-
-
-def pytest_collection_modifyitems(items):
-    for item in items:
-        item.add_marker(pytest.mark.xdist_group(SHARED_PROGRAMS.get(item.path.name, item.path.name)))
-
-
 @pytest.fixture(autouse=True, scope="module")
 def _release_compiled():
     """After each test module, drop jax's compiled executables and the engine's chunk programs
