@@ -83,7 +83,7 @@ _team = jax.jit(trial.step_batch, static_argnums=(3, 4))
 
 @pytest.fixture(scope="module")
 def stepped(sw, model):
-    """(S, alone, team): S the teams run past their switch, so that learning happens (run_sweep's
+    """(P, S, alone, team): S the teams run past their switch, so that learning happens (run_sweep's
     chunk program), with worker 3 stopped; one step of S alone (workers = 1) and in teams of 2
     summing their increments."""
     P = sweep.stacked(sw.params)
@@ -92,18 +92,17 @@ def stepped(sw, model):
     S, _ = run(model, P, S)
     np.testing.assert_array_equal(S.learner.w_mu[0], S.learner.w_mu[1])  # a team: one learner
     S = S._replace(stopped=S.stopped.at[3].set(True))  # a stopped worker: contributes nothing
-    return S, _alone(model, P, S)[0], _team(model, P, S, 2, "sum")[0]
+    return P, S, _alone(model, P, S)[0], _team(model, P, S, 2, "sum")[0]
 
 
 @pytest.mark.parametrize("how", ["sum", "mean"])
-def test_shared_update_is_the_workers_increments_combined(sw, model, stepped, how):
+def test_shared_update_is_the_workers_increments_combined(model, stepped, how):
     """Summing: step_batch's own team step; mean: trial.share_weights on the workers' own step
     (step_batch hands it worker_update: the two build different programs, checked on their
     jaxprs, which costs no compile)."""
-    S, alone, team = stepped
+    P, S, alone, team = stepped
     if how == "mean":
         team = jax.jit(trial.share_weights, static_argnums=(2, 3))(S, alone, 2, how)
-        P = sweep.stacked(sw.params)
         jaxpr = {
             u: str(jax.make_jaxpr(trial.step_batch, static_argnums=(3, 4))(model, P, S, 2, u)) for u in ("sum", "mean")
         }
@@ -302,12 +301,11 @@ def test_one_worker_is_the_per_lane_protocol(sw, model):
     )
     L = P.trial.learn.shape[0]
     S = batch.init_batch(model, P, sweep.lane_keys(sw), sweep.init_weights(sw))
-    one = _alone
     team = jax.jit(trial.team_protocol, static_argnums=5)
     ref = [{"streak": 0, "success": -1, "n": 0, "stopped": False, "falls": 0} for _ in range(L)]
     fields = ("trial", "streak", "success_trial", "stopped")
     for k in range(300):
-        new, rec = one(model, P, S)
+        new, rec = _alone(model, P, S)
         same = team(P.trial, S, new, rec.ended, rec.fell, 1)
         got = {f: np.asarray(getattr(new, f)) for f in fields}
         ended, fell = np.asarray(rec.ended), np.asarray(rec.fell)
