@@ -531,7 +531,7 @@ def test_policy_and_td_inputs_are_delayed_and_noisy(files, nominal):
     model = nominal[1]
     P = sweep.stacked(sw.params)
     S = batch.init_batch(model, P, sweep.lane_keys(sw), sweep.init_weights(sw), n_delay=1)
-    step, _ = batch.compiled_chunk(model, P, S, CHUNK)
+    step, _ = batch.compiled_chunk(model, P, S, CHUNK, physics=sw.physics)  # online_full's program
     net, lp = sw.params[0].net, sw.params[0].learner
     noise = jax.jit(lambda key, k: 0.05 * jax.random.normal(trial._input_key(key, k), (2,)))
     checked, second, delayed_differs, ends = [0, 0], [0, 0], 0, 0

@@ -213,6 +213,7 @@ eval_trials = 0
     + SHORT_TRIALS
     + """[[experiment]]
 name = "a"
+count = 3
 {extra}
 """
 )
@@ -291,7 +292,10 @@ def model():
 
 
 RUNS = {"done": 0}
-N_RUNS = 5  # chunks run (one compiled shape: 1 lane, 25 steps, no input ring); the rest is checked unrun
+N_RUNS = 5  # chunks run; the rest is checked unrun
+# the chunks run: 3 lanes of 40 steps, no input ring: tests/test_batch.py's programs (the suite's
+# compilation cache holds them)
+CHUNK = 40
 
 
 @settings(
@@ -314,7 +318,7 @@ N_RUNS = 5  # chunks run (one compiled shape: 1 lane, 25 steps, no input ring); 
         "trial.walk_time": 0.016,
     },
     in_text=True,
-)  # 25 snapshots/chunk
+)  # a snapshot every step of the chunk
 @example(
     over={
         "trial.switch_min": 0.0,
@@ -332,7 +336,7 @@ def test_whatever_the_validator_accepts_runs_with_sane_counters(over, in_text, m
     extra = "\n".join(f"{k} = {_toml(v)}" for k, v in over.items()) if in_text else ""
     try:
         sw = sweep.parse(BASE.format(extra=extra), "p.toml", None if in_text else dict(over))
-        sweep.check_chunk(sw, 25)  # what `cpgjax sweep --chunk-steps 25` checks before it runs
+        sweep.check_chunk(sw, CHUNK)  # what `cpgjax sweep --chunk-steps 40` checks before it runs
     except ValueError as exc:  # refused: one line naming the file and a key it was given
         msg = str(exc)
         assert msg.startswith("p.toml") and "\n" not in msg, msg
@@ -360,9 +364,9 @@ def test_whatever_the_validator_accepts_runs_with_sane_counters(over, in_text, m
     with tempfile.TemporaryDirectory() as d:
         out = Path(d)
         r = batch.run_sweep(
-            sw, out, chunk_steps=25, max_steps=25, checkpoint_every=1, keep=1, progress=False, model=model
+            sw, out, chunk_steps=CHUNK, max_steps=CHUNK, checkpoint_every=1, keep=1, progress=False, model=model
         )
-        assert r.steps <= 25
+        assert r.steps <= CHUNK
         template = jax.eval_shape(partial(batch.init_batch, n_delay=0), model, P, sweep.lane_keys(sw))
         S, _, _ = checkpoint.restore(out / "checkpoints", template)
         for f in ("step", "trial", "trial_step", "switch_step", "streak", "n_falls", "n_nan", "snap_count"):
@@ -374,10 +378,10 @@ def test_whatever_the_validator_accepts_runs_with_sane_counters(over, in_text, m
         for row in rows:
             f = row.split(",")
             length, switch_time, step = float(f[4]), float(f[5]), int(f[2])
-            assert math.isfinite(length) and length >= 0 and math.isfinite(switch_time) and 1 <= step <= 25
+            assert math.isfinite(length) and length >= 0 and math.isfinite(switch_time) and 1 <= step <= CHUNK
             assert f[6] == "1" or abs(length - walk * 0.016) < 1e-4  # a fall, or the whole walk_time
         lanes = json.loads((out / "lanes.json").read_text())
-        assert all(ln["trials"] >= 0 and 0 <= ln["steps"] <= 25 for ln in lanes)
+        assert all(ln["trials"] >= 0 and 0 <= ln["steps"] <= CHUNK for ln in lanes)
 
 
 # --- huge sweeps: compact resolved data with the old identity -------------------------------------

@@ -92,6 +92,9 @@ def stepped(sw, model):
     S, _ = run(model, P, S)
     np.testing.assert_array_equal(S.learner.w_mu[0], S.learner.w_mu[1])  # a team: one learner
     S = S._replace(stopped=S.stopped.at[3].set(True))  # a stopped worker: contributes nothing
+    # off the chunk's one-device lane mesh, as init_batch hands it over: the per-lane protocol
+    # test's `_alone` then reuses this compiled step (a sharding is part of a program)
+    S = jax.device_put(S, jax.devices()[0])
     return P, S, _alone(model, P, S)[0], _team(model, P, S, 2, "sum")[0]
 
 
