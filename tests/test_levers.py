@@ -19,7 +19,10 @@ from test_warp_pipeline import _warp_unavailable
 from conftest import load_benchmark
 
 lv = load_benchmark("levers")
-TINY = ["--batches", "2", "--steps", "2", "--repeats", "1"]
+# 3 lanes in 40-step chunks: the pipeline row runs tests/test_batch.py's chunk program (the suite's
+# compilation cache holds it)
+BATCH = 3
+TINY = ["--batches", str(BATCH), "--steps", "40", "--repeats", "1"]
 
 
 def _attrib(tmp_path, capsys, impl: str) -> dict:
@@ -28,20 +31,20 @@ def _attrib(tmp_path, capsys, impl: str) -> dict:
     assert lv.main(["attrib", *TINY, "--impl", impl, "--json", str(path)]) == 0
     out = json.loads(path.read_text())
     rows = out["rows"]
-    assert [r["variant"] for r in rows] == list(lv.ATTRIB_PARTS) and {r["batch"] for r in rows} == {2}
+    assert [r["variant"] for r in rows] == list(lv.ATTRIB_PARTS) and {r["batch"] for r in rows} == {BATCH}
     for r in rows:
         for k in ("lane_steps_per_s", "compile_s", "us_per_lane_step"):
             assert math.isfinite(r[k]) and r[k] > 0, (r["variant"], k, r[k])
         assert r["us_per_lane_step"] == pytest.approx(1e6 / r["lane_steps_per_s"])
-    assert rows[0]["finite"] and rows[0]["ms_per_physics_step"] == pytest.approx(  # of the 2 lanes' batch
-        2 * rows[0]["us_per_lane_step"] / 1e3 / robot.N_SUBSTEPS
+    assert rows[0]["finite"] and rows[0]["ms_per_physics_step"] == pytest.approx(  # of the batch
+        BATCH * rows[0]["us_per_lane_step"] / 1e3 / robot.N_SUBSTEPS
     )
     assert rows[0]["us_over_previous"] == rows[0]["us_per_lane_step"]
     assert sum(r["us_over_previous"] for r in rows) == pytest.approx(rows[-1]["us_per_lane_step"])
     for a, b in zip(rows, rows[1:]):
         assert b["us_over_previous"] == pytest.approx(b["us_per_lane_step"] - a["us_per_lane_step"])
     assert out["header"]["physics_impl"] == impl and out["header"]["part"] == "attrib"
-    printed = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("| 2 |")]
+    printed = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith(f"| {BATCH} |")]
     assert len(printed) == 3
     for ln, r in zip(printed, rows):
         assert f"| {r['us_per_lane_step']:,.1f} ({r['us_over_previous']:+,.1f}) |" in ln, ln

@@ -139,24 +139,27 @@ def test_load_model_and_sweep_model_set_the_timestep(models):
         assert (info["proxy"] is not None) == ("proxy.torque_limit" in over)
 
 
-def _one_step(model, physics=None):
-    """reset + one robot.step with a5 = 0.2, jitted; physics None: step's default."""
+def _one_step(physics=None):
+    """f(model): reset + one robot.step with a5 = 0.2; physics None: step's default."""
     p = robot.env_params()
 
     def run(m):
         st = robot.reset(m, p, jax.random.PRNGKey(0))
         return robot.step(m, p, st, 0.2) if physics is None else robot.step(m, p, st, 0.2, physics)
 
-    return jax.jit(run)(model)
+    return run
 
 
 def test_nominal_step_is_the_default_and_an_8ms_step_is_two_physics_steps(models):
     nominal = models[robot.NOMINAL][1]
-    a, b = _one_step(nominal), _one_step(nominal, robot.Physics(0.004, 0.001))
-    jax.tree.map(np.testing.assert_array_equal, a, b)
+    # the default is the 4 ms physics: the same program (compared as jaxprs, which costs no compile)
+    ja, jb = (str(jax.make_jaxpr(_one_step(ph))(nominal)) for ph in (None, robot.Physics(0.004, 0.001)))
+    assert ja == jb
+    assert ja != str(jax.make_jaxpr(_one_step(PHYS8))(nominal))
+    a = jax.jit(_one_step())(nominal)
     assert float(a.data.time) == pytest.approx(0.016, abs=1e-7) and float(a.t) == pytest.approx(0.016, abs=1e-7)
     # 2 physics steps of 8 ms: data.time (MJX's own clock, opt.timestep per mjx.step) and the env's t
-    e = _one_step(models[PHYS8][1], PHYS8)
+    e = jax.jit(_one_step(PHYS8))(models[PHYS8][1])
     assert float(e.data.time) == pytest.approx(0.016, abs=1e-7) and float(e.t) == pytest.approx(0.016, abs=1e-7)
     assert bool(e.fell) is False and np.all(np.isfinite(np.asarray(e.data.qpos)))
     # the same 16 ms with 8 ms steps is close to, not equal to, the 4 ms one

@@ -18,7 +18,7 @@ pipeline_speed = load_benchmark("pipeline_speed")
 @pytest.fixture(scope="module")
 def lanes():
     model = robot.load_model()[1]
-    P, keys = pipeline_speed.lanes(2)
+    P, keys = pipeline_speed.lanes(3)  # tests/test_batch.py's 3 lanes: its programs
     return batch.init_batch(model, P, keys)
 
 
@@ -48,9 +48,10 @@ def test_nan_equals_nan(lanes):
 
 def test_the_chunk_repeats_on_cpu(tmp_path, capsys):
     path = tmp_path / "repeat.json"
-    # 2 chunks of 800 steps: longer than a whole trial (at most 1,582 steps), so every lane resets
-    assert rc.main(["--batches", "2", "--steps", "800", "--chunks", "2", "--json", str(path)]) == 0
+    # 40 chunks of 40 steps (tests/test_batch.py's chunk program, from the suite's compilation
+    # cache): longer than a whole trial (at most 1,582 steps), so every lane resets
+    assert rc.main(["--batches", "3", "--steps", "40", "--chunks", "40", "--json", str(path)]) == 0
     (r,) = json.loads(path.read_text())["rows"]
     assert r["trials_ended"] > 0, "no trial ended: the check did not reach a reset"
     assert r["identical"] and r["state"]["leaves"] > 50 and r["records"]["leaves"] >= 10
-    assert "| 2 | 1600 |" in capsys.readouterr().out
+    assert "| 3 | 1600 |" in capsys.readouterr().out
