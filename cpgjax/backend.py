@@ -38,13 +38,15 @@ from cpgjax.native.engine import default_processes, refusal
 CHUNK_STEPS = {"mjx": 500, "native": 2000}  # default chunk_steps per engine (`cpgjax sweep --chunk-steps`)
 MAX_PROCESSES = 4096  # native worker processes, `cpgjax sweep --processes`
 
-# Lanes per CPU core up to which "auto" picks native on an accelerator. The native lane runs about
-# 13,000 learning steps/s on one core (73-77 us per step, 2-core development machine, 1 lane per
-# core); MJX-JAX on an H100 runs about 330 learning steps/s per lane up to about 256 lanes and
-# 260,000 lane-steps/s in all at 1,024 (reports/performance.md). N cores of native lanes give
-# about 13,000 N lane-steps/s whatever the lane count beyond N; the GPU batch reaches that at about
-# 13,000 N / 330 = 40 N lanes.
-CROSSOVER_LANES_PER_CORE = 40
+# Lanes per CPU core up to which "auto" picks native on an accelerator (reports/performance.md, "Pipeline
+# against its bare step, and the crossover with native"). The native backend on an H100 host's 16
+# cores (Intel Xeon VM) runs 104,950 lane-steps/s at one lane per core, 6,560 per core with every
+# core busy (`benchmarks/gpu_native.sh speed`, 2026-12-23); MJX-JAX on an H100 runs about 330
+# learning steps/s per lane up to about 256 lanes (313-328 measured at 64-256). N cores of native
+# lanes give about 6,560 N lane-steps/s whatever the lane count beyond N; the GPU batch reaches that
+# at about 6,560 N / 330 = 20 N lanes (interpolating the GPU's measured 256- and 1,024-lane rates
+# instead: 21-23 N).
+CROSSOVER_LANES_PER_CORE = 20
 
 
 class Choice(NamedTuple):

@@ -181,8 +181,8 @@ def test_auto_chooses_by_accelerator_lanes_and_run_directory(tmp_path):
         "native",
         "no accelerator: native lanes on the CPU cores",
     )
-    assert backend.choose(sw, "auto", out, accelerator="gpu", cores=1).backend == "native"  # 3 <= 40
-    many = sw._replace(lanes=sw.lanes * 14, params=sw.params * 14)  # 42 lanes
+    assert backend.choose(sw, "auto", out, accelerator="gpu", cores=1).backend == "native"  # 3 <= 20
+    many = sw._replace(lanes=sw.lanes * 7, params=sw.params * 7)  # 21 lanes
     assert backend.choose(many, None, out, accelerator="gpu", cores=1).backend == "mjx"
     assert backend.choose(many, None, out, accelerator="gpu", cores=2).backend == "native"
     assert backend.choose(sw._replace(backend="mjx"), None, out, accelerator="cpu").backend == "mjx"
