@@ -29,11 +29,12 @@ test: $(STAMP)
 # reward, NGnet, learner), sweep-file validation, file errors, the CLI's errors, reports and export
 # from hand-written run directories and a checked-in one (tests/data/mini_run), the lint check; no
 # MJX program and no native kernel is compiled (the kernel's first compile alone takes about 18 s).
-# `make test` runs these too.
+# Tests marked `full` (fresh interpreters that import jax: checkpoint saves on a full disk, the
+# wheel build) are left out here. `make test` runs all of these too.
 FAST_TESTS := $(addprefix tests/test_,$(addsuffix .py,oscillator mapper kinematics feedback reward \
 	ngnet learner sweep file_errors cli progress report_provenance run_fixture paths lint layers api))
 test-fast: $(STAMP)
-	$(BIN)/python -m pytest -q -n auto $(FAST_TESTS) --deselect tests/test_paths.py::test_wheel_carries_the_model_and_sweeps
+	$(BIN)/python -m pytest -q -n auto -m "not full" $(FAST_TESTS)
 
 # pyproject.toml's [tool.ruff] rules and format; tests/test_lint.py holds the suite to them.
 lint: $(STAMP)

@@ -277,6 +277,7 @@ def _save_in_a_subprocess(ck, leaves: int, fsize_limit: int | None = None):
     return (*json.loads(lines[-1]), r.stderr)
 
 
+@pytest.mark.full
 @pytest.mark.parametrize("leaves", [1, 60])  # 60: many writes in flight when the first one fails
 def test_a_checkpoint_save_on_a_full_disk_keeps_the_previous_one(tmp_path, leaves):
     with tmpfs(tmp_path / "disk", 1 << 20) as disk:
@@ -308,6 +309,7 @@ def test_a_checkpoint_save_on_a_read_only_disk_keeps_the_previous_one(tmp_path):
         assert checkpoint.restore(ck, _template(1000))[2] == 10
 
 
+@pytest.mark.full
 @pytest.mark.parametrize("leaves", [1, 60])
 def test_a_checkpoint_save_over_the_file_size_limit_keeps_the_previous_one(tmp_path, leaves):
     """RLIMIT_FSIZE (EFBIG): works without root."""

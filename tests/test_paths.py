@@ -6,6 +6,8 @@ import subprocess
 import sys
 import zipfile
 
+import pytest
+
 from cpgjax import paths, robot
 
 
@@ -21,6 +23,7 @@ def test_installed_layout_is_found(tmp_path):
     assert paths.data_path("mjcf", "qrio_like.xml", package=pkg) == pkg / "mjcf" / "qrio_like.xml"
 
 
+@pytest.mark.full
 def test_wheel_carries_the_model_and_sweeps(tmp_path):
     root, src = paths.PACKAGE.parent, tmp_path / "src"  # a copy: the build leaves build/ behind
     for name in ("cpgjax", "analysis", "mjcf", "sweeps"):
