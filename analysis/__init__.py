@@ -1,1 +1,2 @@
-"""Tables and figures from run directories (reads files only, never the engine)."""
+"""Tables and figures from run directories (reading files only), and `heading`, which walks the
+native environment to measure the heading drift of straight walking (reports/fidelity_drift.md)."""

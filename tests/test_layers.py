@@ -54,6 +54,7 @@ LAYERS = {
         "analysis.compare",
         "analysis.evaluations",
         "analysis.report",
+        "analysis.heading",
     ],
     "commands": [
         "cpgjax.cli",
