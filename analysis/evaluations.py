@@ -7,7 +7,10 @@ Reads only the result dictionaries (OUT/<what>.json); imports nothing from the e
   least-squares line, eigenvalue beside the paper's -0.0101;
 - slope (sec. 4.2): lanes walking 3 m per inclination, the walkable range beside +3 / -4 deg;
 - transfer (Tables 1-2, hardware columns): per experiment, which policies walk 3 m on the proxy;
-- turning-paths (Fig. 14): centre-of-mass paths against the desired circles, fitted radii.
+- turning-paths (Fig. 14): centre-of-mass paths against the desired circles, fitted radii;
+- robustness (native MuJoCo, cpgjax/native/perturb.py): per perturbation and level, the fall rate
+  and distance of the learned policies pooled per k_S beside the start-up controller and mu = 0,
+  their speed, lateral drift and heading change, and the range of levels walked without a fall.
 """
 
 from __future__ import annotations
@@ -43,6 +46,8 @@ def figure(res: dict, path) -> Path:
     """Write the figure of one evaluation result to `path` (PNG) and return it."""
     plt = _plt()
     what = res["what"]
+    if what == "robustness":
+        return _robustness_figure(plt, res, path)
     fig, ax = plt.subplots(figsize=(4.6, 3.6))
     if what == "velocity":
         rows = [r for r in res["rows"] if r["x"] is not None]
@@ -193,11 +198,226 @@ def markdown(res: dict) -> str:
                 f"{_f(r['fell_at'], '{:.2f}')} |"
             )
         return "\n".join(lines)
+    if what == "robustness":
+        return robustness_markdown(res)
     raise ValueError(f"unknown evaluation {what!r}")
 
 
 def summary(res: dict) -> str:
+    if res["what"] == "robustness":
+        return robustness_totals(res) + "\n\n" + robustness_ranges(res)
     return markdown(res)
+
+
+# ---------------------------------------------------------------- robustness
+def _mean(xs) -> float | None:
+    xs = [x for x in xs if x is not None]
+    return float(np.mean(xs)) if xs else None
+
+
+def robustness_groups(res: dict, by: str = "group") -> list[str]:
+    """The rows of the tables in order: by "group", the learned policies by k_S, then the
+    baselines; by "label", every controller (each policy alone) in the result's order."""
+    if by == "label":
+        return [c["label"] for c in res["controllers"]]
+    learned = sorted(
+        {
+            (c["group"].startswith("reference"), c["k_S"], c["group"])
+            for c in res["controllers"]
+            if c["kind"] == "learned"
+        }
+    )
+    rest = list(dict.fromkeys(c["group"] for c in res["controllers"] if c["kind"] != "learned"))
+    return [g for *_, g in learned] + rest
+
+
+def _stats(ws: list, policies: int) -> dict:
+    falls = sum(w["fell"] for w in ws)
+    return dict(
+        walks=len(ws),
+        policies=policies,
+        falls=falls,
+        fall_rate=falls / len(ws),
+        distance=_mean(w["distance"] for w in ws),
+        speed=_mean(w["speed"] for w in ws),
+        lateral_drift=_mean(None if w["lateral_drift"] is None else abs(w["lateral_drift"]) for w in ws),
+        heading_change_deg=_mean(None if w["heading_change_deg"] is None else abs(w["heading_change_deg"]) for w in ws),
+    )
+
+
+def robustness_cells(res: dict, by: str = "group") -> dict[tuple[str, str, float], dict]:
+    """{(perturbation, row, level): statistics of the walks pooled over the row's controllers}
+    (rows: `robustness_groups`): walks, policies, falls, fall_rate, distance and speed (means over
+    every walk, a fall's up to the fall; m, m/s), lateral_drift and heading_change_deg (means of the
+    absolute values over the walks that did not fall; m, deg; None if every walk fell)."""
+    row = [c[by] for c in res["controllers"]]
+    pooled: dict[tuple, list] = {}
+    ctrls: dict[tuple, set] = {}
+    for cell in res["cells"]:
+        key = (cell["perturbation"], row[cell["controller"]], cell["level"])
+        pooled.setdefault(key, []).extend(cell["walks"])
+        ctrls.setdefault(key, set()).add(cell["controller"])
+    return {key: _stats(ws, len(ctrls[key])) for key, ws in pooled.items()}
+
+
+def fall_free_range(res: dict, name: str, group: str, cells: dict | None = None) -> tuple | None:
+    """(lo, hi): the levels of perturbation `name` next to its nominal (the swept levels in order)
+    at which no walk of row `group` fell; None when it falls at the nominal level or that is not swept."""
+    cells = robustness_cells(res) if cells is None else cells
+    levels = sorted(res["perturbations"][name]["levels"])
+    nominal = res["perturbations"][name]["nominal"]
+    if nominal not in levels or cells[(name, group, nominal)]["falls"]:
+        return None
+    i = j = levels.index(nominal)
+    while i > 0 and not cells[(name, group, levels[i - 1])]["falls"]:
+        i -= 1
+    while j < len(levels) - 1 and not cells[(name, group, levels[j + 1])]["falls"]:
+        j += 1
+    return levels[i], levels[j]
+
+
+def robustness_ranges(res: dict, by: str = "group") -> str:
+    """Markdown: per row (`robustness_groups`), the fall-free range of every perturbation swept
+    (`fall_free_range`)."""
+    cells = robustness_cells(res, by)
+    names = list(res["perturbations"])
+    units = [res["perturbations"][n]["unit"] for n in names]
+    lines = [
+        "| controller | policies | " + " | ".join(f"{n} ({u})" for n, u in zip(names, units)) + " |",
+        "|---|---|" + "---|" * len(names),
+    ]
+    for g in robustness_groups(res, by):
+        row = []
+        for n in names:
+            r = fall_free_range(res, n, g, cells)
+            row.append("falls at nominal" if r is None else f"{r[0]:g} to {r[1]:g}")
+        npol = cells[(names[0], g, res["perturbations"][names[0]]["levels"][0])]["policies"]
+        lines.append(f"| {g} | {npol} | " + " | ".join(row) + " |")
+    return "\n".join(lines)
+
+
+def robustness_totals(res: dict, by: str = "group") -> str:
+    """Markdown: per row, falls at the nominal robot and over every perturbed cell of the grid (each
+    walk once), mean distance and speed over the perturbed walks."""
+    row = [c[by] for c in res["controllers"]]
+    nominal, perturbed = {}, {}
+    for cell in res["cells"]:
+        nom = cell["level"] == res["perturbations"][cell["perturbation"]]["nominal"]
+        if nom and cell["controller"] in nominal.setdefault(row[cell["controller"]], {}):
+            continue  # the nominal robot of every perturbation: the same walks, counted once
+        where = nominal if nom else perturbed
+        where.setdefault(row[cell["controller"]], {}).setdefault(cell["controller"], []).extend(cell["walks"])
+    lines = [
+        "| controller | policies | falls / walks, nominal | falls / walks, perturbed | fall rate, perturbed |"
+        f" distance in {res['walk_time_s']:g} s, perturbed (m) | speed, perturbed (m/s) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for g in robustness_groups(res, by):
+        n = _stats([w for ws in nominal[g].values() for w in ws], len(nominal[g]))
+        pw = [w for ws in perturbed.get(g, {}).values() for w in ws]
+        if pw:
+            p = _stats(pw, len(perturbed[g]))
+            rest = (
+                f"{p['falls']}/{p['walks']} | {p['fall_rate']:.2f} | {_f(p['distance'], '{:.2f}')} | {_f(p['speed'])}"
+            )
+        else:  # only the nominal level was swept
+            rest = "— | — | — | —"
+        lines.append(f"| {g} | {n['policies']} | {n['falls']}/{n['walks']} | {rest} |")
+    return "\n".join(lines)
+
+
+def robustness_markdown(res: dict) -> str:
+    """Markdown: falls at nominal and perturbed (`robustness_totals`), the fall-free ranges per row
+    and per policy (`robustness_ranges`), then per perturbation two tables (rows x levels): falls /
+    walks and mean distance; speed, |lateral drift| and |heading change| (`robustness_cells`)."""
+    cells = robustness_cells(res)
+    groups = robustness_groups(res)
+    T = res["walk_time_s"]
+    parts = [
+        "Falls at the nominal robot and over the perturbed cells:",
+        "",
+        robustness_totals(res),
+        "",
+        f"Levels walked without a fall by every policy of the row ({res['conditions']} start conditions each):",
+        "",
+        robustness_ranges(res),
+        "",
+        "The same for each policy alone:",
+        "",
+        robustness_ranges(res, by="label"),
+    ]
+    for name, p in res["perturbations"].items():
+        levels = p["levels"]
+        head = "| controller | " + " | ".join(f"{v:g}" for v in levels) + " |"
+        rule = "|---|" + "---|" * len(levels)
+        a, b = [head, rule], [head, rule]
+        for g in groups:
+            cs = [cells[(name, g, v)] for v in levels]
+            fd = [f"{c['falls']}/{c['walks']} · {_f(c['distance'], '{:.2f}')}" for c in cs]
+            a.append(f"| {g} | " + " | ".join(fd) + " |")
+            b.append(
+                f"| {g} | "
+                + " | ".join(
+                    f"{_f(c['speed'])} · {_f(c['lateral_drift'], '{:.2f}')} · {_f(c['heading_change_deg'], '{:.0f}')}"
+                    for c in cs
+                )
+                + " |"
+            )
+        parts += [
+            "",
+            f"**{name}** ({p['unit']}; nominal {p['nominal']:g}): {p['doc']}.",
+            "",
+            f"Falls / walks · mean distance in {T:g} s (m):",
+            "",
+            *a,
+            "",
+            "Mean speed (m/s) · mean |lateral drift| (m) · mean |heading change| (deg), drift and heading"
+            " over the walks that did not fall:",
+            "",
+            *b,
+        ]
+    return "\n".join(parts)
+
+
+def _robustness_figure(plt, res: dict, path) -> Path:
+    """Fall rate (top) and mean distance (bottom) against the level of each perturbation, one line
+    per group: the learned policies by k_S (viridis), the start-up controller (black, dashed), mu = 0
+    (grey, dotted)."""
+    cells = robustness_cells(res)
+    groups = robustness_groups(res)
+    names = list(res["perturbations"])
+    learned = [g for g in groups if g.startswith(("k_S", "reference"))]
+    cmap = plt.get_cmap("viridis")
+    style = {g: dict(color=cmap(i / max(1, len(learned) - 1)), ls="-", marker="o") for i, g in enumerate(learned)}
+    for g in groups:
+        if g not in style:
+            dashed = g.startswith("start-up")
+            style[g] = dict(color="k" if dashed else "0.55", ls="--" if dashed else ":", marker="s")
+    fig, axes = plt.subplots(2, len(names), figsize=(3.0 * len(names), 5.6), squeeze=False)
+    for j, n in enumerate(names):
+        p = res["perturbations"][n]
+        levels = sorted(p["levels"])
+        for g in groups:
+            cs = [cells[(n, g, v)] for v in levels]
+            kw = dict(ms=3, lw=1.2, label=g, **style[g])
+            axes[0, j].plot(levels, [c["fall_rate"] for c in cs], **kw)
+            axes[1, j].plot(levels, [np.nan if c["distance"] is None else c["distance"] for c in cs], **kw)
+        for ax in axes[:, j]:
+            ax.axvline(p["nominal"], color="0.85", lw=0.8, zorder=0)
+        axes[0, j].set_ylim(-0.03, 1.03)
+        axes[0, j].set_title(n, fontsize=9)
+        axes[1, j].set_xlabel(f"{n} ({p['unit']})", fontsize=8)
+    axes[0, 0].set_ylabel("fall rate")
+    axes[1, 0].set_ylabel(f"mean distance in {res['walk_time_s']:g} s (m)")
+    axes[0, -1].legend(fontsize=6, loc="upper left", bbox_to_anchor=(1.02, 1.0))
+    fig.suptitle(
+        f"native MuJoCo, deterministic policy mean, {res['conditions']} start conditions per policy and level",
+        fontsize=9,
+    )
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return Path(path)
 
 
 def transfer_by_group(transfer: dict, sweep: dict, key: str = "reward.k_S", paper: dict | None = None) -> str:

@@ -188,11 +188,12 @@ class NativeEnv(Env):
     XML's own is the nominal 4 ms; a policy learned at `[sweep] physics_dt` = 8 ms replays at 8
     ms); its options are checked against the file's record and the lane's slope (gravity), kp, kv
     and torque limit are written into it, as robot._lane_model does in MJX
-    (cpgjax.native.params.build_model).
+    (cpgjax.native.params.build_model). model_edit: as cpgjax.native.Env's (a changed copy of
+    that model to step; cpgjax.native.perturb).
     """
 
-    def __init__(self, policy: Policy):
-        super().__init__(policy)
+    def __init__(self, policy: Policy, model_edit=None):
+        super().__init__(policy, model_edit=model_edit)
         self.p = policy.params.env
         self.kin = Kinematics(**policy.consts["kinematics"])
         self.alpha = float(self.cst[kn.C_GYRO_ALPHA])

@@ -36,6 +36,7 @@ LAYERS = {
         "cpgjax.native.team",
         "cpgjax.native.worker",
         "cpgjax.numpy_controller",
+        "cpgjax.native.perturb",
         "cpgjax.batch",
         "cpgjax.export",
         "cpgjax.native.engine",

@@ -1,6 +1,7 @@
-"""`cpgjax evaluate --what {velocity,stability,slope,transfer,turning-paths} ...`: evaluate policies
-(cpgjax/evaluate.py: files of `cpgjax export`, a run directory's lanes or hand-set reference
-policies) and write OUT/<what>.json and its figure (analysis/evaluations.py)."""
+"""`cpgjax evaluate --what {velocity,stability,slope,transfer,turning-paths,robustness} ...`: evaluate
+policies (cpgjax/evaluate.py: files of `cpgjax export`, a run directory's lanes or hand-set
+reference policies, in batched MJX rollouts; robustness: exported files in native MuJoCo,
+cpgjax/native/perturb.py) and write OUT/<what>.json and its figure (analysis/evaluations.py)."""
 
 from __future__ import annotations
 
@@ -15,6 +16,7 @@ import numpy as np
 
 from analysis import evaluations as figs
 from cpgjax import proxy, robot, rundir, sweep as sweep_mod
+from cpgjax.native import perturb
 from cpgjax.evaluate import (
     Subject,
     evaluate_slopes,
@@ -28,8 +30,9 @@ from cpgjax.evaluate import (
     reference_policy,
     with_radius,
 )
+from cpgjax.policy import Policy
 
-WHATS = ("velocity", "stability", "slope", "transfer", "turning-paths")
+WHATS = ("velocity", "stability", "slope", "transfer", "turning-paths", "robustness")
 
 
 def _option(cast, ok, what: str):
@@ -61,7 +64,9 @@ def add_arguments(parser) -> None:
     parser.description = (
         "Evaluate policies (paper secs. 4.2-4.5): velocity (Fig. 12), stability (return map,"
         " Fig. 13), slope range, transfer to the hardware proxy (Tables 1-2 hardware columns),"
-        " turning paths (Fig. 14). Writes OUT/<what>.json and OUT/<what>.png."
+        " turning paths (Fig. 14), robustness (native MuJoCo: learned policy, start-up controller"
+        " and mu = 0 under perturbations of the floor, the robot and the gyro)."
+        " Writes OUT/<what>.json and OUT/<what>.png."
     )
     parser.add_argument(
         "--what",
@@ -69,7 +74,7 @@ def add_arguments(parser) -> None:
         required=True,
         help="the evaluation: velocity (Fig. 12), stability (return map, Fig. 13), slope"
         " (walkable slope range), transfer (to the hardware proxy), turning-paths"
-        " (Fig. 14)",
+        " (Fig. 14), robustness (--policy files only; --perturb)",
     )
     parser.add_argument("--policy", nargs="*", default=[], type=Path, help="cpgjax-policy .npz files (cpgjax export)")
     parser.add_argument("--run", type=Path, help="run directory of `cpgjax sweep` (with --lanes)")
@@ -106,18 +111,34 @@ def add_arguments(parser) -> None:
         metavar=("LO", "HI", "STEP"),
         help="slope: grid in degrees, LO <= HI, STEP > 0 (default -8 8 1)",
     )
-    parser.add_argument("--seeds", type=_COUNT, default=3, help="slope: lanes per slope")
+    parser.add_argument(
+        "--seeds",
+        type=_COUNT,
+        default=3,
+        help="slope: lanes per slope; robustness: start conditions (start-up times, noise streams) per cell",
+    )
     parser.add_argument("--max-walk-time", type=_SECONDS, default=60.0, help="slope/transfer: s to walk 3 m")
     parser.add_argument(
         "--radii", type=_TURN_RADIUS, nargs="*", default=[0.3, 0.5, 1.0], help="turning-paths: R_desired, m"
     )
-    parser.add_argument("--duration", type=_SECONDS, default=20.0, help="turning-paths: s after the switch")
+    parser.add_argument(
+        "--duration", type=_SECONDS, default=20.0, help="turning-paths, robustness: s walked after the switch"
+    )
     parser.add_argument(
         "--proxy",
         nargs="*",
         default=[],
         metavar="FIELD=VALUE",
         help="transfer: override hardware-proxy parameters (cpgjax/proxy.py ProxyParams), e.g. torque_limit=3.5",
+    )
+    parser.add_argument(
+        "--perturb",
+        nargs="*",
+        default=[],
+        metavar="NAME=LEVELS",
+        help="robustness: perturbations to sweep, each with comma-separated levels, e.g. slope_deg=-4,0,4"
+        " friction=1,0.3 (default: all at their default levels). "
+        + "; ".join(f"{k} ({s.unit}): {s.doc}, in [{s.lo:g}, {s.hi:g}]" for k, s in perturb.PERTURBATIONS.items()),
     )
 
 
@@ -175,13 +196,57 @@ def _proxy_from_args(items: list[str]) -> proxy.ProxyParams:
     return proxy.proxy_params(**kw)
 
 
+def _levels_from_args(items: list[str]) -> dict[str, tuple] | None:
+    """--perturb NAME=V,V,... items as {name: levels} validated (perturb.check_sweep); None if none."""
+    if not items:
+        return None
+    levels = {}
+    for item in items:
+        key, sep, val = item.partition("=")
+        if not sep or key not in perturb.PERTURBATIONS:
+            raise ValueError(
+                f"--perturb takes NAME=LEVELS with NAME one of {list(perturb.PERTURBATIONS)}, got {item!r}"
+            )
+        if key in levels:
+            raise ValueError(f"--perturb {key} given twice")
+        try:
+            levels[key] = tuple(int(v) if key == "gyro_delay" else float(v) for v in val.split(","))
+        except ValueError:
+            raise ValueError(f"--perturb {key}: levels must be comma-separated numbers, got {val!r}") from None
+        if not all(math.isfinite(v) for v in levels[key]):
+            raise ValueError(f"--perturb {key}: levels must be finite numbers, got {val!r}")
+    return perturb.check_sweep(levels)
+
+
+def _robustness(args) -> dict:
+    """The robustness evaluation of the --policy files (native MuJoCo; no JAX program)."""
+    if args.run is not None or args.reference:
+        raise ValueError(
+            "--what robustness runs exported policy files (--policy); export a run's lanes first"
+            " (cpgjax export RUN --lane N --latest --out FILE)"
+        )
+    if not args.policy:
+        raise ValueError("--what robustness needs --policy FILE ... (cpgjax export)")
+    levels = _levels_from_args(args.perturb)
+    pols = [Policy.load(f) for f in args.policy]
+    return perturb.evaluate_robustness(
+        pols, levels, conditions=args.seeds, walk_time=args.duration, seed=args.seed, log=print
+    )
+
+
 def run(args) -> int:
     _check_args(args)
+    if args.perturb and args.what != "robustness":
+        raise ValueError("--perturb is an option of --what robustness")
     prox = _proxy_from_args(args.proxy)
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
     what = args.what
+    if what == "robustness":
+        res = _robustness(args)
+        out.mkdir(parents=True, exist_ok=True)
+        return _write(res, out, what, t0, "native MuJoCo (CPU)")
+    out.mkdir(parents=True, exist_ok=True)
     exps = _policies(args, transfer=what == "transfer")
     mj, model = robot.load_model(physics=physics_of([p for ps in exps.values() for p in ps]))
     if what == "transfer":
@@ -207,8 +272,13 @@ def run(args) -> int:
                 else:
                     tp.extend(with_radius(p, R) for R in args.radii)
             res = evaluate_turning(model, tp, seed=args.seed, duration_after_switch=args.duration)
+    return _write(res, out, what, t0, jax.default_backend())
+
+
+def _write(res: dict, out: Path, what: str, t0: float, backend: str) -> int:
+    """OUT/<what>.json and OUT/<what>.png of result `res`, the summary printed."""
     res["wall_s"] = round(time.time() - t0, 1)
-    res["backend"] = jax.default_backend()
+    res["backend"] = backend
     path = out / f"{what}.json"
     rundir.atomic_write(path, json.dumps(res, indent=1, default=_json_default).encode())
     png = figs.figure(res, out / f"{what}.png")

@@ -40,6 +40,7 @@ then ends as a fall (MJX substitutes placeholder data and flags it non-finite).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import NamedTuple
 
 import mujoco
@@ -85,12 +86,21 @@ class Env:
     """cpgjax.robot's environment for one lane on native MuJoCo (model from `build_model`).
 
     st: the kernel's state vector (a `Lane` shares its own); the environment owns its slots
-    S_Z .. S_SOLE0_R and S_A5 (the a5 held over the step)."""
+    S_Z .. S_SOLE0_R and S_A5 (the a5 held over the step). model_edit: None, or a function of the
+    built model returning the model to step (a changed copy: cpgjax.native.perturb); eq 14's mg
+    stays the built model's, the weight the controller was given."""
 
-    def __init__(self, policy: Policy, st: np.ndarray | None = None):
+    def __init__(
+        self,
+        policy: Policy,
+        st: np.ndarray | None = None,
+        model_edit: Callable[[mujoco.MjModel], mujoco.MjModel] | None = None,
+    ):
         c = policy.consts
         self.policy = policy
         self.model, self.mg = build_model(policy)
+        if model_edit is not None:
+            self.model = model_edit(self.model)
         self.cst = constants(policy, self.model, self.mg)
         self.W = weight_matrix(policy.params.env.cpg)
         self.learn_dt, self.physics_dt = float(c["learn_dt"]), float(c["physics_dt"])
