@@ -10,8 +10,9 @@ import shutil
 from pathlib import Path
 
 import numpy as np
+import pytest
 
-from analysis import rundata
+from analysis import compare, rundata
 from cpgjax import cli, policy, sweep
 
 FIXTURE = Path(__file__).resolve().parent / "data" / "mini_run"
@@ -56,3 +57,25 @@ def test_export_writes_the_lanes_final_policy(tmp_path):
     with np.load(d / "snapshots" / "lane_001" / "final.npz") as z:
         for k in ("w_mu", "w_sigma", "w_c"):
             np.testing.assert_array_equal(pf.arrays[k], z[k])
+
+
+def test_compare_pools_runs_of_other_seeds_and_refuses_the_same_lanes_twice(tmp_path, capsys):
+    d = _copy(tmp_path)
+    other = tmp_path / "other"  # the same run as if its lanes had been keyed from seed 100 on
+    shutil.copytree(FIXTURE, other)
+    s = json.loads((other / "sweep.json").read_text())
+    for pt in s["points"]:
+        pt["seed"] += 100
+    (other / "sweep.json").write_text(json.dumps(s))
+    one = compare.groups(d, {}, None)
+    assert sorted(one) == [0.0, 1.0] and sum(map(len, one.values())) == 3
+    pooled = compare.groups([d, other], {}, None)
+    assert {k: v + v for k, v in one.items()} == pooled
+    with pytest.raises(ValueError, match="lane 0 \\(seed 0\\) is also in"):
+        compare.groups([d, d], {}, None)
+    assert compare.main([str(d), str(d), "--a-also", str(other), "--out", str(tmp_path / "c.md")]) == 0
+    text = (tmp_path / "c.md").read_text()
+    assert text.startswith(f"A = `{d}` + `{other}`, B = `{d}`")
+    assert "| **all** | " + compare._cells(pooled[0.0] + pooled[1.0])[0] in text
+    with pytest.raises(SystemExit, match="is also in"):
+        compare.main([str(d), str(d), "--b-also", str(d)])
