@@ -223,6 +223,22 @@ def test_learner_follows_jax_with_terminals(policy):
     assert moved > 1e-3  # the updates did something
 
 
+def test_a_learner_whose_sigma_reaches_zero_diverges_instead_of_raising(policy):
+    """sigma = sigmoid(w_sigma) (eq 33) is exactly 0 below w_sigma of about -745: eq 27 divides by
+    sigma^2, which under numba's default error model raised ZeroDivisionError inside a worker and
+    ended the sweep. As in JAX, the traces become non-finite and the update is refused
+    (update_finite), so the lane stops as diverged."""
+    K = 225
+    cst = native.Lane(policy, 0).cst
+    lw, st = np.zeros((kn.N_LW, K)), np.zeros(kn.N_STATE)
+    st[kn.S_W_SIGMA] = -800.0
+    b = np.full(K, 1.0 / K)
+    assert kn.sigmoid(st[kn.S_W_SIGMA]) == 0.0
+    kn.learner_act(cst, st, lw, b, 0.5)
+    assert not np.isfinite(st[kn.S_E_SIGMA]) and not np.isfinite(lw[kn.L_E_MU]).any()
+    assert not kn.update_finite(cst, st, lw, 1.0)
+
+
 def test_max_delay_is_the_proxys():
     from cpgjax import proxy
 

@@ -33,7 +33,11 @@ try:
     from numba import njit as _njit
 
     def jit(f):
-        return _njit(cache=True, nogil=True)(f)
+        # error_model="numpy": a float division by zero gives inf or nan, as in JAX (where the
+        # lane's non-finite checks stop it and count it as diverged), instead of numba's default
+        # Python semantics, which raise ZeroDivisionError and end the whole sweep (sigma, eq 33,
+        # reaches exactly 0 once w_sigma falls below about -745)
+        return _njit(cache=True, nogil=True, error_model="numpy")(f)
 
     COMPILED = not numba.config.DISABLE_JIT
 except ImportError:  # run as plain Python
