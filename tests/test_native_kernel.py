@@ -224,10 +224,10 @@ def test_learner_follows_jax_with_terminals(policy):
 
 
 def test_a_learner_whose_sigma_reaches_zero_diverges_instead_of_raising(policy):
-    """sigma = sigmoid(w_sigma) (eq 33) is exactly 0 below w_sigma of about -745: eq 27 divides by
-    sigma^2, which under numba's default error model raised ZeroDivisionError inside a worker and
-    ended the sweep. As in JAX, the traces become non-finite and the update is refused
-    (update_finite), so the lane stops as diverged."""
+    """eq 27 divides by sigma^2, sigma = sigmoid(w_sigma) (eq 33), which underflows to 0 below
+    w_sigma of about -372 (sigma itself is 0 below about -745, as here); under numba's default
+    error model that raised ZeroDivisionError inside a worker and ended the sweep. As in JAX, the
+    traces become non-finite and the update is refused (update_finite): the lane stops as diverged."""
     K = 225
     cst = native.Lane(policy, 0).cst
     lw, st = np.zeros((kn.N_LW, K)), np.zeros(kn.N_STATE)

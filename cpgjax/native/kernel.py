@@ -35,8 +35,8 @@ try:
     def jit(f):
         # error_model="numpy": a float division by zero gives inf or nan, as in JAX (where the
         # lane's non-finite checks stop it and count it as diverged), instead of numba's default
-        # Python semantics, which raise ZeroDivisionError and end the whole sweep (sigma, eq 33,
-        # reaches exactly 0 once w_sigma falls below about -745)
+        # Python semantics, which raise ZeroDivisionError and end the whole sweep (eq 27's sigma^2,
+        # sigma of eq 33, underflows to 0 once w_sigma falls below about -372: seen in a sweep)
         return _njit(cache=True, nogil=True, error_model="numpy")(f)
 
     COMPILED = not numba.config.DISABLE_JIT
