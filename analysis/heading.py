@@ -64,6 +64,7 @@ import mujoco
 import numpy as np
 
 import cpgjax.native.kernel as kn
+from cpgjax.native import perturb
 from cpgjax.native.lane import Env, Lane
 from cpgjax.numpy_controller import NativeEnv, startup_a5
 from cpgjax.paths import data_path
@@ -82,9 +83,8 @@ WINDOW = (5.0, 25.0)  # s after reset over which the heading is fitted
 
 
 def yaw_of(quat: np.ndarray) -> np.ndarray:
-    """Unwrapped heading (rad) of quaternions (..., 4) = (w, x, y, z): yaw about the world z axis."""
-    w, x, y, z = (quat[..., i] for i in range(4))
-    return np.unwrap(np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)))
+    """Unwrapped heading (rad) of quaternions (n, 4) = (w, x, y, z): yaw about the world z axis."""
+    return np.unwrap(perturb.yaw_of(quat))
 
 
 def heading_per_20s(t: np.ndarray, yaw: np.ndarray, window: tuple[float, float] = WINDOW) -> float:
