@@ -12,12 +12,16 @@
 # leaving mujoco-studio, mujoco-studio-wasm and websockets out of .whl/ saves 11 MB of a 64 MiB
 # transfer (as on 2026-12-12). A command that brings a large warp part has no room for .whl/: it
 # uses /tmp/site as the previous command on the same host left it.
-# The native backend's numba (and its llvmlite, about 60 MB as a wheel) travel in .numba/: the numba
-# wheel and llvmlite's unpacked wheel as llvmlite.tar.xz (about 39 MB), in a command of their own
-# before the one that brings .whl (both together pass a 64 MiB transfer). Without numba the
-# native kernel runs as plain Python (cpgjax/native/kernel.py), far slower.
-if [ -d .numba ] && [ ! -d /tmp/site/numba ]; then
+# The native backend's numba (and its llvmlite, about 60 MB as a wheel) travel in .numba/: llvmlite's
+# unpacked wheel as llvmlite.tar.xz (about 37 MB with its tests left out and its library stripped of
+# debug symbols: `strip --strip-unneeded`), in a command of their own before the one that brings
+# .whl (both together pass a 64 MiB transfer); the numba wheel (4 MB) travels in either folder.
+# Without numba the native kernel runs as plain Python (cpgjax/native/kernel.py), far slower.
+if [ -d .numba ] && [ ! -d /tmp/site/llvmlite ]; then
   mkdir -p /tmp/site && tar -xJf .numba/llvmlite*.tar.xz -C /tmp/site || exit 1
+  echo "llvmlite unpacked"
+fi
+if [ -d .numba ] && ls .numba/numba-*.whl >/dev/null 2>&1 && [ ! -d /tmp/site/numba ]; then
   python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --target /tmp/site .numba/numba-*.whl || exit 1
   echo "numba installed"
 fi

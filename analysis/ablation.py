@@ -1,0 +1,266 @@
+"""One factor at a time: Table 1 learned with each documented deviation from the paper set another way.
+
+    python -m analysis.ablation run [SETTING ...] --out runs/ablation [--processes N] [--seeds 5]
+    python -m analysis.ablation report runs/ablation [--out reports/fidelity_ablation.md]
+    python -m analysis.ablation list
+
+Every setting is sweeps/table1_straight.toml (27 experiments over k_S) with `--seeds` replicates per
+experiment under one protocol, ours changed in one factor (`SETTINGS`). The protocol (`PROTOCOL`)
+stops a lane at its success (20 successive fall-free trials: trials to success, and the policy at
+success in its final snapshot) or gives up at 250 trials, the cut rule of reports/table1.md, so
+that a setting costs minutes on a few cores; reports/fidelity_protocol.md measures what the
+paper's 5,000-trial give-up adds. Each setting is a `cpgjax sweep` run directory, OUT/SETTING,
+run on the native backend in a subprocess (rerun the command to resume a cut one).
+
+`report` reads the run directories only. Per setting and k_S: successes with the Wilson 95 %
+interval, mean trials to success with the Student-t interval (analysis/rundata.py), the share of
+falls among the first 10 trials (how hard the task is at the start), sigma at success (eq 33,
+sigmoid(w_sigma), in trials.csv), the RMS of the policy mean's weights w_mu at success (the
+learned feedback gain, a5 units before eq 15's bound) and how many policies at success walk their
+`eval_trials` noise-free trials (the mean policy). Settings whose intervals of success rate or of
+mean trials miss the baseline's are marked.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import subprocess
+import sys
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+
+from analysis.rundata import load_run, mean_ci, wilson, write_text
+from analysis.table1 import straight_results
+
+ROOT = Path(__file__).resolve().parent.parent
+TABLE1 = "sweeps/table1_straight.toml"
+
+# The shared protocol: a lane stops at success or after 250 trials without one (the cut give-up).
+PROTOCOL = ("trial.trials_after_success=0", "trial.max_trials_without_success=250")
+FIRST_TRIALS = 10  # the start's difficulty: falls among a lane's first this many trials
+
+
+class Setting(NamedTuple):
+    """One ablation point: what it changes (text), the sweep file, and its `--set` overrides."""
+
+    what: str
+    file: str = TABLE1
+    sets: tuple[str, ...] = ()
+
+
+SETTINGS: dict[str, Setting] = {
+    "base": Setting("ours: rate_scale 0.1, h_ER 0.2, fall = height 0.17 m or tilt 0.5 rad, V = 0 at a fall"),
+    "rate_1.0": Setting("learning rates as printed (rate_scale 1.0)", sets=("learner.rate_scale=1.0",)),
+    "rate_0.3": Setting("rate_scale 0.3", sets=("learner.rate_scale=0.3",)),
+    "rate_0.03": Setting("rate_scale 0.03", sets=("learner.rate_scale=0.03",)),
+    "rates_per_kS": Setting("rate_scale 0.1 / max(1, k_S)", file="sweeps/table1_rates_per_kS.toml"),
+    "sigma0_0.25": Setting("initial sigma 0.25 (w_sigma0 = -1.0986)", sets=("trial.w_sigma0=-1.0986",)),
+    "sigma0_0.75": Setting("initial sigma 0.75 (w_sigma0 = 1.0986)", sets=("trial.w_sigma0=1.0986",)),
+    "h_ER_0.3": Setting("extensor response h_ER 0.3", sets=("env.feedback.h_ER=0.3",)),
+    "h_ER_0.4": Setting("extensor response h_ER 0.4 (the paper's)", sets=("env.feedback.h_ER=0.4",)),
+    "fall_height_only": Setting(
+        "fall = pelvis below 0.17 m only (tilt rule off: fall_tilt 1.5 rad); the paper's r <= -1 at k_S = 0"
+        " is a pelvis 0.1 m under h' = 0.172 m",
+        sets=("env.robot.fall_tilt=1.5",),
+    ),
+    "terminal_-1": Setting("V = -1 at a fall (learner.terminal_value)", sets=("learner.terminal_value=-1.0",)),
+    "physics_2ms": Setting("MuJoCo timestep 2 ms (ours 4 ms)", sets=("sweep.physics_dt=0.002",)),
+    "a5_max_1": Setting("a5_max 1 (eq 15's bound; ours 2)", sets=("env.feedback.a5_max=1.0",)),
+    "a5_max_4": Setting("a5_max 4", sets=("env.feedback.a5_max=4.0",)),
+    "ngnet_wide": Setting("NGnet bases twice as wide (overlap 0.5)", sets=("ngnet.overlap=0.5",)),
+    "ngnet_narrow": Setting("NGnet bases half as wide (overlap 2)", sets=("ngnet.overlap=2.0",)),
+    "switch_1_2": Setting(
+        "switch time U(1, 2) s (ours U(2, 4))", sets=("trial.switch_min=1.0", "trial.switch_max=2.0")
+    ),
+}
+
+
+def sweep_command(name: str, out: Path, seeds: int, processes: int | None) -> list[str]:
+    """The `cpgjax sweep` command line of setting `name` into OUT/name (KeyError: unknown name)."""
+    s = SETTINGS[name]
+    sets = [f"sweep.seeds={seeds}", *PROTOCOL, *s.sets]
+    cmd = [sys.executable, "-m", "cpgjax.cli", "sweep", str(ROOT / s.file), "--backend", "native", "--quiet"]
+    cmd += ["--out", str(out / name)] + (["--processes", str(processes)] if processes else [])
+    for item in sets:
+        cmd += ["--set", item]
+    return cmd
+
+
+# ---------------------------------------------------------------- the report
+class Cell(NamedTuple):
+    """One (setting, k_S) cell: per-lane trials to success (None: none), falls in the first trials,
+    sigma and RMS w_mu at success, and whether each evaluated policy at success walks."""
+
+    trials: list
+    early_falls: list
+    sigma: list
+    gain: list
+    walks: list
+
+
+def _rms_w_mu(run_dir: Path, lane: int) -> float:
+    path = run_dir / "snapshots" / f"lane_{lane:03d}" / "final.npz"
+    if not path.exists():
+        return math.nan
+    with np.load(path) as z:
+        return float(np.sqrt(np.mean(np.square(z["w_mu"].astype(np.float64)))))
+
+
+def cells(run_dir) -> dict[float, Cell]:
+    """k_S -> the Cell of run directory `run_dir` (straight-walking lanes)."""
+    d = Path(run_dir)
+    run = load_run(d)
+    out: dict[float, Cell] = {}
+    for r in straight_results(run):
+        c = out.setdefault(r["k_S"], Cell([], [], [], [], []))
+        rows = run["trials"][r["lane"]][:FIRST_TRIALS]
+        c.early_falls.append(sum(x["fell"] for x in rows) / max(1, len(rows)))
+        c.trials.append(r["success_trial"])
+        if r["success_trial"] is not None:
+            c.sigma.append(run["trials"][r["lane"]][r["success_trial"] - 1]["sigma"])
+            c.gain.append(_rms_w_mu(d, r["lane"]))
+            if r["final_walks"] is not None:
+                c.walks.append(r["final_walks"])
+    return out
+
+
+def _pool(cs: dict[float, Cell]) -> Cell:
+    return Cell(*([x for c in cs.values() for x in getattr(c, f)] for f in Cell._fields))
+
+
+def _rate(c: Cell) -> tuple[int, int, float, float]:
+    k = sum(t is not None for t in c.trials)
+    return (k, len(c.trials), *wilson(k, len(c.trials)))
+
+
+def _mean(c: Cell) -> tuple[float, float, float]:
+    t = [x for x in c.trials if x is not None]
+    return mean_ci(t) if t else (math.nan, math.nan, math.nan)
+
+
+def _apart(a: tuple[float, float], b: tuple[float, float]) -> bool:
+    return not any(math.isnan(x) for x in (*a, *b)) and (a[1] < b[0] or b[1] < a[0])
+
+
+def _fmt_mean(m: tuple[float, float, float]) -> str:
+    if math.isnan(m[0]):
+        return "—"
+    return f"{m[0]:.0f}" + ("" if math.isnan(m[1]) else f" [{m[1]:.0f}, {m[2]:.0f}]")
+
+
+def _avg(xs, fmt: str) -> str:
+    xs = [x for x in xs if not math.isnan(x)]
+    return fmt.format(float(np.mean(xs))) if xs else "—"
+
+
+def summary_row(name: str, c: Cell, base: Cell | None) -> str:
+    """One markdown row: successes [CI], mean trials [CI], early falls, sigma, |w_mu|, walks."""
+    k, n, lo, hi = _rate(c)
+    m = _mean(c)
+    mark_r = mark_m = ""
+    if base is not None and name != "base":
+        b_k, b_n, b_lo, b_hi = _rate(base)
+        bm = _mean(base)
+        mark_r = " **≠**" if _apart((lo, hi), (b_lo, b_hi)) else ""
+        mark_m = " **≠**" if _apart(m[1:], bm[1:]) else ""
+    walks = f"{sum(c.walks)}/{len(c.walks)}" if c.walks else "—"
+    return (
+        f"| {k}/{n} [{lo:.2f}, {hi:.2f}]{mark_r} | {_fmt_mean(m)}{mark_m} | {_avg(c.early_falls, '{:.0%}')} | "
+        f"{_avg(c.sigma, '{:.3f}')} | {_avg(c.gain, '{:.3f}')} | {walks} |"
+    )
+
+
+def report_markdown(root) -> str:
+    """The ablation tables of every setting found under `root` (a directory of OUT/SETTING runs)."""
+    root = Path(root)
+    found = {n: cells(root / n) for n in SETTINGS if (root / n / "sweep.json").exists()}
+    if not found:
+        raise FileNotFoundError(f"{root}: no run directory of a setting ({', '.join(SETTINGS)})")
+    base = found.get("base")
+    cols = (
+        "successes [95% CI]",
+        "mean trials to success [95% CI]",
+        "falls in trials 1-10",
+        "sigma at success",
+        "RMS w_mu at success",
+        "policy at success walks, no noise",
+    )
+    lines = ["## All k_S pooled", "", "| setting | what | " + " | ".join(cols) + " |", "|---|---|" + "---|" * len(cols)]
+    for n, cs in found.items():
+        lines.append(f"| `{n}` | {SETTINGS[n].what} {summary_row(n, _pool(cs), base and _pool(base))}")
+    lines += [
+        "",
+        "## Per k_S",
+        "",
+        "Successes / mean trials to success [95 % intervals]; ≠: an interval misses the baseline's.",
+        "",
+    ]
+    ks_all = sorted({k for cs in found.values() for k in cs})
+    lines.append("| setting | " + " | ".join(f"k_S = {k:g}" for k in ks_all) + " |")
+    lines.append("|---|" + "---|" * len(ks_all))
+    for n, cs in found.items():
+        row = []
+        for k in ks_all:
+            c = cs.get(k)
+            if c is None:
+                row.append("—")
+                continue
+            s, t, lo, hi = _rate(c)
+            m = _mean(c)
+            mk = ""
+            if base is not None and n != "base" and k in base:
+                b = base[k]
+                mk = " ≠" if _apart((lo, hi), _rate(b)[2:]) or _apart(m[1:], _mean(b)[1:]) else ""
+            row.append(f"{s}/{t} / {_fmt_mean(m)}{mk}")
+        lines.append(f"| `{n}` | " + " | ".join(row) + " |")
+    lines += ["", "## Sigma and RMS w_mu at success, per k_S", ""]
+    lines.append("| setting | " + " | ".join(f"k_S = {k:g}" for k in ks_all) + " |")
+    lines.append("|---|" + "---|" * len(ks_all))
+    for n, cs in found.items():
+        row = ["—" if k not in cs else f"{_avg(cs[k].sigma, '{:.2f}')} / {_avg(cs[k].gain, '{:.2f}')}" for k in ks_all]
+        lines.append(f"| `{n}` | " + " | ".join(row) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m analysis.ablation", description=__doc__.split("\n")[0])
+    sub = p.add_subparsers(dest="cmd", required=True)
+    r = sub.add_parser("run", help="learn the settings (all by default), one run directory each")
+    r.add_argument("settings", nargs="*", help=f"names (default all): {', '.join(SETTINGS)}")
+    r.add_argument("--out", type=Path, required=True, help="directory of the settings' run directories")
+    r.add_argument("--seeds", type=int, default=5, help="replicates per experiment (default 5)")
+    r.add_argument("--processes", type=int, default=None, help="native worker processes (default: all cores)")
+    rep = sub.add_parser("report", help="the ablation tables from OUT's run directories")
+    rep.add_argument("root", type=Path)
+    rep.add_argument("--out", type=Path, default=None, help="write the tables here (markdown) as well")
+    sub.add_parser("list", help="the settings and what each changes")
+    args = p.parse_args(argv)
+    if args.cmd == "list":
+        for n, s in SETTINGS.items():
+            print(f"{n:18s} {s.what}")
+        return 0
+    if args.cmd == "run":
+        bad = [n for n in args.settings if n not in SETTINGS]
+        if bad:
+            raise SystemExit(f"python -m analysis.ablation: unknown setting(s) {bad}; known: {', '.join(SETTINGS)}")
+        for n in args.settings or list(SETTINGS):
+            print(f"== {n}: {SETTINGS[n].what}", flush=True)
+            rc = subprocess.call(sweep_command(n, args.out, args.seeds, args.processes))
+            if rc:
+                return rc
+        return 0
+    try:
+        text = report_markdown(args.root)
+    except (FileNotFoundError, ValueError) as e:
+        raise SystemExit(f"python -m analysis.ablation: {e}") from None
+    print(text, end="")
+    if args.out is not None:
+        write_text(args.out, text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,108 @@
+"""analysis/ablation.py: every setting is a valid sweep that changes what it says, and the report's
+numbers come from the run directories (the checked-in tests/data/mini_run, and a copy of it with
+one lane's trials made falls)."""
+
+import csv
+import math
+import shutil
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from analysis import ablation
+from cpgjax import sweep as sweep_mod
+
+ROOT = Path(__file__).resolve().parent.parent
+MINI = Path(__file__).parent / "data" / "mini_run"
+
+
+def _parsed(name: str):
+    s = ablation.SETTINGS[name]
+    over = sweep_mod.parse_overrides([f"sweep.seeds={2}", *ablation.PROTOCOL, *s.sets])
+    path = ROOT / s.file
+    return sweep_mod.parse(path.read_text(), str(path), over)
+
+
+@pytest.mark.parametrize("name", list(ablation.SETTINGS))
+def test_every_setting_is_a_valid_sweep_with_its_change(name):
+    sw = _parsed(name)
+    base = _parsed("base")
+    assert len(sw.lanes) == len(base.lanes) == 54  # 27 experiments x 2 seeds
+    assert sorted({ln.values["reward.k_S"] for ln in sw.lanes}) == [0, 1, 2, 3, 4, 5, 10]
+    # the protocol's stop rules hold in every lane of every setting
+    for ln in sw.lanes:
+        assert ln.values["trial.trials_after_success"] == 0
+        assert ln.values["trial.max_trials_without_success"] == 250
+    differs = {
+        k
+        for a, b in zip(sw.lanes, base.lanes)
+        for k in set(a.values) | set(b.values)
+        if a.values.get(k) != b.values.get(k)
+    }
+    if name == "base":
+        assert not differs
+    elif name == "physics_2ms":
+        assert not differs and sw.physics.physics_dt == 0.002 and base.physics.physics_dt == 0.004
+    elif name.startswith("ngnet"):
+        assert differs == {"ngnet.overlap"}
+        ratio = np.asarray(sw.params[0].net.scales) / np.asarray(base.params[0].net.scales)
+        assert np.allclose(ratio, float(ablation.SETTINGS[name].sets[0].split("=")[1]))
+    elif name == "rates_per_kS":
+        assert differs == {"learner.rate_scale"}
+        for ln in sw.lanes:
+            assert math.isclose(ln.values["learner.rate_scale"], 0.1 / max(1.0, ln.values["reward.k_S"]))
+    else:
+        keys = {s.split("=")[0] for s in ablation.SETTINGS[name].sets}
+        assert differs == keys
+
+
+def test_sweep_command_resumes_the_same_directory(tmp_path):
+    cmd = ablation.sweep_command("rate_0.3", tmp_path, seeds=5, processes=2)
+    assert cmd[:4] == [sys.executable, "-m", "cpgjax.cli", "sweep"]
+    assert cmd[cmd.index("--out") + 1] == str(tmp_path / "rate_0.3")
+    assert cmd[cmd.index("--backend") + 1] == "native"
+    sets = [cmd[i + 1] for i, c in enumerate(cmd) if c == "--set"]
+    assert sets == ["sweep.seeds=5", *ablation.PROTOCOL, "learner.rate_scale=0.3"]
+    with pytest.raises(KeyError):
+        ablation.sweep_command("no_such_setting", tmp_path, 5, None)
+
+
+def _fell_lane(run: Path, lane: int) -> None:
+    path = run / "trials.csv"
+    rows = list(csv.DictReader(path.open()))
+    for r in rows:
+        if int(r["lane"]) == lane:
+            r["fell"] = "1"
+    with path.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+
+
+def test_report_counts_from_the_run_directories(tmp_path):
+    shutil.copytree(MINI, tmp_path / "base")
+    shutil.copytree(MINI, tmp_path / "rate_1.0")
+    _fell_lane(tmp_path / "rate_1.0", 1)
+    base = ablation.cells(tmp_path / "base")
+    other = ablation.cells(tmp_path / "rate_1.0")
+    assert sorted(base) == [0.0, 1.0]
+    assert base[1.0].trials == [2, 2] and other[1.0].trials == [None, 2]
+    assert other[1.0].early_falls == [1.0, 0.0] and base[1.0].early_falls == [0.0, 0.0]
+    # sigma at success is the success trial's, the gain the final snapshot's RMS w_mu
+    rows = [r for r in csv.DictReader((MINI / "trials.csv").open()) if r["lane"] == "2" and r["trial"] == "2"]
+    assert base[1.0].sigma[1] == pytest.approx(float(rows[0]["sigma"]))
+    with np.load(MINI / "snapshots" / "lane_002" / "final.npz") as z:
+        assert base[1.0].gain[1] == pytest.approx(float(np.sqrt(np.mean(z["w_mu"].astype(float) ** 2))))
+    text = ablation.report_markdown(tmp_path)
+    assert "| `base` |" in text and "| `rate_1.0` |" in text
+    assert "3/3 [" in text and "2/3 [" in text
+    assert "1/2 / 2" in text  # rate_1.0 at k_S = 1: one success, after 2 trials
+
+
+def test_report_refuses_a_directory_without_runs(tmp_path, capsys):
+    with pytest.raises(SystemExit, match="no run directory"):
+        ablation.main(["report", str(tmp_path)])
+    with pytest.raises(SystemExit, match="unknown setting"):
+        ablation.main(["run", "nope", "--out", str(tmp_path)])
