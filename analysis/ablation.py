@@ -52,7 +52,7 @@ class Setting(NamedTuple):
 
 
 SETTINGS: dict[str, Setting] = {
-    "base": Setting("ours: rate_scale 0.1, h_ER 0.2, fall = height 0.17 m or tilt 0.5 rad, V = 0 at a fall"),
+    "base": Setting("ours: rate_scale 0.1, h_ER 0.2, fall = pelvis under 0.17 m or tilted 0.5 rad, V = 0 at a fall"),
     "rate_1.0": Setting("learning rates as printed (rate_scale 1.0)", sets=("learner.rate_scale=1.0",)),
     "rate_0.3": Setting("rate_scale 0.3", sets=("learner.rate_scale=0.3",)),
     "rate_0.03": Setting("rate_scale 0.03", sets=("learner.rate_scale=0.03",)),
@@ -61,10 +61,10 @@ SETTINGS: dict[str, Setting] = {
     "sigma0_0.75": Setting("initial sigma 0.75 (w_sigma0 = 1.0986)", sets=("trial.w_sigma0=1.0986",)),
     "h_ER_0.3": Setting("extensor response h_ER 0.3", sets=("env.feedback.h_ER=0.3",)),
     "h_ER_0.4": Setting("extensor response h_ER 0.4 (the paper's)", sets=("env.feedback.h_ER=0.4",)),
-    "fall_height_only": Setting(
-        "fall = pelvis below 0.17 m only (tilt rule off: fall_tilt 1.5 rad); the paper's r <= -1 at k_S = 0"
-        " is a pelvis 0.1 m under h' = 0.172 m",
-        sets=("env.robot.fall_tilt=1.5",),
+    "fall_paper": Setting(
+        "the paper's fall rule alone: a trial ends where eq 29's r <= -1 (reward.fall_on_reward 1; the"
+        " robot's height and tilt rules off: fall_height 0, fall_tilt 1.5 rad)",
+        sets=("reward.fall_on_reward=1", "env.robot.fall_height=0.0", "env.robot.fall_tilt=1.5"),
     ),
     "terminal_-1": Setting("V = -1 at a fall (learner.terminal_value)", sets=("learner.terminal_value=-1.0",)),
     "physics_2ms": Setting("MuJoCo timestep 2 ms (ours 4 ms)", sets=("sweep.physics_dt=0.002",)),

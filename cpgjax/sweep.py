@@ -103,11 +103,12 @@ NGnet, the initial policies' weights, the proxy, the workers, the physics timest
 implementation, taken over the per-lane form (streamed, linear in the lanes), so a run directory
 written before sweep.json was compact keeps its id.
 Parameters and sections added after run directories existed (sensor.obs_delay and
-sensor.obs_noise at their default 0, no init_policy, no [proxy], workers = 1, physics_dt at the
-nominal 0.004, physics_impl "jax") are left out of the hash, so a sweep that does not use them
-keeps the id it had before and its run directory still resumes. sweep.json records physics_dt
-always (absent in older ones: nominal), physics_impl when it is not "jax" (like workers: absent =
-"jax"; a Warp run's batch state, hence its checkpoints, differs from a JAX one's).
+sensor.obs_noise at their default 0, reward.fall_on_reward at 0, no init_policy, no [proxy],
+workers = 1, physics_dt at the nominal 0.004, physics_impl "jax") are left out of the hash, so a
+sweep that does not use them keeps the id it had before and its run directory still resumes.
+sweep.json records physics_dt always (absent in older ones: nominal), physics_impl when it is not
+"jax" (like workers: absent = "jax"; a Warp run's batch state, hence its checkpoints, differs from
+a JAX one's).
 """
 
 from __future__ import annotations
@@ -156,7 +157,7 @@ PROXY_LANE_KEYS = {
     "gyro_noise": "sensor.obs_noise",
 }
 # Parameters left out of sweep_id while at these values (module docstring, "Identity").
-_ID_OPTIONAL = {"sensor.obs_delay": 0, "sensor.obs_noise": 0.0}
+_ID_OPTIONAL = {"sensor.obs_delay": 0, "sensor.obs_noise": 0.0, "reward.fall_on_reward": 0.0}
 # Most lanes of one sweep. `parse` holds a Lane per lane on the host (about 0.1 ms and a few hundred
 # bytes each), and every lane holds a LaneState (32 KB with the 15 x 15 NGnet, `footprint`): 10^7
 # lanes are 320 GB of state, beyond a host of 8 80-GB devices.

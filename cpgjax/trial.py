@@ -80,7 +80,7 @@ import numpy as np
 from cpgjax import checks, learner, ngnet, robot, startup
 from cpgjax.learner import KimuraParams, LearnerState
 from cpgjax.proxy import MAX_DELAY
-from cpgjax.reward import RewardParams, reward, reward_velocity
+from cpgjax.reward import RewardParams, reward, reward_fall, reward_velocity
 
 # Slots of the per-lane policy snapshot ring buffer. The host empties it after every chunk, so a
 # chunk may hold at most this many snapshots per lane (batch.py checks and says so otherwise).
@@ -504,8 +504,8 @@ def advance(model, p: LaneParams, s: LaneState, physics=None):
 
     env2 = robot.step(model, p.env, env, a5, _physics(physics))
     nan = env2.nan | ~jnp.all(jnp.isfinite(env2.obs)) | ~jnp.isfinite(env2.h1) | ~jnp.isfinite(env2.v_x)
-    fell = env2.fell | nan
     v_x, v_st = _finite_or(env2.v_x, 0.0), _finite_or(env2.v_x_stance, 0.0)
+    fell = env2.fell | nan | reward_fall(p.reward, reward(p.reward, env2.h1, v_x, False, v_st))  # sec. 4.2
     r = jnp.where(
         nan,
         p.reward.fall_reward,  # eq 29

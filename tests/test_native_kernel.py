@@ -163,6 +163,11 @@ def test_basis_reflex_saturation_startup_reward_follow_jax(policy):
             for fell in (False, True):
                 want = float(reward.reward(rp, jnp.float32(h1), jnp.float32(v_x), fell, jnp.float32(v_st)))
                 assert kn.reward(cst, h1, v_x, v_st, fell) == pytest.approx(want, abs=1e-6)
+    for rule in (0.0, 1.0):
+        cst[kn.C_FALL_RULE], cst[kn.C_FALL_R] = rule, -0.5
+        rp = reward.reward_params(fall_reward=-0.5, fall_on_reward=rule)
+        for r in (-0.7, -0.5, -0.4999, 0.2):
+            assert kn.reward_fall(cst, r) == bool(reward.reward_fall(rp, jnp.float32(r)))
 
 
 def test_learner_follows_jax_with_terminals(policy):
@@ -355,6 +360,29 @@ def test_lane_follows_the_mjx_lane(tmp_path, delay):
     # without noise v = mu: the mean's gradient (v - mu) b / sigma^2 is 0 on both sides
     np.testing.assert_array_equal(lane.lw[kn.L_W_MU], 0.0)
     assert not np.asarray(w_mu_j).any()
+
+
+def test_the_papers_fall_rule_ends_the_trial_alike_on_both_engines(tmp_path):
+    # reward.fall_on_reward = 1 (sec. 4.2: a trial ends where r <= fall_reward). With k_S = 10 and
+    # fall_reward = -0.12, eq 29's r of this lane crosses it at its 4th step (the settle's dip:
+    # measured r = 0.035, 0.023, -0.087, -0.152, ...); with the robot's rule alone it walks on.
+    # The same program as test_lane_follows_the_mjx_lane (the same shapes): no new compile.
+    rw = reward.reward_params(k_S=10.0, fall_reward=-0.12, fall_on_reward=1.0)
+    lp = lane_params(dict(switch_min=0.4, switch_max=0.4, noise_scale=0.0))._replace(
+        reward=rw, sensor=trial.sensor_params(obs_delay=0)
+    )
+    ends = {}
+    for rule in (1.0, 0.0):
+        lpr = lp._replace(reward=rw._replace(fall_on_reward=rule))
+        lane = native.Lane(export.policy_from_lane_params(tmp_path / f"r{rule}.npz", lpr), seed=0)
+        recs = [lane.run(1).records for _ in range(20)]
+        ends[rule] = next((k for k, r in enumerate(recs) if r), None)
+        if rule:
+            assert recs[3][0][TRIAL_COLUMNS.index("fell")] == 1
+    assert ends == {1.0: 3, 0.0: None}
+    _, mx = robot.load_model()
+    _, (_, _, ended_j) = _mjx_lane_jit(mx, lp, jax.random.PRNGKey(0))
+    assert int(np.argmax(np.asarray(ended_j))) == 3 and bool(np.asarray(ended_j)[3])
 
 
 # ----------------------------------------------------------------------------------------------

@@ -29,6 +29,22 @@ def test_fall_penalty():
     np.testing.assert_allclose(float(reward_j(reward.reward_params(fall_reward=-2.5), 0.3, 0.1, True)), -2.5)
 
 
+def test_the_papers_fall_rule_is_r_at_or_below_the_fall_reward():
+    """Sec. 4.2: "Each trial is terminated if the immediate reward is -1 and below", where asked."""
+    r = jnp.array([-1.5, -1.0, -0.999, 0.3])
+    on, off = reward.reward_params(fall_on_reward=1.0), reward.reward_params()
+    fall = jax.jit(reward.reward_fall)
+    np.testing.assert_array_equal(np.asarray(fall(on, r)), [True, True, False, False])
+    np.testing.assert_array_equal(np.asarray(fall(off, r)), [False] * 4)
+    np.testing.assert_array_equal(
+        np.asarray(fall(reward.reward_params(fall_on_reward=1.0, fall_reward=-0.5), r)), [True, True, True, False]
+    )
+    # per lane: a stacked pair of lanes, one with the rule and one without
+    both = jax.tree.map(lambda *a: jnp.asarray(a), on, off)
+    out = jax.vmap(reward.reward_fall)(both, jnp.array([-2.0, -2.0]))
+    np.testing.assert_array_equal(np.asarray(out), [True, False])
+
+
 def test_vmap_over_reward_params():
     ps = jax.tree.map(lambda *a: jnp.asarray(a), *[reward.reward_params(k_S=k) for k in (0.0, 1.0, 10.0)])
     r = jax.jit(jax.vmap(reward.reward, in_axes=(0, None, None, None)))(ps, 0.28, 0.1, False)
@@ -45,6 +61,8 @@ def test_vmap_over_reward_params():
         dict(k_S=float("inf")),
         dict(fall_reward=0.0),
         dict(fall_reward=float("nan")),
+        dict(fall_on_reward=0.5),
+        dict(fall_on_reward=float("nan")),
     ],
 )
 def test_invalid_params_raise(kw):

@@ -124,6 +124,7 @@ _mj_step, _mj_rne_post = _mujoco_functions("mj_step", "mj_rnePostConstraint")
     C_K_S,
     C_FALL_R,
     C_VX_SRC,
+    C_FALL_RULE,
     C_L_TAU,
     C_L_ALPHA,
     C_KAPPA_C,
@@ -147,8 +148,8 @@ _mj_step, _mj_rne_post = _mujoco_functions("mj_step", "mj_rnePostConstraint")
     C_FOOT_R,
     C_OBS_DELAY,
     C_OBS_NOISE,
-) = range(63)
-N_CONST = 63
+) = range(64)
+N_CONST = 64
 MAX_DELAY = 7  # most learning steps of input delay (cpgjax.proxy.MAX_DELAY; tests hold them equal)
 
 # st slots: CPG z, z' (eqs 1-2), gyro filter, sole forces [left, right] (N), pelvis roll (rad) after
@@ -541,6 +542,12 @@ def reward(cst, h1, v_x, v_x_stance, fell):
 
 
 @jit
+def reward_fall(cst, r):
+    """reward.reward_fall: r <= fall_reward where fall_on_reward is 1 (sec. 4.2's end of a trial)."""
+    return cst[C_FALL_RULE] > 0.5 and r <= cst[C_FALL_R]
+
+
+@jit
 def trace_decay(cst):
     """(1 - dt/kappa_c, 1 - dt/kappa_mu, 1 - dt/kappa_sigma): the Euler trace factors of eqs 23, 27."""
     dt = cst[C_LEARN_DT]
@@ -627,9 +634,9 @@ def learn(cst, st, lw, net, scratch, qpos, walking, timeout_at, trial_step):
         or not math.isfinite(h1)
         or not math.isfinite(v_x)
     )
-    fell = st[S_FELL] > 0 or nan
     v_x = v_x if math.isfinite(v_x) else 0.0
     v_st = v_st if math.isfinite(v_st) else 0.0
+    fell = st[S_FELL] > 0 or nan or reward_fall(cst, reward(cst, h1, v_x, v_st, False))  # sec. 4.2
     r = cst[C_FALL_R] if nan else reward(cst, h1, v_x, v_st, fell)
     diverged = False
     if walking and cst[C_USE_POLICY] > 0 and cst[C_LEARN] > 0:

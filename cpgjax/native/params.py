@@ -185,6 +185,7 @@ def constants(policy: Policy, model: mujoco.MjModel, mg: float) -> np.ndarray:
         kn.C_K_S: rw.k_S,
         kn.C_FALL_R: rw.fall_reward,
         kn.C_VX_SRC: rw.v_x_source,
+        kn.C_FALL_RULE: rw.fall_on_reward,
         kn.C_L_TAU: lp.tau,
         kn.C_L_ALPHA: lp.alpha,
         kn.C_KAPPA_C: lp.kappa_c,
