@@ -14,9 +14,9 @@ run on the native backend in a subprocess (rerun the command to resume a cut one
 
 `report` reads the run directories only. Per setting and k_S: successes with the Wilson 95 %
 interval, mean trials to success with the Student-t interval (analysis/rundata.py), the share of
-falls among the first 10 trials (how hard the task is at the start), sigma at success (eq 33,
-sigmoid(w_sigma), in trials.csv), the RMS of the policy mean's weights w_mu at success (the
-learned feedback gain, a5 units before eq 15's bound) and how many policies at success walk their
+falls among the first 10 trials (how hard the task is at the start), the median sigma at success
+(eq 33, sigmoid(w_sigma), in trials.csv), the median RMS of the policy mean's weights w_mu at
+success (the learned feedback gain, a5 units before eq 15's bound) and how many policies at success walk their
 `eval_trials` noise-free trials (the mean policy). Settings whose intervals of success rate or of
 mean trials miss the baseline's are marked.
 """
@@ -156,6 +156,12 @@ def _avg(xs, fmt: str) -> str:
     return fmt.format(float(np.mean(xs))) if xs else "—"
 
 
+def _median(xs, fmt: str) -> str:
+    """The median: a few lanes succeed with weights thousands of times the others' (a saturated a5)."""
+    xs = [x for x in xs if not math.isnan(x)]
+    return fmt.format(float(np.median(xs))) if xs else "—"
+
+
 def summary_row(name: str, c: Cell, base: Cell | None) -> str:
     """One markdown row: successes [CI], mean trials [CI], early falls, sigma, |w_mu|, walks."""
     k, n, lo, hi = _rate(c)
@@ -169,7 +175,7 @@ def summary_row(name: str, c: Cell, base: Cell | None) -> str:
     walks = f"{sum(c.walks)}/{len(c.walks)}" if c.walks else "—"
     return (
         f"| {k}/{n} [{lo:.2f}, {hi:.2f}]{mark_r} | {_fmt_mean(m)}{mark_m} | {_avg(c.early_falls, '{:.0%}')} | "
-        f"{_avg(c.sigma, '{:.3f}')} | {_avg(c.gain, '{:.3f}')} | {walks} |"
+        f"{_median(c.sigma, '{:.3f}')} | {_median(c.gain, '{:.3f}')} | {walks} |"
     )
 
 
@@ -184,8 +190,8 @@ def report_markdown(root) -> str:
         "successes [95% CI]",
         "mean trials to success [95% CI]",
         "falls in trials 1-10",
-        "sigma at success",
-        "RMS w_mu at success",
+        "sigma at success (median)",
+        "RMS w_mu at success (median)",
         "policy at success walks, no noise",
     )
     lines = ["## All k_S pooled", "", "| setting | what | " + " | ".join(cols) + " |", "|---|---|" + "---|" * len(cols)]
@@ -216,7 +222,7 @@ def report_markdown(root) -> str:
                 mk = " ≠" if _apart((lo, hi), _rate(b)[2:]) or _apart(m[1:], _mean(b)[1:]) else ""
             row.append(f"{s}/{t} / {_fmt_mean(m)}{mk}")
         lines.append(f"| `{n}` | " + " | ".join(row) + " |")
-    lines += ["", "## Sigma and RMS w_mu at success, per k_S", ""]
+    lines += ["", "## Sigma and RMS w_mu at success (medians), per k_S", ""]
     lines.append("| setting | " + " | ".join(f"k_S = {k:g}" for k in ks_all) + " |")
     lines.append("|---|" + "---|" * len(ks_all))
     for n, cs in found.items():
