@@ -10,6 +10,10 @@
 #       agree   the same 27 experiments x 10 seeds with the stop rules of reports/tables_gpu
 #               (50 after success, 250 without), capped at that run's 150,500 learning steps per
 #               lane: the native side of the backend agreement study; agree.tgz
+#       crossover  MJX-JAX on the GPU at 256, 384 and 512 lanes (benchmarks/pipeline_speed.py), the
+#               GPU side of `auto`'s crossover with the native rate of `speed` on the same host
+#       ablation   analysis/ablation.py's settings named in $ABLATION (default: all) on every core;
+#               their run directories (final snapshots only) as ablation.tgz
 set -uo pipefail
 source benchmarks/gpu_setup.sh
 cores=$(nproc)
@@ -34,6 +38,14 @@ for part in "$@"; do
         --set sweep.seeds=10 --set trial.trials_after_success=50 --set trial.max_trials_without_success=250 \
         --max-steps 150500 --chunk-steps 500 --finish 2>&1 | quiet | tail -3
       pack t1native_x10 agree ;;
+    crossover)
+      python3 benchmarks/pipeline_speed.py --batches 256,384,512 --steps 200 --repeats 2 --no-bare \
+        --json "$OUT/crossover_mjx_jax.json" 2>&1 | quiet | tail -8 ;;
+    ablation)
+      # shellcheck disable=SC2086
+      python3 -m analysis.ablation run ${ABLATION:-} --out runs/ablation --processes "$cores" 2>&1 | quiet | tail -20
+      tar -czf "$OUT/ablation.tgz" -C runs --exclude "ablation/*/snapshots/*/trial_*" \
+        --exclude "ablation/*/snapshots/*/last.npz" --exclude "ablation/*/checkpoints" ablation ;;
     *) echo "unknown part $part" >&2; exit 2 ;;
   esac
 done
