@@ -12,7 +12,9 @@ that a setting costs minutes on a few cores; reports/fidelity_protocol.md measur
 paper's 5,000-trial give-up adds. Each setting is a `cpgjax sweep` run directory, OUT/SETTING,
 run on the native backend in a subprocess (rerun the command to resume a cut one).
 
-`report` reads the run directories only. Per setting and k_S: successes with the Wilson 95 %
+`report` reads the run directories only (or, where a setting has none, its lanes file
+SETTING.csv: `report --lanes DIR` writes them, one row per lane, so that the tables can be made
+again from a few kilobytes). Per setting and k_S: successes with the Wilson 95 %
 interval, mean trials to success with the Student-t interval (analysis/rundata.py), the share of
 falls among the first 10 trials (how hard the task is at the start), the median sigma at success
 (eq 33, sigmoid(w_sigma), in trials.csv), the median RMS of the policy mean's weights w_mu at
@@ -24,6 +26,7 @@ mean trials miss the baseline's are marked.
 from __future__ import annotations
 
 import argparse
+import csv
 import math
 import subprocess
 import sys
@@ -109,22 +112,90 @@ def _rms_w_mu(run_dir: Path, lane: int) -> float:
         return float(np.sqrt(np.mean(np.square(z["w_mu"].astype(np.float64)))))
 
 
-def cells(run_dir) -> dict[float, Cell]:
-    """k_S -> the Cell of run directory `run_dir` (straight-walking lanes)."""
+LANE_COLUMNS = ("lane", "k_S", "success_trial", "early_falls", "sigma", "rms_w_mu", "walks")
+
+
+def lane_rows(run_dir) -> list[dict]:
+    """One row per straight-walking lane of run directory `run_dir` (LANE_COLUMNS): trials to
+    success (None: none), the share of falls in its first FIRST_TRIALS trials, and at success sigma,
+    the RMS of w_mu (final snapshot; NaN without one) and whether the policy walked its noise-free
+    evaluation trials (None: not evaluated or no success)."""
     d = Path(run_dir)
     run = load_run(d)
-    out: dict[float, Cell] = {}
+    out = []
     for r in straight_results(run):
-        c = out.setdefault(r["k_S"], Cell([], [], [], [], []))
-        rows = run["trials"][r["lane"]][:FIRST_TRIALS]
-        c.early_falls.append(sum(x["fell"] for x in rows) / max(1, len(rows)))
-        c.trials.append(r["success_trial"])
-        if r["success_trial"] is not None:
-            c.sigma.append(run["trials"][r["lane"]][r["success_trial"] - 1]["sigma"])
-            c.gain.append(_rms_w_mu(d, r["lane"]))
-            if r["final_walks"] is not None:
-                c.walks.append(r["final_walks"])
+        rows = run["trials"][r["lane"]]
+        first = rows[:FIRST_TRIALS]
+        ok = r["success_trial"] is not None
+        out.append(
+            {
+                "lane": r["lane"],
+                "k_S": r["k_S"],
+                "success_trial": r["success_trial"],
+                "early_falls": sum(x["fell"] for x in first) / max(1, len(first)),
+                "sigma": rows[r["success_trial"] - 1]["sigma"] if ok else math.nan,
+                "rms_w_mu": _rms_w_mu(d, r["lane"]) if ok else math.nan,
+                "walks": r["final_walks"] if ok else None,
+            }
+        )
     return out
+
+
+def write_lanes(rows: list[dict], path) -> Path:
+    """`lane_rows` as CSV (empty cells for None), written whole."""
+    lines = [",".join(LANE_COLUMNS)]
+    for r in rows:
+        cells_ = ("" if r[k] is None else str(int(r[k]) if isinstance(r[k], bool) else r[k]) for k in LANE_COLUMNS)
+        lines.append(",".join(cells_))
+    return write_text(path, "\n".join(lines) + "\n")
+
+
+def read_lanes(path) -> list[dict]:
+    """A `write_lanes` file back as `lane_rows` (ValueError on a header other than LANE_COLUMNS)."""
+    with open(path, newline="") as f:
+        rd = csv.DictReader(f)
+        if tuple(rd.fieldnames or ()) != LANE_COLUMNS:
+            raise ValueError(f"{path}: expected the columns {','.join(LANE_COLUMNS)}, got {rd.fieldnames}")
+        return [
+            {
+                "lane": int(r["lane"]),
+                "k_S": float(r["k_S"]),
+                "success_trial": int(r["success_trial"]) if r["success_trial"] else None,
+                "early_falls": float(r["early_falls"]),
+                "sigma": float(r["sigma"]),
+                "rms_w_mu": float(r["rms_w_mu"]),
+                "walks": bool(int(r["walks"])) if r["walks"] else None,
+            }
+            for r in rd
+        ]
+
+
+def cells(rows: list[dict]) -> dict[float, Cell]:
+    """k_S -> the Cell of a setting's `lane_rows`."""
+    out: dict[float, Cell] = {}
+    for r in rows:
+        c = out.setdefault(r["k_S"], Cell([], [], [], [], []))
+        c.trials.append(r["success_trial"])
+        c.early_falls.append(r["early_falls"])
+        if r["success_trial"] is not None:
+            c.sigma.append(r["sigma"])
+            c.gain.append(r["rms_w_mu"])
+            if r["walks"] is not None:
+                c.walks.append(r["walks"])
+    return out
+
+
+def settings_found(root) -> dict[str, list[dict]]:
+    """Setting -> lane rows of every setting under `root`: a run directory root/SETTING, else a
+    lanes file root/SETTING.csv (`write_lanes`), in SETTINGS order."""
+    root = Path(root)
+    found = {}
+    for n in SETTINGS:
+        if (root / n / "sweep.json").exists():
+            found[n] = lane_rows(root / n)
+        elif (root / f"{n}.csv").exists():
+            found[n] = read_lanes(root / f"{n}.csv")
+    return found
 
 
 def _pool(cs: dict[float, Cell]) -> Cell:
@@ -181,10 +252,9 @@ def summary_row(name: str, c: Cell, base: Cell | None) -> str:
 
 def report_markdown(root) -> str:
     """The ablation tables of every setting found under `root` (a directory of OUT/SETTING runs)."""
-    root = Path(root)
-    found = {n: cells(root / n) for n in SETTINGS if (root / n / "sweep.json").exists()}
+    found = {n: cells(rows) for n, rows in settings_found(root).items()}
     if not found:
-        raise FileNotFoundError(f"{root}: no run directory of a setting ({', '.join(SETTINGS)})")
+        raise FileNotFoundError(f"{root}: no run directory or lanes file of a setting ({', '.join(SETTINGS)})")
     base = found.get("base")
     cols = (
         "successes [95% CI]",
@@ -242,6 +312,7 @@ def main(argv=None) -> int:
     rep = sub.add_parser("report", help="the ablation tables from OUT's run directories")
     rep.add_argument("root", type=Path)
     rep.add_argument("--out", type=Path, default=None, help="write the tables here (markdown) as well")
+    rep.add_argument("--lanes", type=Path, default=None, help="write each setting's lane rows here as SETTING.csv")
     sub.add_parser("list", help="the settings and what each changes")
     args = p.parse_args(argv)
     if args.cmd == "list":
@@ -260,6 +331,10 @@ def main(argv=None) -> int:
         return 0
     try:
         text = report_markdown(args.root)
+        if args.lanes is not None:
+            args.lanes.mkdir(parents=True, exist_ok=True)
+            for n, rows in settings_found(args.root).items():
+                write_lanes(rows, args.lanes / f"{n}.csv")
     except (FileNotFoundError, ValueError) as e:
         raise SystemExit(f"python -m analysis.ablation: {e}") from None
     print(text, end="")

@@ -85,8 +85,8 @@ def test_report_counts_from_the_run_directories(tmp_path):
     shutil.copytree(MINI, tmp_path / "base")
     shutil.copytree(MINI, tmp_path / "rate_1.0")
     _fell_lane(tmp_path / "rate_1.0", 1)
-    base = ablation.cells(tmp_path / "base")
-    other = ablation.cells(tmp_path / "rate_1.0")
+    base = ablation.cells(ablation.lane_rows(tmp_path / "base"))
+    other = ablation.cells(ablation.lane_rows(tmp_path / "rate_1.0"))
     assert sorted(base) == [0.0, 1.0]
     assert base[1.0].trials == [2, 2] and other[1.0].trials == [None, 2]
     assert other[1.0].early_falls == [1.0, 0.0] and base[1.0].early_falls == [0.0, 0.0]
@@ -99,6 +99,17 @@ def test_report_counts_from_the_run_directories(tmp_path):
     assert "| `base` |" in text and "| `rate_1.0` |" in text
     assert "3/3 [" in text and "2/3 [" in text
     assert "1/2 / 2" in text  # rate_1.0 at k_S = 1: one success, after 2 trials
+    # the lanes files hold what the report needs: the same tables from them alone
+    assert ablation.main(["report", str(tmp_path), "--lanes", str(tmp_path / "lanes")]) == 0
+    assert sorted(p.name for p in (tmp_path / "lanes").iterdir()) == ["base.csv", "rate_1.0.csv"]
+    assert ablation.read_lanes(tmp_path / "lanes" / "rate_1.0.csv") == [
+        {**r, "sigma": pytest.approx(r["sigma"], nan_ok=True), "rms_w_mu": pytest.approx(r["rms_w_mu"], nan_ok=True)}
+        for r in ablation.lane_rows(tmp_path / "rate_1.0")
+    ]
+    assert ablation.report_markdown(tmp_path / "lanes") == text
+    (tmp_path / "lanes" / "base.csv").write_text("lane,k_S\n0,1\n")
+    with pytest.raises(ValueError, match="expected the columns"):
+        ablation.read_lanes(tmp_path / "lanes" / "base.csv")
 
 
 def test_report_refuses_a_directory_without_runs(tmp_path, capsys):
