@@ -18,9 +18,9 @@ again from a few kilobytes). Per setting and k_S: successes with the Wilson 95 %
 interval, mean trials to success with the Student-t interval (analysis/rundata.py), the share of
 falls among the first 10 trials (how hard the task is at the start), the median sigma at success
 (eq 33, sigmoid(w_sigma), in trials.csv), the median RMS of the policy mean's weights w_mu at
-success (the learned feedback gain, a5 units before eq 15's bound) and how many policies at success walk their
-`eval_trials` noise-free trials (the mean policy). Settings whose intervals of success rate or of
-mean trials miss the baseline's are marked.
+success (the learned feedback gain, a5 units before eq 15's bound), how many policies at success
+walk their `eval_trials` noise-free trials (the mean policy) and how many lanes stopped diverged.
+Settings whose intervals of success rate or of mean trials miss the baseline's are marked.
 """
 
 from __future__ import annotations
@@ -102,6 +102,7 @@ class Cell(NamedTuple):
     sigma: list
     gain: list
     walks: list
+    diverged: list
 
 
 def _rms_w_mu(run_dir: Path, lane: int) -> float:
@@ -112,7 +113,7 @@ def _rms_w_mu(run_dir: Path, lane: int) -> float:
         return float(np.sqrt(np.mean(np.square(z["w_mu"].astype(np.float64)))))
 
 
-LANE_COLUMNS = ("lane", "k_S", "success_trial", "early_falls", "sigma", "rms_w_mu", "walks")
+LANE_COLUMNS = ("lane", "k_S", "success_trial", "early_falls", "sigma", "rms_w_mu", "walks", "diverged")
 
 
 def lane_rows(run_dir) -> list[dict]:
@@ -136,6 +137,7 @@ def lane_rows(run_dir) -> list[dict]:
                 "sigma": rows[r["success_trial"] - 1]["sigma"] if ok else math.nan,
                 "rms_w_mu": _rms_w_mu(d, r["lane"]) if ok else math.nan,
                 "walks": r["final_walks"] if ok else None,
+                "diverged": bool(r["diverged"]),
             }
         )
     return out
@@ -165,6 +167,7 @@ def read_lanes(path) -> list[dict]:
                 "sigma": float(r["sigma"]),
                 "rms_w_mu": float(r["rms_w_mu"]),
                 "walks": bool(int(r["walks"])) if r["walks"] else None,
+                "diverged": bool(int(r["diverged"])),
             }
             for r in rd
         ]
@@ -174,9 +177,10 @@ def cells(rows: list[dict]) -> dict[float, Cell]:
     """k_S -> the Cell of a setting's `lane_rows`."""
     out: dict[float, Cell] = {}
     for r in rows:
-        c = out.setdefault(r["k_S"], Cell([], [], [], [], []))
+        c = out.setdefault(r["k_S"], Cell([], [], [], [], [], []))
         c.trials.append(r["success_trial"])
         c.early_falls.append(r["early_falls"])
+        c.diverged.append(r["diverged"])
         if r["success_trial"] is not None:
             c.sigma.append(r["sigma"])
             c.gain.append(r["rms_w_mu"])
@@ -234,7 +238,7 @@ def _median(xs, fmt: str) -> str:
 
 
 def summary_row(name: str, c: Cell, base: Cell | None) -> str:
-    """One markdown row: successes [CI], mean trials [CI], early falls, sigma, |w_mu|, walks."""
+    """One markdown row: successes [CI], mean trials [CI], early falls, sigma, |w_mu|, walks, diverged."""
     k, n, lo, hi = _rate(c)
     m = _mean(c)
     mark_r = mark_m = ""
@@ -246,7 +250,7 @@ def summary_row(name: str, c: Cell, base: Cell | None) -> str:
     walks = f"{sum(c.walks)}/{len(c.walks)}" if c.walks else "—"
     return (
         f"| {k}/{n} [{lo:.2f}, {hi:.2f}]{mark_r} | {_fmt_mean(m)}{mark_m} | {_avg(c.early_falls, '{:.0%}')} | "
-        f"{_median(c.sigma, '{:.3f}')} | {_median(c.gain, '{:.3f}')} | {walks} |"
+        f"{_median(c.sigma, '{:.3f}')} | {_median(c.gain, '{:.3f}')} | {walks} | {sum(c.diverged)} |"
     )
 
 
@@ -263,6 +267,7 @@ def report_markdown(root) -> str:
         "sigma at success (median)",
         "RMS w_mu at success (median)",
         "policy at success walks, no noise",
+        "lanes diverged",
     )
     lines = ["## All k_S pooled", "", "| setting | what | " + " | ".join(cols) + " |", "|---|---|" + "---|" * len(cols)]
     for n, cs in found.items():
