@@ -32,7 +32,7 @@ test: $(STAMP)
 # Tests marked `full` (fresh interpreters that import jax: checkpoint saves on a full disk, the
 # wheel build) are left out here. `make test` runs all of these too.
 FAST_TESTS := $(addprefix tests/test_,$(addsuffix .py,oscillator mapper kinematics feedback reward \
-	ngnet learner sweep file_errors cli progress report_provenance run_fixture paths lint layers api ablation))
+	ngnet learner sweep file_errors cli progress report_provenance run_fixture paths lint layers api))
 test-fast: $(STAMP)
 	$(BIN)/python -m pytest -q -n auto -m "not full" $(FAST_TESTS)
 

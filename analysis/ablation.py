@@ -26,7 +26,9 @@ Settings whose intervals of success rate or of mean trials miss the baseline's a
 from __future__ import annotations
 
 import argparse
+import copy
 import csv
+import json
 import math
 import subprocess
 import sys
@@ -37,6 +39,8 @@ import numpy as np
 
 from analysis.rundata import load_run, mean_ci, wilson, write_text
 from analysis.table1 import straight_results
+from cpgjax.numpy_controller import NativeEnv, run_policy
+from cpgjax.policy import Policy
 
 ROOT = Path(__file__).resolve().parent.parent
 TABLE1 = "sweeps/table1_straight.toml"
@@ -306,6 +310,55 @@ def report_markdown(root) -> str:
     return "\n".join(lines) + "\n"
 
 
+# ---------------------------------------------------------------- mu or sigma?
+# (w_mu, w_sigma) variants of a policy at success: learned, its mean with the initial spread, mu = 0
+# with the learned spread, and the start (mu = 0, sigma = 0.5)
+VARIANTS = ("learned", "learned_mu_sigma0.5", "mu0_learned_sigma", "mu0_sigma0.5")
+
+
+def noise_check(run_dir, template, walks: int = 4, seed: int = 0) -> list[dict]:
+    """Whether success came from the learned mean or from the shrunken spread: every successful
+    lane's policy at success (its final snapshot, stopped at success) walked `walks` times in native
+    MuJoCo with exploration noise (eq 17, as in learning; 20 s after a 3 s start-up,
+    `numpy_controller.run_policy`) in each of VARIANTS, counting falls.
+
+    template: a `cpgjax.policy.Policy` exported from the same run (`cpgjax export RUN --lane N
+    --final`): its model and parameters, with each lane's w_mu and w_sigma put in (the lanes of one
+    setting differ only in k_S and seed, which a walk without learning does not read). Walk i of
+    every lane and variant uses numpy Generator seed + i. Returns one dict per lane: lane, k_S,
+    sigma at success, walks, {variant: falls} and {variant: mean distance after the switch, m}."""
+    run_dir = Path(run_dir)
+    env = NativeEnv(template)
+    out = []
+    for r in lane_rows(run_dir):
+        if r["success_trial"] is None:
+            continue
+        with np.load(run_dir / "snapshots" / f"lane_{r['lane']:03d}" / "final.npz") as z:
+            w_mu, w_sigma = z["w_mu"].astype(np.float64), float(z["w_sigma"])
+        falls, distance = {}, {}
+        for v in VARIANTS:
+            pol = copy.copy(template)
+            pol.w_mu = w_mu if v.startswith("learned") else np.zeros_like(w_mu)
+            pol.w_sigma = w_sigma if v.endswith("learned_sigma") or v == "learned" else 0.0
+            res = [run_policy(pol, rng=np.random.default_rng(seed + i), env=env) for i in range(walks)]
+            falls[v] = sum(x.fell for x in res)
+            distance[v] = float(np.mean([x.distance for x in res]))
+        row = {"lane": r["lane"], "k_S": r["k_S"], "sigma": r["sigma"], "walks": walks}
+        out.append({**row, "falls": falls, "distance": distance})
+    return out
+
+
+def noise_markdown(rows: list[dict]) -> str:
+    """Falls / walks per k_S and variant, over the successful lanes of `noise_check`."""
+    lines = ["| k_S | lanes | " + " | ".join(VARIANTS) + " |", "|---|---|" + "---|" * len(VARIANTS)]
+    for ks in [*sorted({r["k_S"] for r in rows}), None]:
+        g = [r for r in rows if ks is None or r["k_S"] == ks]
+        n = sum(r["walks"] for r in g)
+        cells_ = " | ".join(f"{sum(r['falls'][v] for r in g)}/{n}" for v in VARIANTS)
+        lines.append(f"| {'**all**' if ks is None else f'{ks:g}'} | {len(g)} | {cells_} |")
+    return "\n".join(lines) + "\n"
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m analysis.ablation", description=__doc__.split("\n")[0])
     sub = p.add_subparsers(dest="cmd", required=True)
@@ -318,11 +371,24 @@ def main(argv=None) -> int:
     rep.add_argument("root", type=Path)
     rep.add_argument("--out", type=Path, default=None, help="write the tables here (markdown) as well")
     rep.add_argument("--lanes", type=Path, default=None, help="write each setting's lane rows here as SETTING.csv")
+    nz = sub.add_parser("noise", help="mu or sigma: the policies at success walked with noise (noise_check)")
+    nz.add_argument("run_dir", type=Path)
+    nz.add_argument("--template", type=Path, required=True, help="a policy file exported from the run")
+    nz.add_argument("--walks", type=int, default=4, help="noisy walks per lane and variant (default 4)")
+    nz.add_argument("--out", type=Path, required=True, help="write the rows here (JSON)")
     sub.add_parser("list", help="the settings and what each changes")
     args = p.parse_args(argv)
     if args.cmd == "list":
         for n, s in SETTINGS.items():
             print(f"{n:18s} {s.what}")
+        return 0
+    if args.cmd == "noise":
+        try:
+            rows = noise_check(args.run_dir, Policy.load(args.template), args.walks)
+        except (FileNotFoundError, ValueError) as e:
+            raise SystemExit(f"python -m analysis.ablation: {e}") from None
+        write_text(args.out, json.dumps(rows, indent=1) + "\n")
+        print(noise_markdown(rows), end="")
         return 0
     if args.cmd == "run":
         bad = [n for n in args.settings if n not in SETTINGS]

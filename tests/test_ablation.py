@@ -12,7 +12,9 @@ import numpy as np
 import pytest
 
 from analysis import ablation
-from cpgjax import sweep as sweep_mod
+from cpgjax import cli, sweep as sweep_mod
+from cpgjax.numpy_controller import run_policy
+from cpgjax.policy import Policy
 
 ROOT = Path(__file__).resolve().parent.parent
 MINI = Path(__file__).parent / "data" / "mini_run"
@@ -117,3 +119,21 @@ def test_report_refuses_a_directory_without_runs(tmp_path, capsys):
         ablation.main(["report", str(tmp_path)])
     with pytest.raises(SystemExit, match="unknown setting"):
         ablation.main(["run", "nope", "--out", str(tmp_path)])
+
+
+def test_noise_check_walks_each_lanes_own_policy(tmp_path):
+    # the template's parameters with a lane's weights put in walk as that lane's own export does
+    run = tmp_path / "run"
+    shutil.copytree(MINI, run)
+    for lane in (0, 2):
+        out = tmp_path / f"{lane}.npz"
+        assert cli.main(["export", str(run), "--lane", str(lane), "--final", "--out", str(out)]) == 0
+    rows = ablation.noise_check(run, Policy.load(tmp_path / "0.npz"), walks=2, seed=5)
+    assert [r["lane"] for r in rows] == [0, 1, 2]  # every lane of the fixture succeeded
+    own = Policy.load(tmp_path / "2.npz")
+    want = [run_policy(own, rng=np.random.default_rng(5 + i)) for i in range(2)]
+    assert rows[2]["distance"]["learned"] == pytest.approx(np.mean([w.distance for w in want]), abs=1e-12)
+    assert rows[2]["falls"]["learned"] == sum(w.fell for w in want)
+    # the variants differ: mu = 0 and sigma = 0.5 is not the learned policy
+    assert rows[2]["distance"]["mu0_sigma0.5"] != rows[2]["distance"]["learned"]
+    assert "| **all** | 3 |" in ablation.noise_markdown(rows)
