@@ -56,6 +56,7 @@ LAYERS = {
         "analysis.evaluations",
         "analysis.report",
         "analysis.heading",
+        "analysis.ablation",
     ],
     "commands": [
         "cpgjax.cli",
