@@ -244,17 +244,24 @@ def _leaf_from_json(value, where: str, fname: str):
     raise PolicyFileError(f"{fname}: {where} is not a number, string, array or parameter set: {value!r:.80}")
 
 
+# Fields added to a parameter set after policy files existed, each with the value that behaves as
+# the files written before it did: a file without the field reads as that value.
+ADDED_FIELDS = {"cpgjax.reward.RewardParams": {"fall_on_reward": 0.0}}
+
+
 def tree_from_json(data, build, where: str = "params", fname: str = "?"):
     """Rebuild a tree written by `tree_to_json`.
 
     build(type_name, fields, where) makes one node from its already-rebuilt fields (a NamedTuple
-    class for the JAX side, a `Params` namespace for the NumPy side). Arrays come back as NumPy
-    arrays. PolicyFileError names the file and the path of a malformed value.
+    class for the JAX side, a `Params` namespace for the NumPy side), with the ADDED_FIELDS a file
+    older than them lacks. Arrays come back as NumPy arrays. PolicyFileError names the file and the
+    path of a malformed value.
     """
     if isinstance(data, dict) and "__type__" in data:
         if not isinstance(data.get("fields"), dict) or not isinstance(data["__type__"], str):
             raise PolicyFileError(f"{fname}: {where} is a malformed parameter set (needs '__type__' and 'fields')")
         fields = {k: tree_from_json(v, build, f"{where}.{k}", fname) for k, v in data["fields"].items()}
+        fields = {**ADDED_FIELDS.get(data["__type__"], {}), **fields}
         return build(data["__type__"], fields, where)
     return _leaf_from_json(data, where, fname)
 

@@ -391,3 +391,16 @@ def test_every_evaluate_option_has_a_help():
     evaluate_cmd.add_arguments(parser)
     missing = [a.option_strings for a in parser._actions if not a.help]
     assert missing == []
+
+
+def test_a_policy_file_older_than_an_added_field_reads_as_before():
+    # sweeps/policies/reference_k2.npz was written before reward.fall_on_reward existed
+    from cpgjax import export, policy
+
+    path = os.path.join(
+        os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "sweeps", "policies", "reference_k2.npz"
+    )
+    pf = policy.read_policy_file(path)
+    assert "fall_on_reward" not in pf.metadata["params"]["reward"]["fields"]
+    assert pf.params.reward.fall_on_reward == 0.0
+    assert export.load_policy(path).lane_params.reward.fall_on_reward == 0.0
