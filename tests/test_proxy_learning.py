@@ -219,9 +219,12 @@ def test_shipped_reference_policy_is_mu_2_roll_rate():
     assert not np.any(lp.learner_state.w_c) and float(lp.learner_state.w_sigma) == 0.0
 
 
+NEW_KEYS = ("reward.fall_on_reward",)  # lane parameters added after these sweeps' run directories
+
+
 def test_sweep_ids_without_the_new_keys_are_the_old_formula():
-    """Old run directories resume: without init_policy, [proxy], sensor keys or physics_dt at
-    non-defaults, sweep_id hashes exactly what it hashed before those existed."""
+    """Old run directories resume: without init_policy, [proxy], sensor keys, reward.fall_on_reward
+    or physics_dt at non-defaults, sweep_id hashes exactly what it hashed before those existed."""
     for f in ("table1_straight", "table2_turning", "tables_gpu"):
         res = sweep.resolved(sweep.load(ROOT / "sweeps" / f"{f}.toml"))
         assert res["physics_dt"] == 0.004  # recorded always, hashed only when not the nominal step
@@ -231,13 +234,18 @@ def test_sweep_ids_without_the_new_keys_are_the_old_formula():
             if k not in ("sweep_id", "physics_dt", "n_lanes", "common", "points")
         }
         old["lanes"] = [
-            {**e, "params": {k: v for k, v in e["params"].items() if not k.startswith("sensor.")}}
+            {
+                **e,
+                "params": {k: v for k, v in e["params"].items() if not (k.startswith("sensor.") or k in NEW_KEYS)},
+            }
             for e in sweep.lane_entries(res)
         ]
         assert hashlib.sha256(json.dumps(old, sort_keys=True).encode()).hexdigest()[:16] == res["sweep_id"]
     plain = sweep.parse(PLAIN, "x.toml")
     delayed = sweep.parse(PLAIN + "sensor.obs_delay = 1\n", "x.toml")
     assert sweep.resolved(plain)["sweep_id"] != sweep.resolved(delayed)["sweep_id"]
+    paper_rule = sweep.parse(PLAIN + "reward.fall_on_reward = 1\n", "x.toml")
+    assert sweep.resolved(plain)["sweep_id"] != sweep.resolved(paper_rule)["sweep_id"]
 
 
 def _err(text, path):

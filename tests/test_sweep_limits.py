@@ -417,7 +417,7 @@ def _old_id(body: dict) -> str:
     """sweep_id as it was computed on the per-lane form (json.dumps of the whole identity)."""
     body = {k: v for k, v in body.items() if k != "sweep_id"}
     nominal = body.get("physics_dt") == robot.NOMINAL.physics_dt
-    opt = {"sensor.obs_delay": 0, "sensor.obs_noise": 0.0}
+    opt = {"sensor.obs_delay": 0, "sensor.obs_noise": 0.0, "reward.fall_on_reward": 0.0}
     ident = {
         **{k: v for k, v in body.items() if not (k == "physics_dt" and nominal)},
         "lanes": [
