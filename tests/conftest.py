@@ -51,33 +51,6 @@ if _CACHE != "0":
 os.environ["CPGJAX_COMPILATION_CACHE"] = _CACHE
 
 
-# The test files that take longest (their compiles), measured with `pytest --durations` on the
-# 2-core machine, longest first. `make test` hands whole files to its two workers in collection
-# order (`--dist loadfile`); collected alphabetically, the two longest (test_workers, test_sharding)
-# came last and one worker ran them while the other had finished. Collected first, they overlap
-# the short files. Order only: every test runs either way.
-LONGEST_FIRST = (
-    "test_workers.py",
-    "test_sharding.py",
-    "test_batch.py",  # before the files that load its chunk from the cache (levers, sweep_limits, ...)
-    "test_robot_behaviour.py",
-    "test_proxy.py",
-    "test_physics.py",
-    "test_rundir.py",
-    "test_render.py",
-    "test_levers.py",
-    "test_sweep_limits.py",
-    "test_profile_step.py",
-    "test_evaluate.py",
-    "test_mjx_step.py",
-)
-
-
-def pytest_collection_modifyitems(session, config, items):
-    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
-    items.sort(key=lambda it: rank.get(it.path.name, len(rank)))  # stable: the rest keep their order
-
-
 def pytest_unconfigure(config):
     if _OWN_CACHE and not os.environ.get("PYTEST_XDIST_WORKER"):
         shutil.rmtree(_CACHE, ignore_errors=True)
