@@ -305,7 +305,10 @@ def report_markdown(root) -> str:
     lines.append("| setting | " + " | ".join(f"k_S = {k:g}" for k in ks_all) + " |")
     lines.append("|---|" + "---|" * len(ks_all))
     for n, cs in found.items():
-        row = ["—" if k not in cs else f"{_avg(cs[k].sigma, '{:.2f}')} / {_avg(cs[k].gain, '{:.2f}')}" for k in ks_all]
+        row = [
+            "—" if k not in cs else f"{_median(cs[k].sigma, '{:.2f}')} / {_median(cs[k].gain, '{:.2f}')}"
+            for k in ks_all
+        ]
         lines.append(f"| `{n}` | " + " | ".join(row) + " |")
     return "\n".join(lines) + "\n"
 

@@ -137,3 +137,16 @@ def test_noise_check_walks_each_lanes_own_policy(tmp_path):
     # the variants differ: mu = 0 and sigma = 0.5 is not the learned policy
     assert rows[2]["distance"]["mu0_sigma0.5"] != rows[2]["distance"]["learned"]
     assert "| **all** | 3 |" in ablation.noise_markdown(rows)
+
+
+def test_sigma_and_gain_at_success_are_medians(tmp_path):
+    # one runaway lane (a saturated a5) must not make the setting's gain: 0.2, not the mean 3.1
+    rows = [
+        {"lane": i, "k_S": 1.0, "success_trial": 30, "early_falls": 0.5, "sigma": s, "rms_w_mu": g}
+        | {"walks": True, "diverged": False}
+        for i, (s, g) in enumerate([(0.2, 0.1), (0.3, 0.2), (0.9, 9.0)])
+    ]
+    ablation.write_lanes(rows, tmp_path / "base.csv")
+    text = ablation.report_markdown(tmp_path)
+    assert "| `base` | 0.30 / 0.20 |" in text  # the per-k_S table
+    assert "| 0.300 | 0.200 |" in text  # the pooled row
