@@ -99,7 +99,8 @@ def sweep_command(name: str, out: Path, seeds: int, processes: int | None) -> li
 # ---------------------------------------------------------------- the report
 class Cell(NamedTuple):
     """One (setting, k_S) cell: per-lane trials to success (None: none), falls in the first trials,
-    sigma and RMS w_mu at success, and whether each evaluated policy at success walks."""
+    sigma and RMS w_mu at success, whether each evaluated policy at success walks, and whether each
+    lane diverged."""
 
     trials: list
     early_falls: list
@@ -109,12 +110,19 @@ class Cell(NamedTuple):
     diverged: list
 
 
-def _rms_w_mu(run_dir: Path, lane: int) -> float:
+def _final_weights(run_dir: Path, lane: int) -> tuple[np.ndarray, float] | None:
+    """(w_mu as float64, w_sigma) of the lane's final snapshot (the policy at success here), or None
+    without one."""
     path = run_dir / "snapshots" / f"lane_{lane:03d}" / "final.npz"
     if not path.exists():
-        return math.nan
+        return None
     with np.load(path) as z:
-        return float(np.sqrt(np.mean(np.square(z["w_mu"].astype(np.float64)))))
+        return z["w_mu"].astype(np.float64), float(z["w_sigma"])
+
+
+def _rms_w_mu(run_dir: Path, lane: int) -> float:
+    w = _final_weights(run_dir, lane)
+    return math.nan if w is None else float(np.sqrt(np.mean(np.square(w[0]))))
 
 
 LANE_COLUMNS = ("lane", "k_S", "success_trial", "early_falls", "sigma", "rms_w_mu", "walks", "diverged")
@@ -247,10 +255,8 @@ def summary_row(name: str, c: Cell, base: Cell | None) -> str:
     m = _mean(c)
     mark_r = mark_m = ""
     if base is not None and name != "base":
-        b_k, b_n, b_lo, b_hi = _rate(base)
-        bm = _mean(base)
-        mark_r = " **≠**" if _apart((lo, hi), (b_lo, b_hi)) else ""
-        mark_m = " **≠**" if _apart(m[1:], bm[1:]) else ""
+        mark_r = " **≠**" if _apart((lo, hi), _rate(base)[2:]) else ""
+        mark_m = " **≠**" if _apart(m[1:], _mean(base)[1:]) else ""
     walks = f"{sum(c.walks)}/{len(c.walks)}" if c.walks else "—"
     return (
         f"| {k}/{n} [{lo:.2f}, {hi:.2f}]{mark_r} | {_fmt_mean(m)}{mark_m} | {_avg(c.early_falls, '{:.0%}')} | "
@@ -336,8 +342,10 @@ def noise_check(run_dir, template, walks: int = 4, seed: int = 0) -> list[dict]:
     for r in lane_rows(run_dir):
         if r["success_trial"] is None:
             continue
-        with np.load(run_dir / "snapshots" / f"lane_{r['lane']:03d}" / "final.npz") as z:
-            w_mu, w_sigma = z["w_mu"].astype(np.float64), float(z["w_sigma"])
+        w = _final_weights(run_dir, r["lane"])
+        if w is None:
+            raise FileNotFoundError(f"{run_dir}: lane {r['lane']} succeeded but saved no final.npz")
+        w_mu, w_sigma = w
         falls, distance = {}, {}
         for v in VARIANTS:
             pol = copy.copy(template)
