@@ -505,12 +505,9 @@ def advance(model, p: LaneParams, s: LaneState, physics=None):
     env2 = robot.step(model, p.env, env, a5, _physics(physics))
     nan = env2.nan | ~jnp.all(jnp.isfinite(env2.obs)) | ~jnp.isfinite(env2.h1) | ~jnp.isfinite(env2.v_x)
     v_x, v_st = _finite_or(env2.v_x, 0.0), _finite_or(env2.v_x_stance, 0.0)
-    fell = env2.fell | nan | reward_fall(p.reward, reward(p.reward, env2.h1, v_x, False, v_st))  # sec. 4.2
-    r = jnp.where(
-        nan,
-        p.reward.fall_reward,  # eq 29
-        reward(p.reward, env2.h1, v_x, fell, v_st),
-    )
+    r_walk = reward(p.reward, env2.h1, v_x, False, v_st)  # eq 29
+    fell = env2.fell | nan | reward_fall(p.reward, r_walk)  # sec. 4.2
+    r = jnp.where(fell, p.reward.fall_reward, r_walk)  # sec. 3.3 (nan is a fall)
 
     # TD error of the move k -> k+1 and the weight update (terminal on a fall), on x_{k+1}.
     obs_buf = push_input(s.obs_buf, obs)

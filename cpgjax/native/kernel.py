@@ -636,8 +636,9 @@ def learn(cst, st, lw, net, scratch, qpos, walking, timeout_at, trial_step):
     )
     v_x = v_x if math.isfinite(v_x) else 0.0
     v_st = v_st if math.isfinite(v_st) else 0.0
-    fell = st[S_FELL] > 0 or nan or reward_fall(cst, reward(cst, h1, v_x, v_st, False))  # sec. 4.2
-    r = cst[C_FALL_R] if nan else reward(cst, h1, v_x, v_st, fell)
+    r_walk = reward(cst, h1, v_x, v_st, False)  # eq 29
+    fell = st[S_FELL] > 0 or nan or reward_fall(cst, r_walk)  # sec. 4.2
+    r = cst[C_FALL_R] if fell else r_walk  # sec. 3.3 (nan is a fall)
     diverged = False
     if walking and cst[C_USE_POLICY] > 0 and cst[C_LEARN] > 0:
         b2 = scratch
