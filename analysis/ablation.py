@@ -1,11 +1,14 @@
-"""One factor at a time: Table 1 learned with each documented deviation from the paper set another way.
+"""One factor at a time: Table 1 or 2 learned with each documented deviation from the paper set another way.
 
-    python -m analysis.ablation run [SETTING ...] --out runs/ablation [--processes N] [--seeds 5]
+    python -m analysis.ablation run [SETTING ...] --out runs/ablation [--table 1|2] [--processes N] [--seeds 5]
     python -m analysis.ablation report runs/ablation [--out reports/fidelity_ablation.md]
-    python -m analysis.ablation list
+    python -m analysis.ablation list [--table 1|2]
 
-Every setting is sweeps/table1_straight.toml (27 experiments over k_S) with `--seeds` replicates per
-experiment under one protocol, ours changed in one factor (`SETTINGS`). The protocol (`PROTOCOL`)
+Every setting of Table 1 is sweeps/table1_straight.toml (27 experiments over k_S), of Table 2
+sweeps/table2_turning.toml (45 experiments, 15 at each R_desired, k_S = 10), with `--seeds`
+replicates per experiment under one protocol, ours changed in one factor (`SETTINGS`; a setting's
+Table 2 overrides where they differ from its Table 1 ones, and the tables it applies to). One
+`--out` directory holds one table's settings. The protocol (`PROTOCOL`)
 stops a lane at its success (20 successive fall-free trials: trials to success, and the policy at
 success in its final snapshot) or gives up at 250 trials, the cut rule of reports/table1.md, so
 that a setting costs minutes on a few cores; reports/fidelity_protocol.md measures what the
@@ -14,7 +17,7 @@ run on the native backend in a subprocess (rerun the command to resume a cut one
 
 `report` reads the run directories only (or, where a setting has none, its lanes file
 SETTING.csv: `report --lanes DIR` writes them, one row per lane, so that the tables can be made
-again from a few kilobytes). Per setting and k_S: successes with the Wilson 95 %
+again from a few kilobytes). Per setting and k_S (Table 1) or R_desired (Table 2): successes with the Wilson 95 %
 interval, mean trials to success with the Student-t interval (analysis/rundata.py), the share of
 falls among the first 10 trials (how hard the task is at the start), the median sigma at success
 (eq 33, sigmoid(w_sigma), in trials.csv), the median RMS of the policy mean's weights w_mu at
@@ -37,13 +40,13 @@ from typing import NamedTuple
 
 import numpy as np
 
-from analysis.rundata import load_run, mean_ci, wilson, write_text
-from analysis.table1 import straight_results
+from analysis.rundata import lane_results, load_run, mean_ci, wilson, write_text
 from cpgjax.numpy_controller import NativeEnv, run_policy
 from cpgjax.policy import Policy
 
 ROOT = Path(__file__).resolve().parent.parent
 TABLE1 = "sweeps/table1_straight.toml"
+TABLE2 = "sweeps/table2_turning.toml"
 
 # The shared protocol: a lane stops at success or after 250 trials without one (the cut give-up).
 PROTOCOL = ("trial.trials_after_success=0", "trial.max_trials_without_success=250")
@@ -51,11 +54,23 @@ FIRST_TRIALS = 10  # the start's difficulty: falls among a lane's first this man
 
 
 class Setting(NamedTuple):
-    """One ablation point: what it changes (text), the sweep file, and its `--set` overrides."""
+    """One ablation point: what it changes (text), its Table 1 sweep file and `--set` overrides, its
+    Table 2 overrides (None: the Table 1 ones) and the tables it applies to."""
 
     what: str
     file: str = TABLE1
     sets: tuple[str, ...] = ()
+    sets2: tuple[str, ...] | None = None
+    tables: tuple[int, ...] = (1, 2)
+
+    def sweep(self, table: int) -> tuple[str, tuple[str, ...]]:
+        """(sweep file, `--set` overrides) of this setting in Table `table` (ValueError: not one of
+        its tables)."""
+        if table not in self.tables:
+            raise ValueError(f"this setting applies to Table {' and '.join(map(str, self.tables))} only, not {table}")
+        if table == 1:
+            return self.file, self.sets
+        return TABLE2, self.sets if self.sets2 is None else self.sets2
 
 
 SETTINGS: dict[str, Setting] = {
@@ -63,11 +78,18 @@ SETTINGS: dict[str, Setting] = {
     "rate_1.0": Setting("learning rates as printed (rate_scale 1.0)", sets=("learner.rate_scale=1.0",)),
     "rate_0.3": Setting("rate_scale 0.3", sets=("learner.rate_scale=0.3",)),
     "rate_0.03": Setting("rate_scale 0.03", sets=("learner.rate_scale=0.03",)),
-    "rates_per_kS": Setting("rate_scale 0.1 / max(1, k_S)", file="sweeps/table1_rates_per_kS.toml"),
+    "rates_per_kS": Setting(
+        "rate_scale 0.1 / max(1, k_S) (Table 2, k_S = 10: 0.01)",
+        file="sweeps/table1_rates_per_kS.toml",
+        sets2=("learner.rate_scale=0.01",),
+    ),
     "sigma0_0.25": Setting("initial sigma 0.25 (w_sigma0 = -1.0986)", sets=("trial.w_sigma0=-1.0986",)),
     "sigma0_0.75": Setting("initial sigma 0.75 (w_sigma0 = 1.0986)", sets=("trial.w_sigma0=1.0986",)),
     "h_ER_0.3": Setting("extensor response h_ER 0.3", sets=("env.feedback.h_ER=0.3",)),
     "h_ER_0.4": Setting("extensor response h_ER 0.4 (the paper's)", sets=("env.feedback.h_ER=0.4",)),
+    "kS_1": Setting(
+        "Table 2 at k_S = 1 (the paper does not give Table 2's k_S; ours 10)", sets2=("reward.k_S=1.0",), tables=(2,)
+    ),
     "fall_paper": Setting(
         "the paper's fall rule alone: a trial ends where eq 29's r <= -1 (reward.fall_on_reward 1; the"
         " robot's height and tilt rules off: fall_height 0, fall_tilt 1.5 rad)",
@@ -85,11 +107,12 @@ SETTINGS: dict[str, Setting] = {
 }
 
 
-def sweep_command(name: str, out: Path, seeds: int, processes: int | None) -> list[str]:
-    """The `cpgjax sweep` command line of setting `name` into OUT/name (KeyError: unknown name)."""
-    s = SETTINGS[name]
-    sets = [f"sweep.seeds={seeds}", *PROTOCOL, *s.sets]
-    cmd = [sys.executable, "-m", "cpgjax.cli", "sweep", str(ROOT / s.file), "--backend", "native", "--quiet"]
+def sweep_command(name: str, out: Path, seeds: int, processes: int | None, table: int = 1) -> list[str]:
+    """The `cpgjax sweep` command line of setting `name` in Table `table` into OUT/name (KeyError:
+    unknown name; ValueError: a table the setting does not apply to)."""
+    file, own = SETTINGS[name].sweep(table)
+    sets = [f"sweep.seeds={seeds}", *PROTOCOL, *own]
+    cmd = [sys.executable, "-m", "cpgjax.cli", "sweep", str(ROOT / file), "--backend", "native", "--quiet"]
     cmd += ["--out", str(out / name)] + (["--processes", str(processes)] if processes else [])
     for item in sets:
         cmd += ["--set", item]
@@ -98,9 +121,9 @@ def sweep_command(name: str, out: Path, seeds: int, processes: int | None) -> li
 
 # ---------------------------------------------------------------- the report
 class Cell(NamedTuple):
-    """One (setting, k_S) cell: per-lane trials to success (None: none), falls in the first trials,
-    sigma and RMS w_mu at success, whether each evaluated policy at success walks, and whether each
-    lane diverged."""
+    """One (setting, group) cell (`group`: a k_S of Table 1 or an R_desired of Table 2): per-lane
+    trials to success (None: none), falls in the first trials, sigma and RMS w_mu at success,
+    whether each evaluated policy at success walks, and whether each lane diverged."""
 
     trials: list
     early_falls: list
@@ -125,18 +148,18 @@ def _rms_w_mu(run_dir: Path, lane: int) -> float:
     return math.nan if w is None else float(np.sqrt(np.mean(np.square(w[0]))))
 
 
-LANE_COLUMNS = ("lane", "k_S", "success_trial", "early_falls", "sigma", "rms_w_mu", "walks", "diverged")
+LANE_COLUMNS = ("lane", "k_S", "R_desired", "success_trial", "early_falls", "sigma", "rms_w_mu", "walks", "diverged")
 
 
 def lane_rows(run_dir) -> list[dict]:
-    """One row per straight-walking lane of run directory `run_dir` (LANE_COLUMNS): trials to
-    success (None: none), the share of falls in its first FIRST_TRIALS trials, and at success sigma,
-    the RMS of w_mu (final snapshot; NaN without one) and whether the policy walked its noise-free
-    evaluation trials (None: not evaluated or no success)."""
+    """One row per lane (or team) of run directory `run_dir` (LANE_COLUMNS): its k_S and R_desired
+    (inf: straight walking), trials to success (None: none), the share of falls in its first
+    FIRST_TRIALS trials, and at success sigma, the RMS of w_mu (final snapshot; NaN without one) and
+    whether the policy walked its noise-free evaluation trials (None: not evaluated or no success)."""
     d = Path(run_dir)
     run = load_run(d)
     out = []
-    for r in straight_results(run):
+    for r in lane_results(run):
         rows = run["trials"][r["lane"]]
         first = rows[:FIRST_TRIALS]
         ok = r["success_trial"] is not None
@@ -144,6 +167,7 @@ def lane_rows(run_dir) -> list[dict]:
             {
                 "lane": r["lane"],
                 "k_S": r["k_S"],
+                "R_desired": r["R_desired"],
                 "success_trial": r["success_trial"],
                 "early_falls": sum(x["fell"] for x in first) / max(1, len(first)),
                 "sigma": rows[r["success_trial"] - 1]["sigma"] if ok else math.nan,
@@ -174,6 +198,7 @@ def read_lanes(path) -> list[dict]:
             {
                 "lane": int(r["lane"]),
                 "k_S": float(r["k_S"]),
+                "R_desired": float(r["R_desired"]),
                 "success_trial": int(r["success_trial"]) if r["success_trial"] else None,
                 "early_falls": float(r["early_falls"]),
                 "sigma": float(r["sigma"]),
@@ -185,11 +210,21 @@ def read_lanes(path) -> list[dict]:
         ]
 
 
-def cells(rows: list[dict]) -> dict[float, Cell]:
-    """k_S -> the Cell of a setting's `lane_rows`."""
-    out: dict[float, Cell] = {}
+def group(row: dict) -> tuple[int, float]:
+    """A lane row's cell: (1, k_S) for straight walking (Table 1), (2, R_desired) for turning (Table
+    2, whose k_S a setting changes for every lane alike)."""
+    return (1, row["k_S"]) if math.isinf(row["R_desired"]) else (2, row["R_desired"])
+
+
+def group_label(g: tuple[int, float]) -> str:
+    return f"k_S = {g[1]:g}" if g[0] == 1 else f"R = {g[1]:g} m"
+
+
+def cells(rows: list[dict]) -> dict[tuple[int, float], Cell]:
+    """`group` -> the Cell of a setting's `lane_rows`."""
+    out: dict[tuple[int, float], Cell] = {}
     for r in rows:
-        c = out.setdefault(r["k_S"], Cell([], [], [], [], [], []))
+        c = out.setdefault(group(r), Cell([], [], [], [], [], []))
         c.trials.append(r["success_trial"])
         c.early_falls.append(r["early_falls"])
         c.diverged.append(r["diverged"])
@@ -214,7 +249,7 @@ def settings_found(root) -> dict[str, list[dict]]:
     return found
 
 
-def _pool(cs: dict[float, Cell]) -> Cell:
+def _pool(cs: dict[tuple[int, float], Cell]) -> Cell:
     return Cell(*([x for c in cs.values() for x in getattr(c, f)] for f in Cell._fields))
 
 
@@ -279,18 +314,23 @@ def report_markdown(root) -> str:
         "policy at success walks, no noise",
         "lanes diverged",
     )
-    lines = ["## All k_S pooled", "", "| setting | what | " + " | ".join(cols) + " |", "|---|---|" + "---|" * len(cols)]
+    lines = [
+        "## All lanes pooled",
+        "",
+        "| setting | what | " + " | ".join(cols) + " |",
+        "|---|---|" + "---|" * len(cols),
+    ]
     for n, cs in found.items():
         lines.append(f"| `{n}` | {SETTINGS[n].what} {summary_row(n, _pool(cs), base and _pool(base))}")
     lines += [
         "",
-        "## Per k_S",
+        "## Per k_S (Table 1) or R_desired (Table 2)",
         "",
         "Successes / mean trials to success [95 % intervals]; ≠: an interval misses the baseline's.",
         "",
     ]
     ks_all = sorted({k for cs in found.values() for k in cs})
-    lines.append("| setting | " + " | ".join(f"k_S = {k:g}" for k in ks_all) + " |")
+    lines.append("| setting | " + " | ".join(group_label(k) for k in ks_all) + " |")
     lines.append("|---|" + "---|" * len(ks_all))
     for n, cs in found.items():
         row = []
@@ -307,8 +347,8 @@ def report_markdown(root) -> str:
                 mk = " ≠" if _apart((lo, hi), _rate(b)[2:]) or _apart(m[1:], _mean(b)[1:]) else ""
             row.append(f"{s}/{t} / {_fmt_mean(m)}{mk}")
         lines.append(f"| `{n}` | " + " | ".join(row) + " |")
-    lines += ["", "## Sigma and RMS w_mu at success (medians), per k_S", ""]
-    lines.append("| setting | " + " | ".join(f"k_S = {k:g}" for k in ks_all) + " |")
+    lines += ["", "## Sigma and RMS w_mu at success (medians), per k_S or R_desired", ""]
+    lines.append("| setting | " + " | ".join(group_label(k) for k in ks_all) + " |")
     lines.append("|---|" + "---|" * len(ks_all))
     for n, cs in found.items():
         row = [
@@ -337,9 +377,12 @@ def noise_check(run_dir, template, walks: int = 4, seed: int = 0) -> list[dict]:
     every lane and variant uses numpy Generator seed + i. Returns one dict per lane: lane, k_S,
     sigma at success, walks, {variant: falls} and {variant: mean distance after the switch, m}."""
     run_dir = Path(run_dir)
+    rows = lane_rows(run_dir)
+    if any(math.isfinite(r["R_desired"]) for r in rows):
+        raise ValueError(f"{run_dir}: the noise check walks straight lanes (Table 1) only; this run has turning lanes")
     env = NativeEnv(template)
     out = []
-    for r in lane_rows(run_dir):
+    for r in rows:
         if r["success_trial"] is None:
             continue
         w = _final_weights(run_dir, r["lane"])
@@ -376,6 +419,7 @@ def main(argv=None) -> int:
     r = sub.add_parser("run", help="learn the settings (all by default), one run directory each")
     r.add_argument("settings", nargs="*", help=f"names (default all): {', '.join(SETTINGS)}")
     r.add_argument("--out", type=Path, required=True, help="directory of the settings' run directories")
+    r.add_argument("--table", type=int, choices=(1, 2), default=1, help="Table 1 (default) or Table 2")
     r.add_argument("--seeds", type=int, default=5, help="replicates per experiment (default 5)")
     r.add_argument("--processes", type=int, default=None, help="native worker processes (default: all cores)")
     rep = sub.add_parser("report", help="the ablation tables from OUT's run directories")
@@ -387,11 +431,13 @@ def main(argv=None) -> int:
     nz.add_argument("--template", type=Path, required=True, help="a policy file exported from the run")
     nz.add_argument("--walks", type=int, default=4, help="noisy walks per lane and variant (default 4)")
     nz.add_argument("--out", type=Path, required=True, help="write the rows here (JSON)")
-    sub.add_parser("list", help="the settings and what each changes")
+    ls = sub.add_parser("list", help="the settings and what each changes")
+    ls.add_argument("--table", type=int, choices=(1, 2), default=None, help="only the settings of this table")
     args = p.parse_args(argv)
     if args.cmd == "list":
         for n, s in SETTINGS.items():
-            print(f"{n:18s} {s.what}")
+            if args.table is None or args.table in s.tables:
+                print(f"{n:18s} {s.what}" + ("" if s.tables == (1, 2) else f" [Table {s.tables[0]} only]"))
         return 0
     if args.cmd == "noise":
         try:
@@ -405,9 +451,13 @@ def main(argv=None) -> int:
         bad = [n for n in args.settings if n not in SETTINGS]
         if bad:
             raise SystemExit(f"python -m analysis.ablation: unknown setting(s) {bad}; known: {', '.join(SETTINGS)}")
-        for n in args.settings or list(SETTINGS):
+        names = args.settings or [n for n, s in SETTINGS.items() if args.table in s.tables]
+        other = [n for n in names if args.table not in SETTINGS[n].tables]
+        if other:
+            raise SystemExit(f"python -m analysis.ablation: {other} do not apply to Table {args.table}")
+        for n in names:
             print(f"== {n}: {SETTINGS[n].what}", flush=True)
-            rc = subprocess.call(sweep_command(n, args.out, args.seeds, args.processes))
+            rc = subprocess.call(sweep_command(n, args.out, args.seeds, args.processes, args.table))
             if rc:
                 return rc
         return 0

@@ -3,6 +3,7 @@ numbers come from the run directories (the checked-in tests/data/mini_run, and a
 one lane's trials made falls)."""
 
 import csv
+import json
 import math
 import shutil
 import sys
@@ -20,14 +21,14 @@ ROOT = Path(__file__).resolve().parent.parent
 MINI = Path(__file__).parent / "data" / "mini_run"
 
 
-def _parsed(name: str):
-    s = ablation.SETTINGS[name]
-    over = sweep_mod.parse_overrides([f"sweep.seeds={2}", *ablation.PROTOCOL, *s.sets])
-    path = ROOT / s.file
+def _parsed(name: str, table: int = 1):
+    file, sets = ablation.SETTINGS[name].sweep(table)
+    over = sweep_mod.parse_overrides([f"sweep.seeds={2}", *ablation.PROTOCOL, *sets])
+    path = ROOT / file
     return sweep_mod.parse(path.read_text(), str(path), over)
 
 
-@pytest.mark.parametrize("name", list(ablation.SETTINGS))
+@pytest.mark.parametrize("name", [n for n, s in ablation.SETTINGS.items() if 1 in s.tables])
 def test_every_setting_is_a_valid_sweep_with_its_change(name):
     sw = _parsed(name)
     base = _parsed("base")
@@ -60,6 +61,42 @@ def test_every_setting_is_a_valid_sweep_with_its_change(name):
         assert differs == keys
 
 
+@pytest.mark.parametrize("name", [n for n, s in ablation.SETTINGS.items() if 2 in s.tables])
+def test_every_table2_setting_is_table2_with_its_change(name):
+    sw = _parsed(name, 2)
+    base = _parsed("base", 2)
+    assert len(sw.lanes) == len(base.lanes) == 90  # 45 experiments x 2 seeds
+    assert sorted({ln.values["env.mapper.R_desired"] for ln in base.lanes}) == [0.3, 0.5, 1.0]
+    assert {ln.values["reward.k_S"] for ln in base.lanes} == {10.0}
+    for ln in sw.lanes:
+        assert ln.values["trial.trials_after_success"] == 0
+        assert ln.values["trial.max_trials_without_success"] == 250
+    differs = {
+        k: {(a.values.get(k), b.values.get(k)) for a, b in zip(sw.lanes, base.lanes)}
+        for k in set(sw.lanes[0].values) | set(base.lanes[0].values)
+        if any(a.values.get(k) != b.values.get(k) for a, b in zip(sw.lanes, base.lanes))
+    }
+    if name in ("base", "physics_2ms") or name.startswith("ngnet"):
+        assert not differs or set(differs) == {"ngnet.overlap"}
+    elif name == "rates_per_kS":
+        assert differs == {"learner.rate_scale": {(0.01, 0.1)}}  # 0.1 / k_S at Table 2's k_S = 10
+    elif name == "kS_1":
+        assert differs == {"reward.k_S": {(1.0, 10.0)}}
+    else:
+        assert set(differs) == {s.split("=")[0] for s in ablation.SETTINGS[name].sets}
+
+
+def test_a_setting_refuses_a_table_it_does_not_apply_to(tmp_path):
+    with pytest.raises(ValueError, match="Table 2 only"):
+        ablation.sweep_command("kS_1", tmp_path, seeds=5, processes=None, table=1)
+    with pytest.raises(SystemExit, match="do not apply to Table 1"):
+        ablation.main(["run", "base", "kS_1", "--out", str(tmp_path)])
+    assert not any(tmp_path.iterdir())  # nothing ran
+    cmd = ablation.sweep_command("rates_per_kS", tmp_path, seeds=5, processes=None, table=2)
+    assert cmd[4] == str(ROOT / ablation.TABLE2)
+    assert [cmd[i + 1] for i, c in enumerate(cmd) if c == "--set"][-1] == "learner.rate_scale=0.01"
+
+
 def test_sweep_command_resumes_the_same_directory(tmp_path):
     cmd = ablation.sweep_command("rate_0.3", tmp_path, seeds=5, processes=2)
     assert cmd[:4] == [sys.executable, "-m", "cpgjax.cli", "sweep"]
@@ -89,14 +126,15 @@ def test_report_counts_from_the_run_directories(tmp_path):
     _fell_lane(tmp_path / "rate_1.0", 1)
     base = ablation.cells(ablation.lane_rows(tmp_path / "base"))
     other = ablation.cells(ablation.lane_rows(tmp_path / "rate_1.0"))
-    assert sorted(base) == [0.0, 1.0]
-    assert base[1.0].trials == [2, 2] and other[1.0].trials == [None, 2]
-    assert other[1.0].early_falls == [1.0, 0.0] and base[1.0].early_falls == [0.0, 0.0]
+    assert sorted(base) == [(1, 0.0), (1, 1.0)]
+    b1, o1 = base[(1, 1.0)], other[(1, 1.0)]
+    assert b1.trials == [2, 2] and o1.trials == [None, 2]
+    assert o1.early_falls == [1.0, 0.0] and b1.early_falls == [0.0, 0.0]
     # sigma at success is the success trial's, the gain the final snapshot's RMS w_mu
     rows = [r for r in csv.DictReader((MINI / "trials.csv").open()) if r["lane"] == "2" and r["trial"] == "2"]
-    assert base[1.0].sigma[1] == pytest.approx(float(rows[0]["sigma"]))
+    assert b1.sigma[1] == pytest.approx(float(rows[0]["sigma"]))
     with np.load(MINI / "snapshots" / "lane_002" / "final.npz") as z:
-        assert base[1.0].gain[1] == pytest.approx(float(np.sqrt(np.mean(z["w_mu"].astype(float) ** 2))))
+        assert b1.gain[1] == pytest.approx(float(np.sqrt(np.mean(z["w_mu"].astype(float) ** 2))))
     text = ablation.report_markdown(tmp_path)
     assert "| `base` |" in text and "| `rate_1.0` |" in text
     assert "3/3 [" in text and "2/3 [" in text
@@ -142,7 +180,15 @@ def test_noise_check_walks_each_lanes_own_policy(tmp_path):
 def test_sigma_and_gain_at_success_are_medians(tmp_path):
     # one runaway lane (a saturated a5) must not make the setting's gain: 0.2, not the mean 3.1
     rows = [
-        {"lane": i, "k_S": 1.0, "success_trial": 30, "early_falls": 0.5, "sigma": s, "rms_w_mu": g}
+        {
+            "lane": i,
+            "k_S": 1.0,
+            "R_desired": math.inf,
+            "success_trial": 30,
+            "early_falls": 0.5,
+            "sigma": s,
+            "rms_w_mu": g,
+        }
         | {"walks": True, "diverged": False}
         for i, (s, g) in enumerate([(0.2, 0.1), (0.3, 0.2), (0.9, 9.0)])
     ]
@@ -150,3 +196,31 @@ def test_sigma_and_gain_at_success_are_medians(tmp_path):
     text = ablation.report_markdown(tmp_path)
     assert "| `base` | 0.30 / 0.20 |" in text  # the per-k_S table
     assert "| 0.300 | 0.200 |" in text  # the pooled row
+
+
+def _turning(src: Path, dst: Path, radius: float) -> Path:
+    """A copy of run directory src whose lanes walk circles of R_desired `radius` (sweep.json)."""
+    shutil.copytree(src, dst)
+    path = dst / "sweep.json"
+    sw = json.loads(path.read_text())
+    for p in sw["points"]:
+        p["params"]["env.mapper.R_desired"] = p["values"]["env.mapper.R_desired"] = radius
+    path.write_text(json.dumps(sw))
+    return dst
+
+
+def test_table2_report_groups_by_radius_and_noise_check_refuses_it(tmp_path):
+    _turning(MINI, tmp_path / "base", 0.5)
+    _fell_lane(_turning(MINI, tmp_path / "kS_1", 0.5), 2)
+    rows = ablation.lane_rows(tmp_path / "kS_1")
+    assert [r["R_desired"] for r in rows] == [0.5, 0.5, 0.5]
+    assert sorted(ablation.cells(rows)) == [(2, 0.5)]  # one cell: the radius, whatever the k_S
+    text = ablation.report_markdown(tmp_path)
+    assert "| setting | R = 0.5 m |" in text and "| setting | k_S =" not in text
+    assert "| `kS_1` | 2/3 / " in text and "| `base` | 3/3 / " in text
+    # the lanes file keeps the radius
+    (tmp_path / "lanes").mkdir()
+    ablation.write_lanes(rows, tmp_path / "lanes" / "kS_1.csv")
+    assert [r["R_desired"] for r in ablation.read_lanes(tmp_path / "lanes" / "kS_1.csv")] == [0.5] * 3
+    with pytest.raises(ValueError, match="straight lanes"):
+        ablation.noise_check(tmp_path / "base", None)
