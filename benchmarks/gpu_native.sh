@@ -12,8 +12,9 @@
 #               lane: the native side of the backend agreement study; agree.tgz
 #       crossover  MJX-JAX on the GPU at 256, 384 and 512 lanes (benchmarks/pipeline_speed.py), the
 #               GPU side of `auto`'s crossover with the native rate of `speed` on the same host
-#       ablation   analysis/ablation.py's settings named in $ABLATION (default: all) on every core;
-#               their run directories (final snapshots only) as ablation.tgz
+#       ablation   analysis/ablation.py's settings named in $ABLATION (default: all) of Table $TABLE
+#               (default 1) on every core; their run directories (final snapshots only) as
+#               ablation.tgz (Table 1) or ablation_table2.tgz
 set -uo pipefail
 source benchmarks/gpu_setup.sh
 cores=$(nproc)
@@ -43,9 +44,10 @@ for part in "$@"; do
         --json "$OUT/crossover_mjx_jax.json" 2>&1 | quiet | tail -8 ;;
     ablation)
       # shellcheck disable=SC2086
-      python3 -m analysis.ablation run ${ABLATION:-} --out runs/ablation --processes "$cores" 2>&1 | quiet | tail -20
-      tar -czf "$OUT/ablation.tgz" -C runs --exclude "ablation/*/snapshots/*/trial_*" \
-        --exclude "ablation/*/snapshots/*/last.npz" --exclude "ablation/*/checkpoints" ablation ;;
+      ab=ablation; [ "${TABLE:-1}" = 2 ] && ab=ablation_table2
+      python3 -m analysis.ablation run ${ABLATION:-} --table "${TABLE:-1}" --out runs/$ab --processes "$cores" 2>&1 | quiet | tail -20
+      tar -czf "$OUT/$ab.tgz" -C runs --exclude "$ab/*/snapshots/*/trial_*" \
+        --exclude "$ab/*/snapshots/*/last.npz" --exclude "$ab/*/checkpoints" $ab ;;
     *) echo "unknown part $part" >&2; exit 2 ;;
   esac
 done

@@ -9,18 +9,22 @@ What holds (measured on the 2-core CPU, jax 0.10.2, XLA's default optimisation, 
   lane never shows up (3 lanes in lanes.json, eval.csv, snapshots, checkpoints).
 - the same trials, not the same bits, between 1 and 4 devices: every trial ends at the same step
   with the same fall/NaN flags, length and switch time, and lanes.json is equal; the float
-  columns differ by at most 4.7e-4 in return (6.5e-5 relative), 4.7e-6 m/s in speed, 6.6e-7 in
-  sigma, 4.2e-6 in the final weights. Each device runs the one-device program on 1 lane instead
-  of 3, and XLA compiles a batch of 1 differently (fusion, reduction order), so float32 rounding
-  differs from the first step and the walking dynamics amplify it (reports/robot.md, 'Reproduce': 2e-6 m
-  -> 2.6 mm in 5 s). Over long horizons the trajectories drift apart and a fall can flip; this short horizon
-  is where equal trials still hold. TIGHT is about 5x those differences.
+  columns differ. Each device runs the one-device program on 1 lane instead of 3, and XLA compiles
+  a batch of 1 differently (fusion, reduction order), so float32 rounding differs from the first
+  step and the walking dynamics amplify it (reports/robot.md, 'Reproduce': 2e-6 m -> 2.6 mm in 5
+  s). Over long horizons the trajectories drift apart and a fall can flip; this short horizon is
+  where equal trials still hold. How much a rounding difference grows depends on where it enters,
+  and so on the CPU XLA compiles for. Largest differences (return, speed m/s, sigma, final
+  weights), runs: 1 vs 4, 1 -> 4 | 4 -> 1 (the switch at step 120, 6 steps before lane 1's first
+  fall):
+  - a 2-core AMD EPYC VM, 2026-12-23: 4.7e-4, 4.7e-6, 6.6e-7, 4.2e-6 | 8.0e-3, 3.8e-4,
+    5.4e-5, 3.2e-4;
+  - a 2-core AMD EPYC VM with AVX-512, 2026-12-25: 8.0e-3, 3.7e-4, 5.4e-5, 3.2e-4 | 7.7e-4, 7.9e-6, 8.3e-7,
+    6.3e-6.
+  TOL is about 4x the larger (the weights' 3.2e-4 is 1 % of their size). The resumed state itself is
+  complete: 4 -> 4 and 1 -> 1 resumes are bit for bit.
 - checkpoints hold the real lanes only, so a run checkpointed on 1 device resumes on 4 and vice
-  versa with the same trials. 1 -> 4 stays within TIGHT (differences as above); 4 -> 1 (the
-  switch at step 120, 6 steps before lane 1's first fall) differs more: 8.0e-3 in return (2.2e-3
-  relative), 3.8e-4 m/s in speed, 5.4e-5 in sigma, 3.2e-4 in the weights (1% of their size), so
-  it is held to LOOSE, about 4x those. How much a rounding difference grows depends on where it
-  enters; the resumed state itself is complete (4 -> 4 and 1 -> 1 resumes are bit for bit).
+  versa with the same trials.
 """
 
 import json
@@ -86,11 +90,10 @@ def _rows(out):
 
 
 # absolute tolerances on (return, speed m/s, sigma, final weights): module docstring
-TIGHT = (2.5e-3, 2.5e-5, 5e-6, 2e-5)
-LOOSE = (0.03, 1.5e-3, 2e-4, 1.2e-3)
+TOL = (0.03, 1.5e-3, 2e-4, 1.2e-3)
 
 
-def _assert_same_trials(a, b, tol=TIGHT):
+def _assert_same_trials(a, b, tol=TOL):
     """Same trials (ends, flags, lengths, counts); floats within `tol` (module docstring)."""
     (sa, fa), (sb, fb) = _rows(a), _rows(b)
     assert sa == sb and len(sa) == 10
@@ -199,11 +202,11 @@ def test_four_devices_run_the_same_trials_as_one(runs):
     assert np.any(fa != fb)  # documents the module docstring: not bitwise (remove if it becomes so)
 
 
-@pytest.mark.parametrize("resumed, first, tol", [("one_then_four", "one", TIGHT), ("four_then_one", "four", LOOSE)])
-def test_a_checkpoint_resumes_on_another_device_count(runs, resumed, first, tol):
+@pytest.mark.parametrize("resumed, first", [("one_then_four", "one"), ("four_then_one", "four")])
+def test_a_checkpoint_resumes_on_another_device_count(runs, resumed, first):
     base, _ = runs
-    _assert_same_trials(base / "one", base / resumed, tol)
-    _assert_same_trials(base / "four", base / resumed, tol)
+    _assert_same_trials(base / "one", base / resumed)
+    _assert_same_trials(base / "four", base / resumed)
     # rows logged before the checkpoint are those of the device count that wrote them
     (s0, f0), (_, f1) = _rows(base / first), _rows(base / resumed)
     before = [i for i, r in enumerate(s0) if int(r[2]) <= PART]
