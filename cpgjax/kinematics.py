@@ -17,6 +17,7 @@ against MuJoCo's own forward kinematics).
 from __future__ import annotations
 
 import jax.numpy as jnp
+import numpy as np
 
 HIP_Y = 0.040  # m, lateral offset of each hip point from the pelvis mid-line (left +, right -)
 HIP_DROP = 0.035  # m, hip points below the pelvis origin
@@ -25,11 +26,14 @@ L_SHANK = 0.120  # m, knee axis to ankle point
 ANKLE_H = 0.035  # m, ankle point above the sole plane
 KNEE_MIN = 0.05  # rad, smallest knee bend the IK returns (keeps away from the straight-leg singularity)
 KNEE_MAX = 2.2  # rad, largest knee bend the IK returns (XML range is [0, 2.4])
-LEG_SIGN = jnp.array([1.0, -1.0])  # [left, right]: sign of the hip's y offset
+LEG_SIGN = np.array([1.0, -1.0])  # [left, right]: sign of the hip's y offset
 
-# reachable hip-to-ankle distance, from the knee limits (law of cosines)
-D_MAX = float(jnp.sqrt(L_THIGH**2 + L_SHANK**2 + 2 * L_THIGH * L_SHANK * jnp.cos(KNEE_MIN)))
-D_MIN = float(jnp.sqrt(L_THIGH**2 + L_SHANK**2 + 2 * L_THIGH * L_SHANK * jnp.cos(KNEE_MAX)))
+# reachable hip-to-ankle distance, from the knee limits (law of cosines), in float32 as the JAX core
+# computes; NumPy, so that importing the package starts no JAX backend (a native worker process
+# imports it, and on a GPU host each backend would claim most of the GPU's memory)
+_f32 = np.float32
+D_MAX = float(np.sqrt(_f32(L_THIGH**2 + L_SHANK**2) + _f32(2 * L_THIGH * L_SHANK) * np.cos(_f32(KNEE_MIN))))
+D_MIN = float(np.sqrt(_f32(L_THIGH**2 + L_SHANK**2) + _f32(2 * L_THIGH * L_SHANK) * np.cos(_f32(KNEE_MAX))))
 
 
 def _rx(a):

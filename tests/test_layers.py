@@ -1,11 +1,18 @@
 """The package's import layers: every import of one of our modules (at top level or inside a
 function) points to the same layer or a lower one, no import cycle exists, and a module imports
-one of ours inside a function only where it must (`LAZY`). Reads the sources; imports nothing."""
+one of ours inside a function only where it must (`LAZY`); these read the sources and import nothing.
+And importing any of them starts no JAX backend: a spawned native worker imports its parent's main
+module, and a backend started there would claim most of a GPU's memory per worker."""
 
 from __future__ import annotations
 
 import ast
+import os
+import subprocess
+import sys
 from pathlib import Path
+
+import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -181,3 +188,12 @@ def test_no_import_cycle():
 def test_imports_inside_functions_only_where_needed():
     _, lazy = import_graph()
     assert sorted(set(lazy) - set(LAZY)) == [], {m: lazy[m] for m in set(lazy) - set(LAZY)}
+
+
+@pytest.mark.full
+def test_importing_the_package_starts_no_jax_backend():
+    mods = [m for layer in LAYERS.values() for m in layer if m not in LAZY]
+    env = {**os.environ, "JAX_PLATFORMS": "none_such"}  # a backend started at import would raise
+    code = "import importlib, sys\nfor m in sys.argv[1:]: importlib.import_module(m)"
+    r = subprocess.run([sys.executable, "-c", code, *mods], cwd=ROOT, env=env, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-2000:]

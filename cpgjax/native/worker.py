@@ -9,8 +9,10 @@ tasks, least recently used dropped beyond `MAX_CACHED`, and rebuilds one it drop
 policy file; a lane's numbers never depend on which worker ran it.
 
 Module state, set once per process by `init`: each lane's policy file, seed and sensor, and how a
-team combines its workers' increments. Never imports JAX:
-a spawned worker starts with NumPy, MuJoCo and numba's cached kernel only.
+team combines its workers' increments. Never imports JAX: a spawned worker needs NumPy, MuJoCo and
+numba's cached kernel only. It also imports its parent's main module (multiprocessing's spawn), which
+may import JAX; no module of the package starts a JAX backend at import (tests/test_layers.py), so
+no worker claims GPU memory.
 """
 
 from __future__ import annotations
