@@ -39,14 +39,14 @@ CHUNK_STEPS = {"mjx": 500, "native": 2000}  # default chunk_steps per engine (`c
 MAX_PROCESSES = 4096  # native worker processes, `cpgjax sweep --processes`
 
 # Lanes per CPU core up to which "auto" picks native on an accelerator (reports/performance.md, "Pipeline
-# against its bare step, and the crossover with native"). The native backend on an H100 host's 16
-# cores (Intel Xeon VM) runs 104,950 lane-steps/s at one lane per core, 6,560 per core with every
-# core busy (`benchmarks/gpu_native.sh speed`, 2026-12-23); MJX-JAX on an H100 runs about 330
-# learning steps/s per lane up to about 256 lanes (313-328 measured at 64-256). N cores of native
-# lanes give about 6,560 N lane-steps/s whatever the lane count beyond N; the GPU batch reaches that
-# at about 6,560 N / 330 = 20 N lanes (interpolating the GPU's measured 256- and 1,024-lane rates
-# instead: 21-23 N).
-CROSSOVER_LANES_PER_CORE = 20
+# against its bare step, and the crossover with native"), measured on one H100 host in one command
+# (`benchmarks/gpu_native.sh speed crossover`, 2026-12-25): the native backend on its 16 cores (Intel
+# Xeon VM) runs 107,615 lane-steps/s at one lane per core (6,726 per core with every core busy);
+# MJX-JAX on the H100 runs 80,104, 114,350 and 147,772 at 256, 384 and 512 lanes (313, 298 and 289
+# per lane). N cores of native lanes give about 6,726 N lane-steps/s whatever the lane count beyond
+# N; the GPU batch passes that at about 359 lanes on a straight line between its 256- and 384-lane
+# rows: 22.4 lanes per core.
+CROSSOVER_LANES_PER_CORE = 22
 
 
 class Choice(NamedTuple):

@@ -181,8 +181,11 @@ def test_auto_chooses_by_accelerator_lanes_and_run_directory(tmp_path):
         "native",
         "no accelerator: native lanes on the CPU cores",
     )
-    assert backend.choose(sw, "auto", out, accelerator="gpu", cores=1).backend == "native"  # 3 <= 20
-    many = sw._replace(lanes=sw.lanes * 7, params=sw.params * 7)  # 21 lanes
+    limit = backend.CROSSOVER_LANES_PER_CORE
+    assert backend.choose(sw, "auto", out, accelerator="gpu", cores=1).backend == "native"  # 3 <= limit
+    k = limit // 3 + 1
+    many = sw._replace(lanes=sw.lanes * k, params=sw.params * k)  # 3 k lanes: one core's limit < 3 k <= two cores'
+    assert limit < 3 * k <= 2 * limit
     assert backend.choose(many, None, out, accelerator="gpu", cores=1).backend == "mjx"
     assert backend.choose(many, None, out, accelerator="gpu", cores=2).backend == "native"
     assert backend.choose(sw._replace(backend="mjx"), None, out, accelerator="cpu").backend == "mjx"
