@@ -17,7 +17,7 @@ run on the native backend in a subprocess (rerun the command to resume a cut one
 
 `report` reads the run directories only (or, where a setting has none, its lanes file
 SETTING.csv: `report --lanes DIR` writes them, one row per lane, so that the tables can be made
-again from a few kilobytes). Per setting and k_S (Table 1) or R_desired (Table 2): successes with the Wilson 95 %
+again from a few kilobytes); a run directory that is not complete is left out and named. Per setting and k_S (Table 1) or R_desired (Table 2): successes with the Wilson 95 %
 interval, mean trials to success with the Student-t interval (analysis/rundata.py), the share of
 falls among the first 10 trials (how hard the task is at the start), the median sigma at success
 (eq 33, sigmoid(w_sigma), in trials.csv), the median RMS of the policy mean's weights w_mu at
@@ -40,7 +40,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from analysis.rundata import lane_results, load_run, mean_ci, wilson, write_text
+from analysis.rundata import lane_results, load_run, mean_ci, read_runs, wilson, write_text
 from cpgjax.numpy_controller import NativeEnv, run_policy
 from cpgjax.policy import Policy
 
@@ -236,14 +236,29 @@ def cells(rows: list[dict]) -> dict[tuple[int, float], Cell]:
     return out
 
 
-def settings_found(root) -> dict[str, list[dict]]:
-    """Setting -> lane rows of every setting under `root`: a run directory root/SETTING, else a
-    lanes file root/SETTING.csv (`write_lanes`), in SETTINGS order."""
+def unfinished(root) -> list[str]:
+    """Settings under `root` whose run directory is not complete (still running, or cut: its last
+    run.json entry is not `complete`); the report leaves them out, as their unfinished lanes would
+    count as failures."""
     root = Path(root)
+    return [
+        n
+        for n in SETTINGS
+        if (root / n / "sweep.json").exists() and not (read_runs(root / n) or [{}])[-1].get("complete")
+    ]
+
+
+def settings_found(root) -> dict[str, list[dict]]:
+    """Setting -> lane rows of every complete setting under `root`: a run directory root/SETTING
+    (`unfinished` ones left out), else a lanes file root/SETTING.csv (`write_lanes`), in SETTINGS
+    order."""
+    root = Path(root)
+    skip = set(unfinished(root))
     found = {}
     for n in SETTINGS:
         if (root / n / "sweep.json").exists():
-            found[n] = lane_rows(root / n)
+            if n not in skip:
+                found[n] = lane_rows(root / n)
         elif (root / f"{n}.csv").exists():
             found[n] = read_lanes(root / f"{n}.csv")
     return found
@@ -302,8 +317,10 @@ def summary_row(name: str, c: Cell, base: Cell | None) -> str:
 def report_markdown(root) -> str:
     """The ablation tables of every setting found under `root` (a directory of OUT/SETTING runs)."""
     found = {n: cells(rows) for n, rows in settings_found(root).items()}
+    cut = unfinished(root)
     if not found:
-        raise FileNotFoundError(f"{root}: no run directory or lanes file of a setting ({', '.join(SETTINGS)})")
+        what = f"only unfinished runs ({', '.join(cut)})" if cut else "no run directory or lanes file of a setting"
+        raise FileNotFoundError(f"{root}: {what} ({', '.join(SETTINGS)})")
     base = found.get("base")
     cols = (
         "successes [95% CI]",
@@ -356,6 +373,8 @@ def report_markdown(root) -> str:
             for k in ks_all
         ]
         lines.append(f"| `{n}` | " + " | ".join(row) + " |")
+    if cut:
+        lines += ["", f"Left out, not complete (rerun `run` to finish them): {', '.join(f'`{n}`' for n in cut)}."]
     return "\n".join(lines) + "\n"
 
 

@@ -152,6 +152,21 @@ def test_report_counts_from_the_run_directories(tmp_path):
         ablation.read_lanes(tmp_path / "lanes" / "base.csv")
 
 
+def test_report_leaves_out_a_run_that_is_not_complete(tmp_path):
+    shutil.copytree(MINI, tmp_path / "base")
+    shutil.copytree(MINI, tmp_path / "rate_1.0")
+    runs = json.loads((tmp_path / "rate_1.0" / "run.json").read_text())
+    runs[-1] = {**runs[-1], "complete": False, "running": True}  # a run still going, or cut
+    (tmp_path / "rate_1.0" / "run.json").write_text(json.dumps(runs))
+    assert ablation.unfinished(tmp_path) == ["rate_1.0"]
+    text = ablation.report_markdown(tmp_path)
+    assert "| `base` |" in text and "| `rate_1.0` |" not in text
+    assert "Left out, not complete (rerun `run` to finish them): `rate_1.0`." in text
+    shutil.rmtree(tmp_path / "base")
+    with pytest.raises(SystemExit, match="only unfinished runs"):
+        ablation.main(["report", str(tmp_path)])
+
+
 def test_report_refuses_a_directory_without_runs(tmp_path, capsys):
     with pytest.raises(SystemExit, match="no run directory"):
         ablation.main(["report", str(tmp_path)])
