@@ -17,12 +17,13 @@ run on the native backend in a subprocess (rerun the command to resume a cut one
 
 `report` reads the run directories only (or, where a setting has none, its lanes file
 SETTING.csv: `report --lanes DIR` writes them, one row per lane, so that the tables can be made
-again from a few kilobytes); a run directory that is not complete is left out and named. Per setting and k_S (Table 1) or R_desired (Table 2): successes with the Wilson 95 %
-interval, mean trials to success with the Student-t interval (analysis/rundata.py), the share of
-falls among the first 10 trials (how hard the task is at the start), the median sigma at success
-(eq 33, sigmoid(w_sigma), in trials.csv), the median RMS of the policy mean's weights w_mu at
-success (the learned feedback gain, a5 units before eq 15's bound), how many policies at success
-walk their `eval_trials` noise-free trials (the mean policy) and how many lanes stopped diverged.
+again from a few kilobytes); a run directory that is not complete is left out and named. Per
+setting and k_S (Table 1) or R_desired (Table 2): successes with the Wilson 95 % interval, mean
+trials to success with the Student-t interval (analysis/rundata.py), the share of falls among
+the first 10 trials (how hard the task is at the start), the median sigma at success (eq 33,
+sigmoid(w_sigma), in trials.csv), the median RMS of the policy mean's weights w_mu at success (the
+learned feedback gain, a5 units before eq 15's bound), how many policies at success walk their
+`eval_trials` noise-free trials (the mean policy) and how many lanes stopped diverged.
 Settings whose intervals of success rate or of mean trials miss the baseline's are marked.
 """
 
