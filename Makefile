@@ -6,11 +6,14 @@ STAMP := $(VENV)/.installed
 
 .PHONY: demo test test-fast lint venv clean
 
-# requirements.lock pins every package to the versions the reports were made with.
+# requirements.lock pins every package to the versions the reports were made with. uv installs
+# them (about 1.5 GB of wheels) in about 5 s where pip takes about 45 s on the 2-core machine, the
+# same versions; pip does it where uv cannot be had (no PyPI: uv does not read pip's configuration).
+UV := uv==0.13.15
 $(STAMP): pyproject.toml requirements.lock
 	$(PY) -m venv $(VENV)
-	$(BIN)/pip install -q --upgrade pip
-	$(BIN)/pip install -q -c requirements.lock -e '.[test,render]'
+	( $(BIN)/pip install -q $(UV) && $(BIN)/uv pip install -q --python $(BIN)/python -c requirements.lock \
+	  -e '.[test,render]' ) || $(BIN)/pip install -q -c requirements.lock -e '.[test,render]'
 	touch $(STAMP)
 
 venv: $(STAMP)
