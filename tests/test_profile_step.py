@@ -66,16 +66,16 @@ def test_split_sums_per_step():
 
 def test_traced_chunk_on_cpu(tmp_path, capsys):
     path = tmp_path / "profile.json"
-    assert ps.main(["--batches", "2", "--steps", "2", "--repeats", "1", "--json", str(path)]) == 0
+    assert ps.main(["--batches", "3", "--steps", "40", "--repeats", "1", "--json", str(path)]) == 0
     (r,) = json.loads(path.read_text())["rows"]
-    assert r["batch"] == 2 and r["steps"] == 2 and r["events"] > 0 and r["wall_us_per_step"] > 0
+    assert r["batch"] == 3 and r["steps"] == 40 and r["events"] > 0 and r["wall_us_per_step"] > 0
     u = r["us_per_step"]
     assert set(u) == set(ps.PARTS)
     # the MJX step and the CPG are found in the trace by their source files
     assert u["physics"] > 0 and u["controller"] > 0 and r["events_per_step"]["physics"] >= 1
     assert u["physics"] > u["controller"]
     assert abs(sum(u.values()) - r["busy_us_per_step"]) < 1e-6 * r["busy_us_per_step"]
-    assert "| 2 |" in capsys.readouterr().out
+    assert "| 3 |" in capsys.readouterr().out
 
 
 def test_bad_arguments_are_refused(capsys):
