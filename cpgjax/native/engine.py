@@ -38,7 +38,8 @@ alone, then the learned policy, learning and noise off) go to eval.csv, phase by
 lane) order.
 
 Workers: `processes` (default: the cores this process may use, at most the lanes) spawned
-processes that never import JAX; with 1 the lanes run in this process. The kernel is compiled
+processes whose work never uses JAX (they import this process's main module, as spawn does, but no
+module of the package starts a JAX backend at import); with 1 the lanes run in this process. The kernel is compiled
 (or loaded from numba's cache) once in this process before the workers start, so they only load
 it. run.json records sweep_backend "native", the processes, and numba's version.
 
