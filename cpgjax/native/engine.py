@@ -39,9 +39,9 @@ lane) order.
 
 Workers: `processes` (default: the cores this process may use, at most the lanes) spawned
 processes whose work never uses JAX (they import this process's main module, as spawn does, but no
-module of the package starts a JAX backend at import); with 1 the lanes run in this process. The kernel is compiled
-(or loaded from numba's cache) once in this process before the workers start, so they only load
-it. run.json records sweep_backend "native", the processes, and numba's version.
+module of the package starts a JAX backend at import); with 1 the lanes run in this process. The
+kernel is compiled (or loaded from numba's cache) once in this process before the workers start,
+so they only load it. run.json records sweep_backend "native", the processes, and numba's version.
 
 Each lane's policy input has the lane's sensor.obs_delay and obs_noise (a [proxy]'s gyro_delay and
 gyro_noise; native.Lane's sensor), in learning and in the evaluation phases.
